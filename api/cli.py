@@ -1,0 +1,174 @@
+"""The ``nrp`` command line.
+
+Usage::
+
+    nrp query "subclass_of(shop:'HealingSalve', C)"      # a table of answers
+    nrp query --json "instance_of(X, shop:'Product')"
+    nrp console                                          # SWI-Prolog toplevel with the KB
+    nrp kb check                                         # HermiT consistency check
+    nrp kb import-soma ~/soma                            # use the real SOMA + DUL
+
+Each subcommand is a small function ``cmd_<name>(args) -> int`` (the exit
+code); errors that users can fix print one line to stderr and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+from pathlib import Path
+from typing import Callable, Sequence
+
+from kb.bridge import ONTOLOGY_DIR, PROLOG_DIR, PrologError, config_path, curie, soma_dir_setting
+
+
+class UsageError(Exception):
+    """A mistake the user can fix; printed as one line, exit status 2."""
+
+
+# ---------------------------------------------------------------- query / console
+def cmd_query(args: argparse.Namespace) -> int:
+    from kb.bridge import KnowledgeBase
+
+    with KnowledgeBase(timeout=args.timeout) as kb:
+        try:
+            answers, truncated = kb.query_page(args.goal, max_answers=args.max)
+        except PrologError as exc:
+            if args.json:
+                print(json.dumps({"error": {"type": exc.type, "message": exc.message}}))
+            else:
+                print(f"error: {exc.message}", file=sys.stderr)
+            return 1
+    if args.json:
+        print(json.dumps({"answers": answers, "truncated": truncated}, indent=2))
+        return 0 if answers else 1
+    print_answers(answers, truncated, full_iris=args.full_iris)
+    return 0 if answers else 1
+
+
+def print_answers(answers: list[dict], truncated: bool, *, full_iris: bool = False) -> None:
+    """Print answers as a table (rich), ``true.``/``false.`` for goals without variables."""
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    if not answers:
+        console.print("false.")
+        return
+    columns = list(answers[0])
+    if not columns:
+        console.print("true.")
+        return
+
+    def show(value: object) -> str:
+        if isinstance(value, str):
+            return value if full_iris else curie(value)
+        if value is None:
+            return "_"
+        return json.dumps(value)
+
+    table = Table(*columns)
+    for answer in answers:
+        table.add_row(*(show(answer[c]) for c in columns))
+    console.print(table)
+    more = " (more exist: raise --max)" if truncated else ""
+    console.print(f"{len(answers)} answer{'s' if len(answers) != 1 else ''}{more}")
+
+
+def cmd_console(args: argparse.Namespace) -> int:
+    swipl = shutil.which("swipl")
+    if swipl is None:
+        raise UsageError("swipl is not on PATH: run scripts/install.sh")
+    argv = [swipl, "-q", str(PROLOG_DIR / "console.pl")]
+    soma = args.soma_dir or soma_dir_setting()
+    env = dict(os.environ)
+    if soma:
+        env["NRP_SOMA_DIR"] = str(Path(soma).resolve())
+    os.execvpe(swipl, argv, env)
+    return 0  # not reached
+
+
+# ------------------------------------------------------------------------- kb
+def cmd_kb_check(args: argparse.Namespace) -> int:
+    from kb.consistency import check_consistency
+
+    report = check_consistency(soma_dir=args.soma_dir)
+    print(report.summary())
+    return 0 if report.ok else 1
+
+
+def cmd_kb_import_soma(args: argparse.Namespace) -> int:
+    from kb.bridge import KnowledgeBase
+
+    folder = Path(args.dir).expanduser().resolve()
+    missing = [n for n in ("SOMA.owl", "DUL.owl") if not (folder / n).is_file()]
+    if missing:
+        raise UsageError(f"{folder}: missing {', '.join(missing)} (download them first, see README)")
+    with KnowledgeBase(soma_dir=folder) as kb:
+        graphs = kb.graphs()
+        n_classes = kb.query_one("aggregate_all(count, is_class(_), N)")["N"]
+    config = config_path()
+    config.parent.mkdir(parents=True, exist_ok=True)
+    settings = json.loads(config.read_text()) if config.exists() else {}
+    settings["soma_dir"] = str(folder)
+    config.write_text(json.dumps(settings, indent=2) + "\n")
+    print(f"loaded {graphs.get('ontology/soma', 0)} SOMA and {graphs.get('ontology/dul', 0)} DUL triples, "
+          f"{n_classes} classes; nrp now uses them (setting saved in {config})")
+    return 0
+
+
+def cmd_kb_use_upper(args: argparse.Namespace) -> int:
+    config = config_path()
+    if config.exists():
+        settings = json.loads(config.read_text())
+        settings.pop("soma_dir", None)
+        config.write_text(json.dumps(settings, indent=2) + "\n")
+    print(f"nrp now uses its bundled upper module ({ONTOLOGY_DIR / 'upper.ttl'})")
+    return 0
+
+
+# ----------------------------------------------------------------------- main
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="nrp", description="Knowledge-driven robot program synthesis.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("query", help="answer one Prolog goal against the knowledge base")
+    p.add_argument("goal", help="a Prolog goal, e.g. \"subclass_of(shop:'HealingSalve', C)\"")
+    p.add_argument("--json", action="store_true", help="print the answers as JSON")
+    p.add_argument("--max", type=int, default=100, help="at most this many answers (default 100)")
+    p.add_argument("--timeout", type=float, default=10.0, help="time limit in seconds (default 10)")
+    p.add_argument("--full-iris", action="store_true", help="print full IRIs instead of CURIEs")
+    p.set_defaults(func=cmd_query)
+
+    p = sub.add_parser("console", help="open the SWI-Prolog toplevel with the knowledge base loaded")
+    p.add_argument("--soma-dir", help="load the real SOMA.owl and DUL.owl from this folder")
+    p.set_defaults(func=cmd_console)
+
+    kb = sub.add_parser("kb", help="knowledge-base maintenance").add_subparsers(dest="kb_command",
+                                                                                required=True, metavar="ACTION")
+    p = kb.add_parser("check", help="check the ontologies' consistency with HermiT (owlready2)")
+    p.add_argument("--soma-dir", help="check against the real SOMA.owl and DUL.owl in this folder")
+    p.set_defaults(func=cmd_kb_check)
+    p = kb.add_parser("import-soma", help="use the real SOMA.owl and DUL.owl from DIR instead of the upper module")
+    p.add_argument("dir")
+    p.set_defaults(func=cmd_kb_import_soma)
+    p = kb.add_parser("use-upper", help="go back to the bundled upper module")
+    p.set_defaults(func=cmd_kb_use_upper)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return func(args)
+    except UsageError as exc:
+        print(f"nrp: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

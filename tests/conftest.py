@@ -1,0 +1,40 @@
+"""Shared fixtures: one knowledge base per test session (SWI-Prolog is embedded once)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from kb.bridge import KnowledgeBase
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared"
+SOMA_DIR = SHARED / "ontologies" / "soma"
+DATA = Path(__file__).resolve().parent / "data"
+
+
+def require_shared(path: Path) -> Path:
+    """Skip the test when ``../shared`` (present in CI, absent in a user's clone) lacks ``path``."""
+    if not path.exists():
+        pytest.skip(f"{path} is absent: the ../shared reference material is only in the project's CI")
+    return path
+
+
+@pytest.fixture(scope="session")
+def kb() -> KnowledgeBase:
+    """The session's knowledge base with the bundled ontologies loaded."""
+    base = KnowledgeBase()
+    yield base
+    base.close()
+
+
+@pytest.fixture
+def clean_kb(kb: KnowledgeBase) -> KnowledgeBase:
+    """The session knowledge base, restored to just the bundled ontologies after the test."""
+    yield kb
+    for graph in kb.graphs():
+        if not graph.startswith("ontology/"):
+            kb.unload(graph)
+    if set(kb.graphs()) != {"ontology/upper", "ontology/nrp", "ontology/shop"}:
+        kb.load_ontologies()

@@ -1,0 +1,51 @@
+"""The `nrp` command line, run as a user runs it (a subprocess of the installed entry point)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+NRP = [sys.executable, "-m", "api.cli"]
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([*NRP, *args], capture_output=True, text=True, cwd=ROOT, timeout=120,
+                          env={**os.environ, **(env or {})})
+
+
+def test_query_table():
+    proc = run("query", "subclass_of(shop:'ShelfMountingBar', C)")
+    assert proc.returncode == 0, proc.stderr
+    assert "nrp:Hook" in proc.stdout and "8 answers" in proc.stdout
+    assert "WARNING" not in proc.stderr
+
+
+def test_query_json_and_failure_exit_code():
+    proc = run("query", "--json", "subclass_of(X, nrp:'Hook')")
+    assert json.loads(proc.stdout) == {"answers": [{"X": "http://w3id.org/nrp/robot#Hook"},
+                                                   {"X": "http://w3id.org/nrp/shop#ShelfMountingBar"}],
+                                       "truncated": False}
+    assert run("query", "subclass_of(shop:'Table', nrp:'Hook')").returncode == 1
+
+
+def test_query_error_is_one_clear_line():
+    proc = run("query", "instance_of(X, foo:'Bar')")
+    assert proc.returncode == 1
+    assert proc.stderr.strip() == "error: rdf_prefix `foo' does not exist"
+
+
+def test_import_soma_rejects_a_folder_without_the_files(tmp_path):
+    proc = run("kb", "import-soma", str(tmp_path), env={"XDG_CONFIG_HOME": str(tmp_path)})
+    assert proc.returncode == 2
+    assert "missing SOMA.owl, DUL.owl" in proc.stderr
+
+
+def test_console_answers_a_goal_on_stdin():
+    proc = subprocess.run(["swipl", "-q", str(ROOT / "kb/prolog/console.pl")], input="subclass_of(shop:'ShelfMountingBar', nrp:'Peg').\n",
+                          capture_output=True, text=True, timeout=60)
+    assert "nrp knowledge base" in proc.stdout
+    assert "true." in proc.stdout

@@ -1,0 +1,136 @@
+"""The Python bridge and the query layer, through the real embedded SWI-Prolog."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import pytest
+
+from kb.bridge import KnowledgeBase, PrologError, QueryTimeout, curie, expand
+
+SHOP = "http://w3id.org/nrp/shop#"
+NRP = "http://w3id.org/nrp/robot#"
+
+
+def test_bundled_ontologies_are_loaded(kb):
+    graphs = kb.graphs()
+    assert set(graphs) >= {"ontology/upper", "ontology/nrp", "ontology/shop"}
+    assert all(n > 0 for n in graphs.values())
+
+
+def test_subclass_of_is_transitive_and_reflexive(kb):
+    supers = [a["C"] for a in kb.query("subclass_of(shop:'ShelfMountingBar', C)")]
+    assert supers[0] == SHOP + "ShelfMountingBar"
+    assert NRP + "Hook" in supers and NRP + "Peg" in supers
+    assert "http://www.ontologydesignpatterns.org/ont/dul/DUL.owl#PhysicalObject" in supers
+    assert not kb.ask("subclass_of(shop:'Table', nrp:'Peg')")
+
+
+def test_answers_are_python_values(kb):
+    (answer,) = kb.query("X = \"it's\", Y = 'a b', Z = [1, 2.5, f(x)], W = _, V = soma:'Grasping'")
+    assert answer == {"X": "it's", "Y": "a b", "Z": [1, 2.5, {"functor": "f", "args": ["x"]}],
+                      "W": None, "V": "http://www.ease-crc.org/ont/SOMA.owl#Grasping"}
+
+
+def test_project_call_unproject(clean_kb):
+    kb = clean_kb
+    kb.query("kb_project([instance_of(shop:'Salve_1', shop:'HealingSalve'), "
+             "holds(shop:'Salve_1', nrp:hasFrameName, \"salve\")])")
+    assert kb.ask("instance_of(shop:'Salve_1', shop:'Product')")
+    assert kb.query_one("holds(shop:'Salve_1', soma:hasNameString, N)") == {"N": "salve"}
+    kb.query("kb_unproject(instance_of(shop:'Salve_1', shop:'HealingSalve'))")
+    assert not kb.ask("instance_of(shop:'Salve_1', shop:'Product')")
+
+
+def test_unknown_prefix_is_a_clear_error(kb):
+    with pytest.raises(PrologError) as err:
+        kb.query("instance_of(X, foo:'Bar')")
+    assert err.value.type == "existence_error"
+    assert "rdf_prefix `foo' does not exist" in err.value.message
+
+
+def test_unknown_class_is_a_clear_error(kb):
+    with pytest.raises(PrologError, match="class .*shop#NoSuchProduct.* does not exist"):
+        kb.query("instance_of(X, shop:'NoSuchProduct')")
+
+
+def test_syntax_error_names_the_problem(kb):
+    with pytest.raises(PrologError) as err:
+        kb.query("instance_of(X,")
+    assert err.value.type == "syntax_error"
+
+
+def test_time_limit(kb):
+    with pytest.raises(QueryTimeout):
+        kb.query("repeat, fail", timeout=0.3)
+    assert kb.ask("true")  # the engine is still usable
+
+
+def test_max_answers_and_truncation(kb):
+    answers, truncated = kb.query_page("between(1, 10, X)", max_answers=3)
+    assert [a["X"] for a in answers] == [1, 2, 3] and truncated
+    answers, truncated = kb.query_page("between(1, 3, X)", max_answers=3)
+    assert len(answers) == 3 and not truncated
+
+
+def test_queries_from_many_threads(kb):
+    results, errors = [], []
+
+    def worker(i: int) -> None:
+        try:
+            for _ in range(20):
+                results.append(kb.query(f"X is {i} * 2")[0]["X"] == i * 2)
+        except Exception as exc:  # pragma: no cover - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=worker, args=(i,)) for i in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors and len(results) == 160 and all(results)
+
+
+def test_malformed_turtle_names_file_and_line_and_changes_nothing(clean_kb, tmp_path: Path):
+    kb = clean_kb
+    good = tmp_path / "good.ttl"
+    good.write_text("@prefix ex: <http://example.org/> .\nex:a ex:p ex:b .\n")
+    bad = tmp_path / "bad.ttl"
+    bad.write_text("@prefix ex: <http://example.org/> .\nex:a ex:p ex:b .\nex:c ex:p\n ex:d ex:e .\n")
+    before = kb.graphs()
+    with pytest.raises(PrologError) as err:
+        kb.load_all([(good, "test/good"), (bad, "test/bad")])
+    assert err.value.type == "syntax_error"
+    assert f"{bad}:4:" in err.value.message
+    assert kb.graphs() == before
+
+
+def test_load_unload_and_snapshot(clean_kb, tmp_path: Path):
+    kb = clean_kb
+    f = tmp_path / "x.ttl"
+    f.write_text("@prefix shop: <http://w3id.org/nrp/shop#> .\nshop:T0 a shop:Table .\n")
+    kb.load(f, graph="scene/test")
+    assert kb.graphs()["scene/test"] == 1
+    assert kb.ask("instance_of(shop:'T0', soma:'DesignedFurniture')")
+    snap = tmp_path / "kb.snapshot"
+    kb.save(snap)
+    kb.unload("scene/test")
+    assert "scene/test" not in kb.graphs()
+    assert not kb.ask("instance_of(shop:'T0', shop:'Table')")
+    kb.restore(snap)
+    assert kb.graphs()["scene/test"] == 1
+    assert kb.ask("instance_of(shop:'T0', shop:'Table')")
+
+
+def test_only_one_open_knowledge_base(kb):
+    with pytest.raises(RuntimeError, match="already open"):
+        KnowledgeBase()
+
+
+def test_curie_helpers():
+    assert curie(SHOP + "Table") == "shop:Table"
+    assert expand("shop:Table") == SHOP + "Table"
+    assert curie("http://example.org/x") == "http://example.org/x"
+    with pytest.raises(ValueError, match="unknown prefix"):
+        expand("foo:Bar")
