@@ -7,6 +7,8 @@ Usage::
     nrp console                                          # SWI-Prolog toplevel with the KB
     nrp kb check                                         # HermiT consistency check
     nrp kb import-soma ~/soma                            # use the real SOMA + DUL
+    nrp neem export demo.json -o neem.ttl                # a trace's NEEM as Turtle / JSON-LD
+    nrp neem ingest examples/demos/*.json                # check traces, build NEEMs
 
 Each subcommand is a small function ``cmd_<name>(args) -> int`` (the exit
 code); errors that users can fix print one line to stderr and exit 2.
@@ -130,6 +132,41 @@ def cmd_kb_use_upper(args: argparse.Namespace) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------- neem
+def cmd_neem_export(args: argparse.Namespace) -> int:
+    from kb.bridge import KnowledgeBase
+    from synth import neem
+    from synth.trace import TraceError, read_trace
+
+    with KnowledgeBase() as kb:
+        try:
+            trace = read_trace(args.trace, known_class=neem.known_class_checker(kb))
+        except TraceError as exc:
+            raise UsageError(str(exc)) from None
+    try:
+        out = neem.export(trace, args.output)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    print(f"wrote the NEEM of {trace.id!r} to {out}")
+    return 0
+
+
+def cmd_neem_ingest(args: argparse.Namespace) -> int:
+    from kb.bridge import KnowledgeBase
+    from synth import neem
+
+    with KnowledgeBase() as kb:
+        graphs, errors = neem.ingest_batch(kb, args.traces)
+        for exc in errors:
+            print(f"rejected: {exc}", file=sys.stderr)
+        for graph in graphs:
+            print(f"{graph}: {kb.graphs()[graph]} triples")
+        if args.save:
+            kb.save(args.save)
+            print(f"saved the knowledge base to {args.save}")
+    return 0 if not errors else 1
+
+
 # ----------------------------------------------------------------------- main
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="nrp", description="Knowledge-driven robot program synthesis.")
@@ -157,6 +194,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_kb_import_soma)
     p = kb.add_parser("use-upper", help="go back to the bundled upper module")
     p.set_defaults(func=cmd_kb_use_upper)
+
+    neem = sub.add_parser("neem", help="demonstrations as NEEMs").add_subparsers(dest="neem_command",
+                                                                               required=True, metavar="ACTION")
+    p = neem.add_parser("export", help="write the NEEM of a trace as Turtle (.ttl) or JSON-LD (.jsonld)")
+    p.add_argument("trace", help="an nrp-trace/1 file (.json or .json.gz)")
+    p.add_argument("-o", "--output", required=True, help="neem.ttl or neem.jsonld")
+    p.set_defaults(func=cmd_neem_export)
+    p = neem.add_parser("ingest", help="check traces and build their NEEMs; bad ones are reported, not fatal")
+    p.add_argument("traces", nargs="+", help="nrp-trace/1 files")
+    p.add_argument("--save", help="save a snapshot of the resulting knowledge base to this file")
+    p.set_defaults(func=cmd_neem_ingest)
     return parser
 
 

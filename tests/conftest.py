@@ -36,5 +36,6 @@ def clean_kb(kb: KnowledgeBase) -> KnowledgeBase:
     for graph in kb.graphs():
         if not graph.startswith("ontology/"):
             kb.unload(graph)
+    kb.query("tf_unload(_)")  # TF tracks of every NEEM
     if set(kb.graphs()) != {"ontology/upper", "ontology/nrp", "ontology/shop"}:
         kb.load_ontologies()

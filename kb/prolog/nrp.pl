@@ -13,11 +13,14 @@ $ swipl kb/prolog/nrp.pl
 ?- instance_of(X, shop:'Product').
 ```
 
-It re-exports the query layer (query.pl) and graph management (graphs.pl).
+It re-exports the query layer (query.pl), graph management (graphs.pl),
+the TF store (tf.pl) and the NEEM predicates (neem.pl).
 */
 
 :- reexport(query).
 :- reexport(graphs).
+:- reexport(tf).
+:- reexport(neem).
 :- use_module(library(option)).
 :- use_module(library(error)).
 :- use_module(library(lists)).

@@ -1,0 +1,204 @@
+:- module(neem,
+    [ neem_load/3,                 % +TurtleFile, +TfFile, +Graph
+      neem_unload/1,               % +Graph
+      neem_episode/2,              % ?TraceId, ?Episode
+      neem_actions/2,              % +Episode, -Actions
+      has_time_interval/3,         % ?Event, ?Begin, ?End
+      has_initial_situation/2,     % ?Action, ?Situation
+      has_runtime_situation/2,     % ?Action, ?Situation
+      has_terminal_situation/2,    % ?Action, ?Situation
+      situation_state/2,           % ?Situation, ?State
+      binary_related/6,            % ?Thing1, ?Thing2, ?Situation, +DescriptionType, +RoleType1, +RoleType2
+      object_grasped/3,            % ?Object, ?Gripper, ?Situation
+      object_supported/3,          % ?Supported, ?Supporter, ?Situation
+      objects_touch/3,             % ?Object1, ?Object2, ?Situation
+      object_contained/3           % ?Contained, ?Container, ?Situation
+    ]).
+/** <module> NEEMs: demonstrations as episodes of actions, states and situations
+
+A NEEM is loaded by Python's `synth.neem.ingest/2` (see there for the
+model); these predicates read it, in the style of the seed's Listings 4.4
+to 4.6, so that task definitions can be written over them:
+
+```
+?- neem_episode('demo_1', E), neem_actions(E, [A|_]),
+   has_initial_situation(A, S), object_supported(O, Basket, S).
+```
+*/
+
+:- use_module(query).
+:- use_module(graphs).
+:- use_module(tf).
+:- use_module(library(semweb/rdf11)).
+:- use_module(library(lists)).
+:- use_module(library(pairs)).
+
+%!  neem_load(+TurtleFile, +TfFile, +Graph) is det.
+%
+%   Replace the NEEM in Graph by the triples of TurtleFile and the TF
+%   tracks of TfFile. All or nothing: on any error the knowledge base,
+%   triples and tracks, is unchanged.
+
+neem_load(TurtleFile, TfFile, Graph) :-
+    findall(track(T, G, Ts, Ps), (tf:track(T, G, Ts, Ps), G == Graph), OldTracks),
+    kb_load(TurtleFile, Graph),
+    catch(( tf_unload(Graph), tf_load(TfFile, Graph) ),
+          Error,
+          ( kb_unload(Graph),
+            tf_unload(Graph),
+            forall(member(Old, OldTracks), assertz(tf:Old)),
+            throw(Error) )).
+
+%!  neem_unload(+Graph) is det.
+%
+%   Remove the NEEM of Graph: its triples and its TF tracks.
+
+neem_unload(Graph) :-
+    kb_unload(Graph),
+    tf_unload(Graph).
+
+%!  neem_episode(?TraceId, ?Episode) is nondet.
+%
+%   Episode is the nrp:Episode of the NEEM made from the trace TraceId.
+
+neem_episode(TraceId, Episode) :-
+    instance_of(Episode, nrp:'Episode'),
+    holds(Episode, nrp:hasTraceId, Id),
+    atom_string(TraceId, Id).
+
+%!  neem_actions(+Episode, -Actions) is det.
+%
+%   Actions are the constituent actions of Episode (recorded and
+%   anonymous) ordered by their start time.
+
+neem_actions(Episode, Actions) :-
+    kb_iri(Episode, E),
+    findall(Begin-Act,
+            ( holds(E, dul:hasConstituent, Act), has_time_interval(Act, Begin, _) ),
+            Pairs),
+    keysort(Pairs, Sorted),
+    pairs_values(Sorted, Actions).
+
+%!  has_time_interval(?Event, ?Begin, ?End) is nondet.
+%
+%   Event happened from Begin to End (seconds from the start of the
+%   recording). Projectable: `kb_project(has_time_interval(E, 1.0, 2.0))`.
+
+has_time_interval(Event, Begin, End) ?>
+    holds(Event, dul:hasTimeInterval, I),
+    holds(I, soma:hasIntervalBegin, Begin),
+    holds(I, soma:hasIntervalEnd, End).
+has_time_interval(Event, Begin, End) +>
+    new_iri(I, dul:'TimeInterval'),
+    instance_of(I, dul:'TimeInterval'),
+    holds(Event, dul:hasTimeInterval, I),
+    holds(I, soma:hasIntervalBegin, Begin),
+    holds(I, soma:hasIntervalEnd, End).
+
+%!  has_initial_situation(?Action, ?Situation) is nondet.
+%!  has_runtime_situation(?Action, ?Situation) is nondet.
+%!  has_terminal_situation(?Action, ?Situation) is nondet.
+%
+%   Situation manifests in a state that is ongoing at the beginning of
+%   Action, during all of it, or at its end (seed, section 4.1.2.4). A
+%   situation may be all three.
+
+has_initial_situation(Action, Situation) ?>
+    transition_of(Action, T),
+    holds(T, soma:hasInitialSituation, Situation).
+
+has_runtime_situation(Action, Situation) ?>
+    transition_of(Action, T),
+    holds(T, nrp:hasRuntimeSituation, Situation).
+
+has_terminal_situation(Action, Situation) ?>
+    transition_of(Action, T),
+    holds(T, soma:hasTerminalSituation, Situation).
+
+transition_of(Action, Transition) :-
+    (   nonvar(Action)
+    ->  holds(Transition, nrp:manifestsIn, Action),
+        instance_of(Transition, soma:'SituationTransition')
+    ;   instance_of(Transition, soma:'SituationTransition'),
+        holds(Transition, nrp:manifestsIn, Action)
+    ).
+
+%!  situation_state(?Situation, ?State) is nondet.
+%
+%   Situation manifests in the soma:State State.
+
+situation_state(Situation, State) ?>
+    holds(Situation, nrp:manifestsIn, State),
+    instance_of(State, soma:'State').
+
+%!  binary_related(?Thing1, ?Thing2, ?Situation, +DescriptionType, +RoleType1, +RoleType2) is nondet.
+%
+%   In Situation, Thing1 and Thing2 are related by a description of
+%   DescriptionType in which Thing1 fills a role of RoleType1 and Thing2 a
+%   different binding's role of RoleType2 (SOMA's binding model, seed
+%   Listing 4.6). Projectable: asserts a description, two bindings and two
+%   role individuals, into the graph of with_graph/2.
+
+binary_related(Thing1, Thing2, Situation, DescriptionType, RoleType1, RoleType2) ?>
+    holds(Situation, dul:satisfies, Description),
+    instance_of(Description, DescriptionType),
+    holds(Description, soma:hasBinding, Binding1),
+    holds(Binding1, soma:hasBindingFiller, Thing1),
+    holds(Binding1, soma:hasBindingRole, Role1),
+    instance_of(Role1, RoleType1),
+    holds(Description, soma:hasBinding, Binding2),
+    Binding1 \== Binding2,
+    holds(Binding2, soma:hasBindingFiller, Thing2),
+    holds(Binding2, soma:hasBindingRole, Role2),
+    instance_of(Role2, RoleType2).
+binary_related(Thing1, Thing2, Situation, DescriptionType, RoleType1, RoleType2) +>
+    new_iri(Description, DescriptionType),
+    instance_of(Description, DescriptionType),
+    holds(Situation, dul:satisfies, Description),
+    new_iri(Binding1, soma:'RoleFillerBinding'),
+    instance_of(Binding1, soma:'RoleFillerBinding'),
+    new_iri(Binding2, soma:'RoleFillerBinding'),
+    instance_of(Binding2, soma:'RoleFillerBinding'),
+    new_iri(Role1, RoleType1),
+    instance_of(Role1, RoleType1),
+    new_iri(Role2, RoleType2),
+    instance_of(Role2, RoleType2),
+    holds(Description, soma:hasBinding, Binding1),
+    holds(Description, soma:hasBinding, Binding2),
+    holds(Binding1, soma:hasBindingFiller, Thing1),
+    holds(Binding1, soma:hasBindingRole, Role1),
+    holds(Binding2, soma:hasBindingFiller, Thing2),
+    holds(Binding2, soma:hasBindingRole, Role2).
+
+%!  object_grasped(?Object, ?Gripper, ?Situation) is nondet.
+%
+%   In Situation, Object is held by the agent part Gripper.
+
+object_grasped(Object, Gripper, Situation) ?+>
+    binary_related(Object, Gripper, Situation, nrp:'GraspRelation',
+                   nrp:'GraspedObject', nrp:'GripperRole').
+
+%!  object_supported(?Supported, ?Supporter, ?Situation) is nondet.
+%
+%   In Situation, Supported rests on or hangs from Supporter.
+
+object_supported(Supported, Supporter, Situation) ?+>
+    binary_related(Supported, Supporter, Situation, nrp:'SupportRelation',
+                   nrp:'SupportedObject', nrp:'Supporter'),
+    Supported \== Supporter.
+
+%!  objects_touch(?Object1, ?Object2, ?Situation) is nondet.
+%
+%   In Situation, Object1 and Object2 are in contact (in both orders).
+
+objects_touch(Object1, Object2, Situation) ?+>
+    binary_related(Object1, Object2, Situation, nrp:'ContactRelation',
+                   nrp:'ConnectedObject', nrp:'ConnectedObject').
+
+%!  object_contained(?Contained, ?Container, ?Situation) is nondet.
+%
+%   In Situation, Contained is inside Container.
+
+object_contained(Contained, Container, Situation) ?+>
+    binary_related(Contained, Container, Situation, nrp:'ContainmentRelation',
+                   nrp:'ContainedObject', nrp:'ContainerRole').

@@ -1,0 +1,348 @@
+"""Demonstration traces to NEEMs (narrative-enabled episodic memories) in the knowledge base.
+
+A NEEM is built in the seed's six steps (section 4.1.3) and lives in its own named
+graph ``neem/<trace id>``; its individuals are named ``http://w3id.org/nrp/neem/<id>#<local>``
+after the ids in the trace:
+
+1. the semantic map: the agents, their parts, the objects and their features, each with
+   ``nrp:hasFrameName`` (its TF frame) and ``nrp:hasTraceId``;
+2. the episode (an ``nrp:Episode``) executing the top-level task (the trace's ``task``,
+   else a ``dul:Task``);
+3. one ``soma:State`` per trace state, classified (``dul:isClassifiedBy``) by a state type
+   (``soma:ContactState``, ``soma:SupportState``, ``soma:ContainmentState`` or our
+   ``nrp:GraspState``), with a time interval and a situation that manifests in it
+   (``nrp:manifestsIn``) and satisfies a relation description (``nrp:SupportRelation`` ...)
+   whose ``soma:RoleFillerBinding`` s tie role individuals to the participants;
+4. one action per recorded action;
+5. one anonymous ``dul:Action`` (``nrp:isAnonymous true``) for every stretch between two
+   state changes that no recorded action covers, so that exactly one action is ongoing
+   at every moment;
+6. one ``soma:SituationTransition`` per action with its initial, runtime and terminal
+   situations.
+
+Situations per action, for a state ``s`` (``s.end`` is infinite when the state held to the
+end of the recording) and an action ``[a0, a1]``: initial if ``s.start <= a0 < s.end``;
+terminal if ``s.start <= a1 < s.end`` (at the end of the recording: if ``s.end`` is
+infinite); runtime if ``s.start <= a0`` and ``a1 <= s.end``.
+
+Usage::
+
+    from synth.neem import ingest, ingest_batch, neem_turtle
+    graph = ingest(kb, trace)                        # 'neem/<id>'; all or nothing
+    ingested, errors = ingest_batch(kb, paths)       # bad traces reported, the rest kept
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Sequence
+
+from kb.bridge import PREFIXES, KnowledgeBase, PrologError, quote_atom
+from synth.trace import Trace, TraceError, read_trace
+
+NEEM_NS = "http://w3id.org/nrp/neem/"
+
+STATE_TYPES = {
+    # trace state type: (state type class, relation class, [(role key, role class)])
+    "contact": ("soma:ContactState", "nrp:ContactRelation",
+                [("objects", "nrp:ConnectedObject"), ("objects", "nrp:ConnectedObject")]),
+    "support": ("soma:SupportState", "nrp:SupportRelation",
+                [("supported", "nrp:SupportedObject"), ("supporter", "nrp:Supporter")]),
+    "grasp": ("nrp:GraspState", "nrp:GraspRelation",
+              [("object", "nrp:GraspedObject"), ("gripper", "nrp:GripperRole")]),
+    "containment": ("soma:ContainmentState", "nrp:ContainmentRelation",
+                    [("contained", "nrp:ContainedObject"), ("container", "nrp:ContainerRole")]),
+}
+
+FEATURE_PROPERTIES = {
+    PREFIXES["nrp"] + "Hole": "nrp:hasHole",
+    PREFIXES["nrp"] + "Tip": "nrp:hasTip",
+    PREFIXES["nrp"] + "GraspPoint": "nrp:hasGraspPoint",
+    PREFIXES["nrp"] + "Base": "nrp:hasBase",
+}
+
+
+def neem_graph(trace_id: str) -> str:
+    """The named graph of a trace's NEEM: ``neem/<id>``."""
+    return f"neem/{trace_id}"
+
+
+def neem_namespace(trace_id: str) -> str:
+    """The namespace of a NEEM's individuals."""
+    return f"{NEEM_NS}{trace_id}#"
+
+
+@dataclass(frozen=True)
+class Segment:
+    """An action of the NEEM's timeline: recorded (``trace_id`` set) or anonymous."""
+
+    local: str
+    start: float
+    end: float
+    type_iri: str | None
+    trace_id: str | None
+    agent: str | None
+    objects: tuple[str, ...]
+
+
+def timeline(trace: Trace) -> list[Segment]:
+    """The NEEM's actions in time order: the recorded ones plus anonymous fillers (step 5).
+
+    Breakpoints are every state start and end, every action bound, 0 and the end of
+    the recording; each stretch between two breakpoints that no recorded action covers
+    becomes one anonymous action.
+    """
+    end_of_recording = trace.duration
+    recorded = [Segment(a.id, a.start, end_of_recording if a.end is None else a.end, a.type_iri, a.id,
+                        a.agent, a.objects) for a in trace.actions]
+    points = {0.0, end_of_recording}
+    for item in (*trace.states, *recorded):
+        points.add(item.start)
+        if item.end is not None:
+            points.add(item.end)
+    points = sorted(p for p in points if p <= end_of_recording)
+    segments = list(recorded)
+    agent = trace.agents[0].id
+    for i, (t0, t1) in enumerate(zip(points, points[1:])):
+        middle = (t0 + t1) / 2
+        if any(s.start <= middle <= s.end for s in recorded):
+            continue
+        segments.append(Segment(f"Action_{i}", t0, t1, None, None, agent, ()))
+    if not segments:  # a recording without any state change: one anonymous action
+        segments.append(Segment("Action_0", 0.0, end_of_recording, None, None, agent, ()))
+    return sorted(segments, key=lambda s: (s.start, s.end))
+
+
+def situation_sets(trace: Trace, segment: Segment) -> tuple[list[str], list[str], list[str]]:
+    """The trace ids of the states whose situations are initial, runtime and terminal for ``segment``."""
+    last = segment.end >= trace.duration
+    initial, runtime, terminal = [], [], []
+    for s in trace.states:
+        end = math.inf if s.end is None or s.end >= trace.duration else s.end
+        if s.start <= segment.start < end:
+            initial.append(s.id)
+        if s.start <= segment.start and segment.end <= end:
+            runtime.append(s.id)
+        if (end == math.inf and s.start <= segment.end) if last else (s.start <= segment.end < end):
+            terminal.append(s.id)
+    return initial, runtime, terminal
+
+
+# ------------------------------------------------------------------------ Turtle
+def _literal(value: object) -> str:
+    if isinstance(value, bool):
+        return '"true"^^xsd:boolean' if value else '"false"^^xsd:boolean'
+    if isinstance(value, (int, float)):
+        return f'"{float(value)!r}"^^xsd:double'
+    text = str(value).replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
+    return f'"{text}"'
+
+
+def _numbers(values: Iterable[float]) -> str:
+    return _literal(" ".join(repr(float(v)) for v in values))
+
+
+class _Writer:
+    def __init__(self, trace: Trace):
+        self.ns = neem_namespace(trace.id)
+        self.lines: list[str] = []
+
+    def node(self, local: str) -> str:
+        return f"<{self.ns}{local}>"
+
+    def add(self, subject: str, predicate: str, obj: str) -> None:
+        self.lines.append(f"{subject} {predicate} {obj} .")
+
+
+def neem_turtle(trace: Trace) -> str:
+    """The NEEM of ``trace`` as Turtle text (steps 1-6 of the module docstring)."""
+    w = _Writer(trace)
+    n, add = w.node, w.add
+    iri = lambda t: f"<{t}>"  # noqa: E731 - a one-line helper reads best here
+    ids: dict[str, str] = {}
+
+    # 1. semantic map
+    for agent in trace.agents:
+        ids[agent.id] = n(agent.id)
+        add(n(agent.id), "a", iri(agent.type_iri))
+        add(n(agent.id), "nrp:hasTraceId", _literal(agent.id))
+        for part in agent.parts:
+            ids[part.id] = n(part.id)
+            add(n(part.id), "a", iri(part.type_iri))
+            add(n(agent.id), "dul:hasPart", n(part.id))
+            add(n(part.id), "nrp:hasFrameName", _literal(part.frame))
+            add(n(part.id), "nrp:hasTraceId", _literal(part.id))
+    for obj in trace.objects:
+        ids[obj.id] = n(obj.id)
+        add(n(obj.id), "a", iri(obj.type_iri))
+        add(n(obj.id), "nrp:hasFrameName", _literal(obj.frame))
+        add(n(obj.id), "nrp:hasTraceId", _literal(obj.id))
+        if obj.size is not None:
+            add(n(obj.id), "nrp:hasSize", _numbers(obj.size))
+        for feature in obj.features:
+            ids[feature.id] = n(feature.id)
+            add(n(feature.id), "a", iri(feature.type_iri))
+            add(n(obj.id), FEATURE_PROPERTIES.get(feature.type_iri, "nrp:hasFeature"), n(feature.id))
+            add(n(feature.id), "nrp:hasRelativePose", _numbers(feature.pose))
+            add(n(feature.id), "nrp:hasTraceId", _literal(feature.id))
+
+    # 2. the episode and its top-level task
+    episode, task = n("Episode"), n("Task")
+    add(episode, "a", "nrp:Episode")
+    add(episode, "nrp:hasTraceId", _literal(trace.id))
+    add(task, "a", iri(trace.task) if trace.task else "dul:Task")
+    add(episode, "dul:executesTask", task)
+    interval(w, "Episode", 0.0, trace.duration)
+
+    # 3. states, situations, relation descriptions and bindings
+    for state in trace.states:
+        state_type, relation, roles = STATE_TYPES[state.type]
+        s = n(state.id)
+        add(s, "a", "soma:State")
+        add(s, "nrp:hasTraceId", _literal(state.id))
+        add(n(f"{state.id}_type"), "a", state_type)
+        add(s, "dul:isClassifiedBy", n(f"{state.id}_type"))
+        interval(w, state.id, state.start, trace.duration if state.end is None else state.end)
+        situation, description = n(f"{state.id}_situation"), n(f"{state.id}_relation")
+        add(situation, "a", "dul:Situation")
+        add(situation, "nrp:manifestsIn", s)
+        add(situation, "dul:satisfies", description)
+        add(description, "a", relation)
+        fillers = list(state.roles["objects"]) if state.type == "contact" else [state.roles[k] for k, _ in roles]
+        for i, ((_, role_class), filler) in enumerate(zip(roles, fillers), start=1):
+            binding, role = n(f"{state.id}_binding{i}"), n(f"{state.id}_role{i}")
+            add(description, "soma:hasBinding", binding)
+            add(binding, "a", "soma:RoleFillerBinding")
+            add(binding, "soma:hasBindingRole", role)
+            add(binding, "soma:hasBindingFiller", ids[filler])
+            add(role, "a", role_class)
+            add(s, "dul:hasParticipant", ids[filler])
+
+    # 4.-6. actions (recorded and anonymous) and their situation transitions
+    for segment in timeline(trace):
+        a = n(segment.local)
+        add(a, "a", iri(segment.type_iri) if segment.type_iri else "dul:Action")
+        add(episode, "dul:hasConstituent", a)
+        if segment.trace_id is None:
+            add(a, "nrp:isAnonymous", _literal(True))
+        else:
+            add(a, "nrp:hasTraceId", _literal(segment.trace_id))
+        if segment.agent:
+            add(a, "dul:hasParticipant", ids[segment.agent])
+        for obj in segment.objects:
+            add(a, "dul:hasParticipant", ids[obj])
+        interval(w, segment.local, segment.start, segment.end)
+        transition = n(f"{segment.local}_transition")
+        add(transition, "a", "soma:SituationTransition")
+        add(transition, "nrp:manifestsIn", a)
+        for prop, states in zip(("soma:hasInitialSituation", "nrp:hasRuntimeSituation", "soma:hasTerminalSituation"),
+                                situation_sets(trace, segment)):
+            for sid in states:
+                add(transition, prop, n(f"{sid}_situation"))
+
+    header = "".join(f"@prefix {p}: <{ns}> .\n" for p, ns in PREFIXES.items())
+    return header + "\n".join(w.lines) + "\n"
+
+
+def interval(w: _Writer, local: str, start: float, end: float) -> None:
+    """Give the event ``local`` a ``dul:TimeInterval`` from ``start`` to ``end``."""
+    event, time = w.node(local), w.node(f"{local}_time")
+    w.add(event, "dul:hasTimeInterval", time)
+    w.add(time, "a", "dul:TimeInterval")
+    w.add(time, "soma:hasIntervalBegin", _literal(start))
+    w.add(time, "soma:hasIntervalEnd", _literal(end))
+
+
+# ------------------------------------------------------------------ TF tracks
+def tf_terms(trace: Trace) -> str:
+    """The trace's poses as Prolog terms ``track(Thing, Times, Poses).`` for ``tf_load/2``.
+
+    Every agent part and object gets the track of its frame; ``Times`` is ``t(T0, ...)``
+    and ``Poses`` is ``p(X0, Y0, Z0, QX0, QY0, QZ0, QW0, X1, ...)`` (flat, 7 per sample).
+    """
+    ns = neem_namespace(trace.id)
+    owners = [(p.id, p.frame) for a in trace.agents for p in a.parts] + [(o.id, o.frame) for o in trace.objects]
+    lines = []
+    for thing, frame in owners:
+        track = trace.tf[frame]
+        times = ",".join(map(repr, track.t.tolist()))
+        poses = ",".join(map(repr, track.pose.ravel().tolist()))
+        lines.append(f"track({quote_atom(ns + thing)}, t({times}), p({poses})).")
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------- ingest
+def known_class_checker(kb: KnowledgeBase):
+    """A ``known_class`` callback for the trace reader that asks the knowledge base."""
+    cache: dict[str, bool] = {}
+
+    def known(iri: str) -> bool:
+        if iri not in cache:
+            cache[iri] = kb.ask(f"is_class({quote_atom(iri)})")
+        return cache[iri]
+
+    return known
+
+
+def ingest(kb: KnowledgeBase, trace: Trace | str | Path) -> str:
+    """Put the NEEM of ``trace`` (a :class:`Trace` or a trace file) into the KB; return its graph.
+
+    All or nothing: the RDF graph and the TF tracks are replaced together, and on any
+    error the knowledge base is left as it was. Raises :class:`TraceError` for a bad
+    trace and :class:`PrologError` if the knowledge base refuses the NEEM.
+    """
+    if not isinstance(trace, Trace):
+        trace = read_trace(trace, known_class=known_class_checker(kb))
+    graph = neem_graph(trace.id)
+    with tempfile.TemporaryDirectory(prefix="nrp-neem-") as tmp:
+        ttl, tf = Path(tmp) / "neem.ttl", Path(tmp) / "tf.pl"
+        ttl.write_text(neem_turtle(trace), encoding="utf-8")
+        tf.write_text(tf_terms(trace), encoding="utf-8")
+        kb.query(f"neem_load({quote_atom(str(ttl))}, {quote_atom(str(tf))}, {quote_atom(graph)})",
+                 timeout=max(kb.timeout, 60.0))
+    return graph
+
+
+def ingest_batch(kb: KnowledgeBase, paths: Sequence[str | Path]) -> tuple[list[str], list[TraceError | PrologError]]:
+    """Ingest many trace files; a bad one is reported and never stops the others.
+
+    Returns the graphs ingested and the errors (with the file named). A trace id seen
+    twice in the batch is an error for the second file.
+    """
+    graphs, errors, seen = [], [], {}
+    known = known_class_checker(kb)
+    for path in paths:
+        try:
+            trace = read_trace(path, known_class=known)
+            if trace.id in seen:
+                raise TraceError("id", f"duplicate trace id {trace.id!r} (also in {seen[trace.id]})", str(path))
+            seen[trace.id] = str(path)
+            graphs.append(ingest(kb, trace))
+        except (TraceError, PrologError) as exc:
+            errors.append(exc)
+    return graphs, errors
+
+
+def unload(kb: KnowledgeBase, trace_id: str) -> None:
+    """Remove a NEEM (its graph and its TF tracks) from the knowledge base."""
+    kb.query(f"neem_unload({quote_atom(neem_graph(trace_id))})")
+
+
+def export(trace: Trace, path: str | Path) -> Path:
+    """Write the NEEM of ``trace`` as Turtle (``.ttl``) or JSON-LD (``.jsonld``/``.json``) with rdflib."""
+    import rdflib
+
+    path = Path(path)
+    fmt = {".ttl": "turtle", ".jsonld": "json-ld", ".json": "json-ld"}.get(path.suffix)
+    if fmt is None:
+        raise ValueError(f"{path}: unknown NEEM file type {path.suffix!r}; use .ttl or .jsonld")
+    graph = rdflib.Graph()
+    graph.parse(data=neem_turtle(trace), format="turtle")
+    for prefix, ns in PREFIXES.items():
+        graph.bind(prefix, ns)
+    graph.bind("neem", neem_namespace(trace.id))
+    graph.serialize(path, format=fmt, encoding="utf-8")
+    return path
