@@ -28,20 +28,11 @@ console or sent from Python work exactly like compiled ones.
   - instance_of/2 and subclass_of/2 follow rdfs:subClassOf transitively.
   - kb_call/1, kb_project/1 and kb_unproject/1 retrieve, assert and
     retract knowledge; a goal may be a list or a conjunction.
-  - Rules are written with the seed's operators:
+  - Rules are written with the seed's operators (Listing 4.3; see
+    has_time_interval/3 in neem.pl for a rule with both):
 
     ```
-    has_time_interval(Event, Begin, End) ?>
-        holds(Event, dul:hasTimeInterval, I),
-        holds(I, soma:hasIntervalBegin, Begin),
-        holds(I, soma:hasIntervalEnd, End).
-
-    has_time_interval(Event, Begin, End) +>
-        new_iri(I, dul:'TimeInterval'),
-        instance_of(I, dul:'TimeInterval'),
-        holds(Event, dul:hasTimeInterval, I),
-        holds(I, soma:hasIntervalBegin, Begin),
-        holds(I, soma:hasIntervalEnd, End).
+    object_supported(O, S, Sit) ?+> binary_related(O, S, Sit, ...).
     ```
 
     `Head ?> Body` defines an ordinary predicate usable with kb_call/1;
