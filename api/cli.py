@@ -7,6 +7,7 @@ Usage::
     nrp console                                          # SWI-Prolog toplevel with the KB
     nrp kb check                                         # HermiT consistency check
     nrp kb import-soma ~/soma                            # use the real SOMA + DUL
+    nrp record --scenario hang --seed 7 -o demo.json     # a MuJoCo demonstration
     nrp neem export demo.json -o neem.ttl                # a trace's NEEM as Turtle / JSON-LD
     nrp neem ingest examples/demos/*.json                # check traces, build NEEMs
 
@@ -167,6 +168,20 @@ def cmd_neem_ingest(args: argparse.Namespace) -> int:
     return 0 if not errors else 1
 
 
+# --------------------------------------------------------------------- record
+def cmd_record(args: argparse.Namespace) -> int:
+    from sim.record import RecordingError, main_record
+
+    try:
+        trace = main_record(args.scenario, args.seed, args.output, interrupt=args.interrupt, glitch=args.glitch)
+    except RecordingError as exc:
+        print(f"nrp: the demonstration failed in the physics: {exc}", file=sys.stderr)
+        return 1
+    kinds = ", ".join(f"{s['type']}" for s in trace["states"] if s["type"] != "contact")
+    print(f"wrote {args.output}: {trace['id']}, {len(trace['states'])} states ({kinds}, and contacts)")
+    return 0
+
+
 # ----------------------------------------------------------------------- main
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="nrp", description="Knowledge-driven robot program synthesis.")
@@ -194,6 +209,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_kb_import_soma)
     p = kb.add_parser("use-upper", help="go back to the bundled upper module")
     p.set_defaults(func=cmd_kb_use_upper)
+
+    p = sub.add_parser("record", help="record a scripted demonstration in the MuJoCo supermarket")
+    p.add_argument("--scenario", required=True, choices=["hang", "unhang", "place"])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--interrupt", action="store_true", help="the first support is interrupted and resumed")
+    p.add_argument("--glitch", action="store_true", help="the product slips, touches the floor, is picked up again")
+    p.add_argument("-o", "--output", required=True, help="demo.json or demo.json.gz")
+    p.set_defaults(func=cmd_record)
 
     neem = sub.add_parser("neem", help="demonstrations as NEEMs").add_subparsers(dest="neem_command",
                                                                                required=True, metavar="ACTION")

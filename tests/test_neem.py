@@ -187,3 +187,32 @@ def test_unload_removes_triples_and_tracks(hang):
     neem.unload(kb, "hang_demo_001")
     assert "neem/hang_demo_001" not in kb.graphs()
     assert not kb.ask("tf_track(_, _)")
+
+
+def test_recorded_hang_demo_becomes_the_expected_neem(clean_kb):
+    from sim.record import record
+
+    kb = clean_kb
+    data = record("hang", 3)
+    trace = load_trace(data, source="recorder", known_class=neem.known_class_checker(kb))
+    neem.ingest(kb, trace)
+    ns = neem.neem_namespace(trace.id)
+    episode = kb.query_one(f"neem_episode('{trace.id}', E)")["E"]
+    actions = kb.query_one(f"neem_actions('{episode}', A)")["A"]
+    product = next(o.id for o in trace.objects if o.type_iri.endswith(("HealingSalve", "HangingDummy", "BatteryPack")))
+
+    def relations(situation_kind: str, action: str) -> set[str]:
+        found = set()
+        for a in kb.query(f"has_{situation_kind}_situation('{action}', S), object_supported('{ns}{product}', X, S)"):
+            found.add("supported by " + local(a["X"]).rsplit("_", 1)[0])
+        if kb.ask(f"has_{situation_kind}_situation('{action}', S), object_grasped('{ns}{product}', _, S)"):
+            found.add("grasped")
+        return found
+
+    assert relations("initial", actions[0]) == {"supported by ShoppingBasket"}
+    assert "grasped" in set().union(*(relations("initial", a) for a in actions))
+    assert relations("terminal", actions[-1]) == {"supported by ShelfMountingBar"}
+    # support by the basket ends before support by the bar begins, with a grasp in between
+    order = [sorted(relations("initial", a)) for a in actions]
+    first_grasp = next(i for i, r in enumerate(order) if "grasped" in r)
+    assert all("supported by ShelfMountingBar" not in r for r in order[:first_grasp + 1])

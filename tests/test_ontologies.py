@@ -75,7 +75,9 @@ def test_our_terms_live_in_our_namespaces():
     allowed = ("http://w3id.org/nrp/robot#", "http://w3id.org/nrp/shop#", SOMA, DUL,
                str(RDF), str(RDFS), str(OWL), "http://www.w3.org/2001/XMLSchema#", "http://w3id.org/nrp/")
     for t in set(ours().subjects()):
-        assert isinstance(t, rdflib.URIRef) and str(t).startswith(allowed), t
+        if isinstance(t, rdflib.BNode):  # rdf:List cells of nrp:taskParameters
+            continue
+        assert str(t).startswith(allowed), t
 
 
 def test_knowledge_base_over_the_real_soma_and_dul(kb):
