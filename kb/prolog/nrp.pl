@@ -21,6 +21,9 @@ the TF store (tf.pl) and the NEEM predicates (neem.pl).
 :- reexport(graphs).
 :- reexport(tf).
 :- reexport(neem).
+:- reexport(conditions).
+:- reexport(tasks).
+:- reexport(abstraction).
 :- use_module(library(option)).
 :- use_module(library(error)).
 :- use_module(library(lists)).

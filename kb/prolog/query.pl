@@ -391,18 +391,34 @@ unproject(_, Goal) :-
 %   Head +> Body   : '$kb_project'(Head) :- project Body, goal by goal
 %   Head ?+> Body  : both
 
-system:term_expansion((Head ?> Body), Clauses) :-
+system:term_expansion((Head0 ?> Body), Clauses) :-
     prolog_load_context(module, _),
+    head_iris(Head0, Head),
     functor(Head, Name, Arity),
     Clauses = [(:- discontiguous(Name/Arity)), (Head :- Body)].
-system:term_expansion((Head +> Body), Clauses) :-
+system:term_expansion((Head0 +> Body), Clauses) :-
     prolog_load_context(module, M),
+    head_iris(Head0, Head),
     projection_clauses(M, Head, Body, Clauses).
-system:term_expansion((Head ?+> Body), Clauses) :-
+system:term_expansion((Head0 ?+> Body), Clauses) :-
     prolog_load_context(module, M),
+    head_iris(Head0, Head),
     functor(Head, Name, Arity),
     projection_clauses(M, Head, Body, Projection),
     Clauses = [(:- discontiguous(Name/Arity)), (Head :- Body)|Projection].
+
+%   head_iris(+Head0, -Head): CURIE arguments of a rule head become IRIs, so
+%   `satisfies_pre(A, soma:'Grasping') ?> ...` matches the IRI from the KB.
+head_iris(Head0, Head) :-
+    Head0 =.. [Name|Args0],
+    maplist(head_iri, Args0, Args),
+    Head =.. [Name|Args].
+
+head_iri(Arg, IRI) :-
+    nonvar(Arg), Arg = Prefix:Local, atom(Prefix), atom(Local),
+    rdf_current_prefix(Prefix, _), !,
+    kb_iri(Prefix:Local, IRI).
+head_iri(Arg, Arg).
 
 projection_clauses(M, Head, Body,
                    [ (:- discontiguous('$kb_project'/1)),
