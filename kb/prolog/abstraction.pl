@@ -87,8 +87,11 @@ satisfies_all(Act, Type, Params, Proof) :-
 %   asking again gives the same individual.
 
 interprets_to(Act, Task) :-
-    interpretation(Act, Type, Params, Proof),
-    project_task(Act, Type, Params, Proof, Task).
+    % interpret first, then project: asserting while the triple store is
+    % being enumerated would let the new task parameters join the search
+    findall(i(Type, Params, Proof), interpretation(Act, Type, Params, Proof), Found),
+    member(i(Type, Params, Proof), Found),
+    once(project_task(Act, Type, Params, Proof, Task)).
 
 project_task(Act, Type, Params, Proof, Task) :-
     task_iri(Act, Type, Params, Task),
@@ -96,12 +99,11 @@ project_task(Act, Type, Params, Proof, Task) :-
     ->  true
     ;   abstraction_graph(Act, Graph),
         task_roles(Type, Roles),
+        parameter_goals(Task, Roles, Params, 1, ParamGoals),
         with_graph(Graph,
                    kb_project([ instance_of(Task, Type),
                                 holds(Task, dul:isExecutedIn, Act)
                               | ParamGoals ])),
-        parameter_goals(Task, Roles, Params, 1, ParamGoals0),
-        ParamGoals = ParamGoals0,
         retractall(task_proof(Task, _)),
         assertz(task_proof(Task, Proof))
     ).
@@ -138,10 +140,10 @@ parameter_goals(Task, [Role|Roles], [Filler|Fillers], K, Goals) :-
     format(atom(RoleInd), '~w_role~w', [Task, K]),
     findall(instance_of(Par, T), ( nonvar(Filler), rdf(Filler, rdf:type, T), T \== 'http://www.w3.org/2002/07/owl#NamedIndividual' ), Types),
     (   nonvar(Filler) -> Link = [holds(Par, nrp:demonstratedBy, Filler)] ; Link = [] ),
-    append([ [holds(Task, dul:hasParameter, Par), instance_of(RoleInd, Role), holds(Par, dul:hasRole, RoleInd)],
-             Types, Link, Rest ], Goals),
     K1 is K + 1,
-    parameter_goals(Task, Roles, Fillers, K1, Rest).
+    parameter_goals(Task, Roles, Fillers, K1, Rest),
+    append([ [holds(Task, dul:hasParameter, Par), instance_of(RoleInd, Role), holds(Par, dul:hasRole, RoleInd)],
+             Types, Link, Rest ], Goals).
 
 %!  action_change(+Action, -Kind) is det.
 %
@@ -207,10 +209,10 @@ choose([Cs|Css], Tasks) :-
 %   Result is `candidate(Tasks)` for each candidate task sequence of the
 %   demonstration Episode (lazily, on backtracking), or, when there is
 %   none, once `no_interpretation(Action, Why)`: Action is the first
-%   action that must be interpreted and cannot be, and Why is
-%   `failure(TaskType, Phase, Scope, Condition)`, the condition at which
-%   the task type that came closest failed (`none` if no task applies at
-%   all).
+%   action that must be interpreted and cannot be, and Why lists, for
+%   each task type, the condition at which it failed,
+%   `failure(TaskType, Phase, Scope, Condition)`, the task types that got
+%   furthest first.
 
 abstraction(Episode, Result) :-
     neem_actions(Episode, Actions),
@@ -223,15 +225,14 @@ abstraction(Episode, Result) :-
     ).
 
 diagnose(Act, Why) :-
-    nb_setval(nrp_failure, none),
+    nb_setval(nrp_failure, []),
     task_types(Types),
     forall(member(T, Types),
            \+ diagnosing(Act, T, satisfies_all(Act, T, _, _))),
-    nb_getval(nrp_failure, F),
-    (   F = failure(_, _, Type, Phase, Scope, Cond)
-    ->  Why = failure(Type, Phase, Scope, Cond)
-    ;   Why = none
-    ).
+    nb_getval(nrp_failure, Failures),
+    findall(P-failure(T, Ph, S, C), member(T-failure(P, Ph, S, C), Failures), Keyed),
+    sort(1, @>=, Keyed, Sorted),
+    pairs_values(Sorted, Why).
 
 %!  task_info(+Task, -Info) is det.
 %

@@ -63,6 +63,7 @@ binding_pair(Name=Value, Name-Json) :- term_json(Value, Json).
 %   Json is the JSON value (as used by json_write_dict/3) for Term.
 
 term_json(V, null) :- var(V), !.
+term_json('$VAR'(Name), S) :- !, format(string(S), "~W", ['$VAR'(Name), [numbervars(true)]]).
 term_json(V, V) :- number(V), !.
 term_json(V, V) :- string(V), !.
 term_json(V, S) :- atom(V), !, atom_string(V, S).

@@ -19,10 +19,13 @@ situations of an action (the *scope*: `initial`, `runtime`, `terminal`):
   | touching_other(O, X, S)    | ... O touches some S other than X                        |
   | contained(O, C)            | ... O is inside C                                        |
   | none(Relation)             | in **no** situation of the scope (forall, seed 4.1.2.3)  |
+  | soon(Relation, Dt)         | at the end, or in a state that begins at most Dt seconds |
+  |                            | after the action ends (an object let go just above a     |
+  |                            | surface lands on it a moment later)                      |
   | is_a(X, Class)             | X is an instance of Class                                |
   | not_a(X, Class)            | X is not an instance of Class                            |
   | has_feature(X, Class)      | X has a feature (nrp:hasFeature) of Class                |
-  | gripper(G)                 | G is a prehensile effector (hand, gripper)               |
+  | gripper(G)                 | G is a prehensile effector (hand, gripper) of the agent  |
   | moved(O, D)                | O's TF position moved more than D metres over the action |
   | moved_up(O, D)             | ... rose more than D metres                              |
   | still(O, D)                | ... moved less than D metres                             |
@@ -34,7 +37,7 @@ so that a negated condition quantifies over the situations with its
 parameters already bound, whichever scope bound them.
 
 Each proof step says what held and where: `held(Scope, Relation, Situation,
-TraceStateIds)`, `absent(Scope, Relation)`, `fact(Condition)` or
+TraceStateIds)` (Scope `after` for soon/2), `absent(Scope, Relation)`, `fact(Condition)` or
 `measured(Condition, Value)`.
 */
 
@@ -82,8 +85,21 @@ condition(not_a(X, C), _, _, fact(not_a(X, C))) :- !,
 condition(has_feature(X, C), _, _, fact(has_feature(X, F))) :- !,
     holds(X, nrp:hasFeature, F),
     instance_of(F, C).
-condition(gripper(G), _, _, fact(gripper(G))) :- !,
+condition(gripper(G), Act, _, fact(gripper(G))) :- !,
+    holds(Act, dul:hasParticipant, Agent),
+    holds(Agent, dul:hasPart, G),
     instance_of(G, soma:'PrehensileEffector').
+condition(soon(R, _), Act, _, held(terminal, R, S, States)) :-
+    scope_situation(terminal, Act, S),
+    relation_holds(R, S),
+    situation_trace_states(S, States).
+condition(soon(R, Dt), Act, _, held(after, R, S, States)) :- !,
+    has_time_interval(Act, _, End),
+    relation_holds(R, S),
+    situation_state(S, State),
+    has_time_interval(State, Begin, _),
+    Begin > End, Begin =< End + Dt,
+    situation_trace_states(S, States).
 condition(moved(O, D), Act, _, measured(moved(O, D), M)) :- !,
     displacement(O, Act, V), V = [DX, DY, DZ],
     M is sqrt(DX*DX + DY*DY + DZ*DZ), M > D.
@@ -137,9 +153,9 @@ displacement(O, Act, [DX, DY, DZ]) :-
 %!  diagnosing(+Action, +TaskType, :Goal) is semidet.
 %
 %   Run Goal (an attempt to interpret Action as TaskType) while recording
-%   the condition at which it got furthest before failing, as
-%   `failure(Progress, Action, TaskType, Phase, Scope, Condition)` in the
-%   global variable `nrp_failure` (reset it with nb_setval(nrp_failure, none)).
+%   the condition at which it got furthest before failing: the global
+%   variable `nrp_failure` holds a list of `TaskType-failure(Progress,
+%   Phase, Scope, Condition)`, one per task type (reset it to `[]` first).
 
 diagnosing(Act, Type, Goal) :-
     setup_call_cleanup(b_setval(nrp_diagnose, Act-Type), Goal, b_setval(nrp_diagnose, [])).
@@ -149,10 +165,12 @@ note_failure(N, Phase, Scope, Cond) :-
     ->  copy_term(Cond, Shown),
         numbervars(Shown, 0, _, [singletons(true)]),
         phase_rank(Phase, R), scope_rank(Scope, SR),
-        Progress is R * 1000 + SR * 100 + N,
-        (   nb_current(nrp_failure, failure(Best, _, _, _, _, _)), Best >= Progress
+        Progress is SR * 1000 + R * 100 + N,   % pre < run < post, then binding < check
+        (   nb_current(nrp_failure, Failures) -> true ; Failures = [] ),
+        (   memberchk(Type-failure(Best, _, _, _), Failures), Best >= Progress
         ->  true
-        ;   nb_setval(nrp_failure, failure(Progress, Act, Type, Phase, Scope, Shown))
+        ;   exclude([T-_]>>(T == Type), Failures, Others),
+            nb_setval(nrp_failure, [Type-failure(Progress, Phase, Scope, Shown)|Others])
         )
     ;   true
     ).

@@ -91,14 +91,14 @@ satisfies_pre(A, soma:'Releasing', [O, G, _], P, Pr) ?>
 satisfies_run(A, soma:'Releasing', [_, _, _], P, Pr) ?>
     conditions(A, runtime, P, [], Pr).
 satisfies_post(A, soma:'Releasing', [O, G, S], P, Pr) ?>
-    conditions(A, terminal, P, [touching_other(O, G, S), none(grasped(O, G))], Pr).
+    conditions(A, terminal, P, [soon(touching_other(O, G, S), 0.2), none(grasped(O, G))], Pr).
 
 satisfies_pre(A, soma:'Holding', [O, G], P, Pr) ?>
-    conditions(A, initial, P, [grasped(O, G)], Pr).
+    conditions(A, initial, P, [grasped(O, G), none(touching_other(O, G, _))], Pr).
 satisfies_run(A, soma:'Holding', [O, G], P, Pr) ?>
     conditions(A, runtime, P, [grasped(O, G)], Pr).
 satisfies_post(A, soma:'Holding', [O, G], P, Pr) ?>
-    conditions(A, terminal, P, [grasped(O, G), still(O, 0.01)], Pr).
+    conditions(A, terminal, P, [grasped(O, G), none(touching_other(O, G, _)), still(O, 0.01)], Pr).
 
 % ------------------------------------------------------------ off and onto things
 satisfies_pre(A, soma:'PickingUp', [O, G, S], P, Pr) ?>
@@ -127,14 +127,14 @@ satisfies_pre(A, soma:'Placing', [O, G, _], P, Pr) ?>
 satisfies_run(A, soma:'Placing', [_, _, _], P, Pr) ?>
     conditions(A, runtime, P, [], Pr).
 satisfies_post(A, soma:'Placing', [O, G, S], P, Pr) ?>
-    conditions(A, terminal, P, [touching_other(O, G, S), none(grasped(O, G))], Pr).
+    conditions(A, terminal, P, [soon(touching_other(O, G, S), 0.2), none(grasped(O, G))], Pr).
 
 satisfies_pre(A, nrp:'Stacking', [O, G, _], P, Pr) ?>
     conditions(A, initial, P, [grasped(O, G), none(supported(O, _))], Pr).
 satisfies_run(A, nrp:'Stacking', [_, _, _], P, Pr) ?>
     conditions(A, runtime, P, [], Pr).
 satisfies_post(A, nrp:'Stacking', [O, G, S], P, Pr) ?>
-    conditions(A, terminal, P, [touching_other(O, G, S), supported(S, _), is_a(S, dul:'DesignedArtifact'),
+    conditions(A, terminal, P, [soon(touching_other(O, G, S), 0.2), supported(S, _), is_a(S, dul:'DesignedArtifact'),
                                 not_a(S, soma:'DesignedFurniture'), none(grasped(O, G))], Pr).
 
 satisfies_pre(A, soma:'Transporting', [O, G], P, Pr) ?>
@@ -164,7 +164,7 @@ satisfies_pre(A, nrp:'InsertHoleOntoPeg', [O, G, _], P, Pr) ?>
 satisfies_run(A, nrp:'InsertHoleOntoPeg', [O, G, _], P, Pr) ?>
     conditions(A, runtime, P, [grasped(O, G)], Pr).
 satisfies_post(A, nrp:'InsertHoleOntoPeg', [O, _, Peg], P, Pr) ?>
-    conditions(A, terminal, P, [supported(O, Peg), is_a(Peg, nrp:'Peg')], Pr).
+    conditions(A, terminal, P, [soon(supported(O, Peg), 0.3), is_a(Peg, nrp:'Peg')], Pr).
 
 satisfies_pre(A, nrp:'ExtractHoleFromPeg', [O, G, Peg], P, Pr) ?>
     conditions(A, initial, P, [grasped(O, G), has_feature(O, nrp:'Hole'), touching(O, Peg),

@@ -1,0 +1,209 @@
+"""Task abstraction from Python: which task sequences does a demonstration execute?
+
+The reasoning is Prolog's (``kb/prolog/abstraction.pl``, ``tasks.pl``); this module asks
+for the candidates of a NEEM already in the knowledge base and turns them into typed
+values with their explanations.
+
+Usage::
+
+    from synth import neem
+    from synth.abstraction import abstract
+
+    neem.ingest(kb, "examples/demos/hang_healingsalve_00.json")
+    result = abstract(kb, "hang_healingsalve_s0100", max_candidates=20)
+    result.candidates[0]            # [TaskCandidate(type='soma:Grasping', ...), ...]
+    print(result.explain())         # each task, its conditions, situations and trace states
+    result.failure                  # None, or why there is no consistent interpretation
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from kb.bridge import KnowledgeBase, curie, quote_atom
+from synth.neem import neem_namespace
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """A task parameter: the ``role`` (CURIE) and the demonstrated object that filled it (trace id)."""
+
+    role: str
+    filler: str
+
+
+@dataclass(frozen=True)
+class ProofStep:
+    """One condition that held: ``held`` in a situation (with its trace states), ``absent`` in
+    every situation of the scope, a ``fact`` about a parameter, or a ``measured`` TF value."""
+
+    kind: str
+    condition: str
+    scope: str | None = None
+    situation: str | None = None
+    trace_states: tuple[str, ...] = ()
+    value: float | None = None
+
+    def __str__(self) -> str:
+        if self.kind == "held":
+            return f"{self.scope}: {self.condition} in {self.situation} (trace states {', '.join(self.trace_states)})"
+        if self.kind == "absent":
+            return f"{self.scope}: {self.condition} in no situation"
+        if self.kind == "measured":
+            return f"{self.condition}: measured {self.value:.3f} m"
+        return self.condition
+
+
+@dataclass(frozen=True)
+class TaskCandidate:
+    """One task of a candidate sequence: the task individual, its type (CURIE), the action
+    (trace-local name) that executes it, the action's time span, parameters and proof."""
+
+    task: str
+    type: str
+    action: str
+    start: float
+    end: float
+    parameters: tuple[Parameter, ...]
+    proof: tuple[ProofStep, ...]
+
+
+@dataclass(frozen=True)
+class Reason:
+    """Why ``task_type`` does not fit: ``condition`` failed in ``scope`` (``initial``/``runtime``/``terminal``)."""
+
+    task_type: str
+    scope: str
+    condition: str
+
+    def __str__(self) -> str:
+        when = {"initial": "at the start", "runtime": "throughout", "terminal": "at the end",
+                "after": "right after the end"}[self.scope]
+        return f"{self.task_type}: {self.condition} does not hold {when}"
+
+
+@dataclass(frozen=True)
+class Failure:
+    """No consistent interpretation: ``action`` (from ``start`` to ``end``) must execute a task
+    (a grasp begins or ends, or a held object's relations change) and none fits."""
+
+    action: str
+    start: float
+    end: float
+    reasons: tuple[Reason, ...]
+
+    def __str__(self) -> str:
+        head = (f"no consistent interpretation: action {self.action} ({self.start:.2f}-{self.end:.2f} s) "
+                f"changes what the hand holds but no task fits it")
+        return "\n".join([head] + [f"  {r}" for r in self.reasons[:5]])
+
+
+@dataclass
+class Abstraction:
+    """The candidates of one demonstration, most specific first, or its failure."""
+
+    trace_id: str
+    candidates: list[list[TaskCandidate]] = field(default_factory=list)
+    truncated: bool = False
+    failure: Failure | None = None
+
+    def type_sequences(self) -> list[list[str]]:
+        """The candidates as lists of task-type CURIEs."""
+        return [[t.type for t in c] for c in self.candidates]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"trace_id": self.trace_id, "truncated": self.truncated,
+                "candidates": [[asdict(t) for t in c] for c in self.candidates],
+                "failure": asdict(self.failure) if self.failure else None}
+
+    def explain(self, limit: int | None = None) -> str:
+        """Human-readable text: every candidate with each task's parameters and proof."""
+        if self.failure:
+            return str(self.failure)
+        lines = []
+        for i, cand in enumerate(self.candidates[:limit], start=1):
+            lines.append(f"candidate {i}: " + ", ".join(t.type for t in cand))
+            for t in cand:
+                params = ", ".join(f"{p.role}={p.filler}" for p in t.parameters)
+                lines.append(f"  {t.type} by {t.action} [{t.start:.2f}-{t.end:.2f} s] ({params})")
+                lines.extend(f"      {step}" for step in t.proof)
+        if self.truncated:
+            lines.append("(more candidates exist)")
+        return "\n".join(lines)
+
+
+class _Names:
+    """Shortens IRIs for display: NEEM individuals to their trace ids, ontology terms to CURIEs."""
+
+    def __init__(self, trace_id: str):
+        self.ns = neem_namespace(trace_id)
+
+    def name(self, iri: Any) -> str:
+        if not isinstance(iri, str):
+            return self.term(iri)
+        return iri[len(self.ns):] if iri.startswith(self.ns) else curie(iri)
+
+    def term(self, value: Any) -> str:
+        """Render a JSON term from the bridge (``{"functor", "args"}``) as Prolog-like text."""
+        if isinstance(value, dict):
+            return f"{value['functor']}({', '.join(self.term(a) for a in value['args'])})"
+        if isinstance(value, list):
+            return "[" + ", ".join(self.term(v) for v in value) + "]"
+        if isinstance(value, str):
+            return self.name(value) if "://" in value else value
+        return repr(value)
+
+
+def _proof_step(names: _Names, step: dict) -> ProofStep:
+    kind, args = step["functor"], step["args"]
+    if kind == "held":
+        scope, cond, situation, states = args
+        return ProofStep("held", names.term(cond), scope, names.name(situation), tuple(states))
+    if kind == "absent":
+        return ProofStep("absent", names.term(args[1]), args[0])
+    if kind == "measured":
+        return ProofStep("measured", names.term(args[0]), value=float(args[1]))
+    return ProofStep("fact", names.term(args[0]))
+
+
+def abstract(kb: KnowledgeBase, trace_id: str, *, max_candidates: int = 100,
+             timeout: float | None = None) -> Abstraction:
+    """All candidate task sequences (at most ``max_candidates``) of the NEEM of ``trace_id``.
+
+    The NEEM must be in the knowledge base (:func:`synth.neem.ingest`). Raises
+    ``LookupError`` if it is not.
+    """
+    names = _Names(trace_id)
+    episode = kb.query_one(f"neem_episode({quote_atom(trace_id)}, E)")
+    if episode is None:
+        raise LookupError(f"no NEEM for trace {trace_id!r} in the knowledge base: ingest it first")
+    answers, truncated = kb.query_page(f"abstraction({quote_atom(episode['E'])}, R)",
+                                       max_answers=max_candidates, timeout=timeout)
+    result = Abstraction(trace_id, truncated=truncated)
+    tasks: dict[str, TaskCandidate] = {}
+    for answer in answers:
+        term = answer["R"]
+        if term["functor"] == "no_interpretation":
+            action, reasons = term["args"]
+            span = kb.query_one(f"has_time_interval({quote_atom(action)}, B, E)")
+            result.failure = Failure(
+                names.name(action), span["B"], span["E"],
+                tuple(Reason(names.name(r["args"][0]), r["args"][2], names.term(r["args"][3])) for r in reasons))
+            return result
+        sequence = []
+        for task in term["args"][0]:
+            if task not in tasks:
+                tasks[task] = _task_candidate(kb, names, task)
+            sequence.append(tasks[task])
+        result.candidates.append(sequence)
+    return result
+
+
+def _task_candidate(kb: KnowledgeBase, names: _Names, task: str) -> TaskCandidate:
+    info = kb.query_one(f"task_info({quote_atom(task)}, I)")["I"]["args"]
+    task_type, action, start, end, params, proof = info
+    return TaskCandidate(
+        task=task, type=curie(task_type), action=names.name(action), start=start, end=end,
+        parameters=tuple(Parameter(curie(p["args"][0]), names.name(p["args"][1])) for p in params),
+        proof=tuple(_proof_step(names, step) for step in proof))
