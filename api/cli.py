@@ -10,6 +10,7 @@ Usage::
     nrp record --scenario hang --seed 7 -o demo.json     # a MuJoCo demonstration
     nrp neem export demo.json -o neem.ttl                # a trace's NEEM as Turtle / JSON-LD
     nrp neem ingest examples/demos/*.json                # check traces, build NEEMs
+    nrp abstract demo.json [--json] [--max N]            # candidate task sequences + explanations
 
 Each subcommand is a small function ``cmd_<name>(args) -> int`` (the exit
 code); errors that users can fix print one line to stderr and exit 2.
@@ -168,6 +169,26 @@ def cmd_neem_ingest(args: argparse.Namespace) -> int:
     return 0 if not errors else 1
 
 
+# ------------------------------------------------------------------- abstract
+def cmd_abstract(args: argparse.Namespace) -> int:
+    from kb.bridge import KnowledgeBase
+    from synth import neem
+    from synth.abstraction import abstract
+    from synth.trace import TraceError
+
+    with KnowledgeBase() as kb:
+        try:
+            graph = neem.ingest(kb, args.trace)
+        except TraceError as exc:
+            raise UsageError(str(exc)) from None
+        result = abstract(kb, graph.split("/", 1)[1], max_candidates=args.max)
+    if args.json:
+        print(json.dumps(result.to_json(), indent=2))
+    else:
+        print(result.explain())
+    return 1 if result.failure else 0
+
+
 # --------------------------------------------------------------------- record
 def cmd_record(args: argparse.Namespace) -> int:
     from sim.record import RecordingError, main_record
@@ -209,6 +230,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_kb_import_soma)
     p = kb.add_parser("use-upper", help="go back to the bundled upper module")
     p.set_defaults(func=cmd_kb_use_upper)
+
+    p = sub.add_parser("abstract", help="the candidate task sequences of a demonstration, with explanations")
+    p.add_argument("trace", help="an nrp-trace/1 file")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument("--max", type=int, default=10, help="at most this many candidates (default 10)")
+    p.set_defaults(func=cmd_abstract)
 
     p = sub.add_parser("record", help="record a scripted demonstration in the MuJoCo supermarket")
     p.add_argument("--scenario", required=True, choices=["hang", "unhang", "place"])

@@ -140,10 +140,8 @@ situation_state(Situation, State) ?>
 %   role individuals, into the graph of with_graph/2.
 
 binary_related(Thing1, Thing2, Situation, DescriptionType, RoleType1, RoleType2) ?>
-    holds(Situation, dul:satisfies, Description),
+    description_binding(Thing1, Situation, Description, Binding1),
     instance_of(Description, DescriptionType),
-    holds(Description, soma:hasBinding, Binding1),
-    holds(Binding1, soma:hasBindingFiller, Thing1),
     holds(Binding1, soma:hasBindingRole, Role1),
     instance_of(Role1, RoleType1),
     holds(Description, soma:hasBinding, Binding2),
@@ -169,6 +167,20 @@ binary_related(Thing1, Thing2, Situation, DescriptionType, RoleType1, RoleType2)
     holds(Binding1, soma:hasBindingRole, Role1),
     holds(Binding2, soma:hasBindingFiller, Thing2),
     holds(Binding2, soma:hasBindingRole, Role2).
+
+%   description_binding(?Thing, ?Situation, -Description, -Binding): Situation
+%   satisfies Description, one of whose bindings has filler Thing; searched
+%   from whichever of Thing and Situation is known, so a query about one
+%   object does not visit the situations of every NEEM.
+description_binding(Thing, Situation, Description, Binding) :-
+    (   var(Situation), nonvar(Thing)
+    ->  holds(Binding, soma:hasBindingFiller, Thing),
+        holds(Description, soma:hasBinding, Binding),
+        holds(Situation, dul:satisfies, Description)
+    ;   holds(Situation, dul:satisfies, Description),
+        holds(Description, soma:hasBinding, Binding),
+        holds(Binding, soma:hasBindingFiller, Thing)
+    ).
 
 %!  object_grasped(?Object, ?Gripper, ?Situation) is nondet.
 %

@@ -37,10 +37,12 @@ satisfies_pre(Act, Type) :- satisfied(satisfies_pre, Act, Type).
 satisfies_run(Act, Type) :- satisfied(satisfies_run, Act, Type).
 satisfies_post(Act, Type) :- satisfied(satisfies_post, Act, Type).
 
-satisfied(Pred, Act, Type) :-
+satisfied(Pred, Act, Type0) :-
+    (   nonvar(Type0) -> kb_iri(Type0, Type) ; Type = Type0 ),
     task_type(Type),
     once(( call(Pred, Act, Type, Params, binding, _),
-           call(Pred, Act, Type, Params, check, _) )).
+           call(Pred, Act, Type, Params, check, _) )),
+    (   var(Type0) -> Type0 = Type ; true ).
 
 %!  task_type(?TaskType) is nondet.
 %
@@ -161,8 +163,8 @@ satisfies_post(A, nrp:'Sliding', [O, G, S], P, Pr) ?>
 % ------------------------------------------------------------ pegs and holes
 satisfies_pre(A, nrp:'InsertHoleOntoPeg', [O, G, _], P, Pr) ?>
     conditions(A, initial, P, [grasped(O, G), has_feature(O, nrp:'Hole'), none(supported(O, _))], Pr).
-satisfies_run(A, nrp:'InsertHoleOntoPeg', [O, G, _], P, Pr) ?>
-    conditions(A, runtime, P, [grasped(O, G)], Pr).
+satisfies_run(A, nrp:'InsertHoleOntoPeg', [_, _, _], P, Pr) ?>
+    conditions(A, runtime, P, [], Pr).
 satisfies_post(A, nrp:'InsertHoleOntoPeg', [O, _, Peg], P, Pr) ?>
     conditions(A, terminal, P, [soon(supported(O, Peg), 0.3), is_a(Peg, nrp:'Peg')], Pr).
 
