@@ -166,7 +166,7 @@ satisfies_pre(A, nrp:'InsertHoleOntoPeg', [O, G, _], P, Pr) ?>
 satisfies_run(A, nrp:'InsertHoleOntoPeg', [_, _, _], P, Pr) ?>
     conditions(A, runtime, P, [], Pr).
 satisfies_post(A, nrp:'InsertHoleOntoPeg', [O, _, Peg], P, Pr) ?>
-    conditions(A, terminal, P, [soon(supported(O, Peg), 0.3), is_a(Peg, nrp:'Peg')], Pr).
+    conditions(A, terminal, P, [supported(O, Peg), is_a(Peg, nrp:'Peg')], Pr).
 
 satisfies_pre(A, nrp:'ExtractHoleFromPeg', [O, G, Peg], P, Pr) ?>
     conditions(A, initial, P, [grasped(O, G), has_feature(O, nrp:'Hole'), touching(O, Peg),
