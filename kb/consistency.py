@@ -21,7 +21,7 @@ import rdflib
 
 from kb.bridge import ONTOLOGY_DIR, curie
 
-OUR_ONTOLOGIES = ("nrp.ttl", "shop.ttl")
+OUR_ONTOLOGIES = ("nrp.ttl", "shop.ttl", "skills.ttl")
 
 
 @dataclass

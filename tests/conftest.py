@@ -37,5 +37,5 @@ def clean_kb(kb: KnowledgeBase) -> KnowledgeBase:
         if not graph.startswith("ontology/"):
             kb.unload(graph)
     kb.query("tf_unload(_)")  # TF tracks of every NEEM
-    if set(kb.graphs()) != {"ontology/upper", "ontology/nrp", "ontology/shop"}:
+    if set(kb.graphs()) != {"ontology/upper", "ontology/nrp", "ontology/shop", "ontology/skills"}:
         kb.load_ontologies()

@@ -24,6 +24,7 @@ the TF store (tf.pl) and the NEEM predicates (neem.pl).
 :- reexport(conditions).
 :- reexport(tasks).
 :- reexport(abstraction).
+:- reexport(grounding).
 :- use_module(library(option)).
 :- use_module(library(error)).
 :- use_module(library(lists)).
@@ -38,7 +39,8 @@ the TF store (tf.pl) and the NEEM predicates (neem.pl).
 %!  nrp_load_ontologies(+Options) is det.
 %
 %   Load the bundled ontologies, each into its own graph: `ontology/upper`
-%   (our SOMA/DUL subset), `ontology/nrp` and `ontology/shop`. Options:
+%   (our SOMA/DUL subset), `ontology/nrp`, `ontology/shop` and
+%   `ontology/skills` (skill parameter knowledge). Options:
 %
 %     - soma_dir(+Dir): load Dir/SOMA.owl and Dir/DUL.owl (the real
 %       ontologies) into `ontology/soma` and `ontology/dul` instead of the
@@ -63,7 +65,8 @@ nrp_load_ontologies(Options) :-
     ),
     directory_file_path(Dir, 'nrp.ttl', Nrp),
     directory_file_path(Dir, 'shop.ttl', Shop),
-    append(Upper, [Nrp-'ontology/nrp', Shop-'ontology/shop'], Pairs),
+    directory_file_path(Dir, 'skills.ttl', Skills),
+    append(Upper, [Nrp-'ontology/nrp', Shop-'ontology/shop', Skills-'ontology/skills'], Pairs),
     kb_load_all(Pairs).
 
 %!  nrp_ontology_graphs(-Graphs) is det.

@@ -1,0 +1,118 @@
+:- module(grounding,
+    [ relaxation_levels/2,     % +Class, -Levels
+      designate/5,             % +SceneGraph, +DemoType, +Requirements, -Object, -Relaxation
+      assign_objects/3,        % +SceneGraph, +Designators, -Assignment
+      skill_parameter/4        % +TaskType, +SkillType, +Name, -Value
+    ]).
+/** <module> Grounding object designators in a scene, and skill knowledge
+
+The demonstration happened in one environment; the program runs in another.
+An object designator names a demonstrated object's type and what the task
+needs of it (requirements); it is resolved against the scene's semantic map
+(graph `scene/<name>`) by type, and when no object of the demonstrated type
+exists the type is relaxed along the class hierarchy, most specific first:
+
+```
+?- designate('scene/lab', shop:'HangingDummy', [feature(nrp:'Hole')], O, R).
+O = '.../scene/lab#HealingSalve_0',
+R = relaxation('...#HangingDummy', '...#HangingProduct', 1).
+```
+
+Requirements: `type(Class)` (must be an instance of Class), `not_type(Class)`,
+`feature(Class)` (must have a feature of Class). assign_objects/3 resolves
+several designators at once, each to a different object, lazily on
+backtracking: the order in which the grounder (Python) tries them.
+*/
+
+:- use_module(query).
+:- use_module(library(semweb/rdf11)).
+:- use_module(library(lists)).
+:- use_module(library(apply)).
+
+%!  relaxation_levels(+Class, -Levels) is det.
+%
+%   Levels is `[[Class], Parents, Grandparents, ...]`: the named
+%   superclasses of Class by their distance from it (breadth first, each
+%   class at its shortest distance, sorted within a level).
+
+relaxation_levels(Class0, Levels) :-
+    kb_iri(Class0, Class),
+    levels([Class], [Class], Levels).
+
+levels([], _, []) :- !.
+levels(Level, Seen, [Level|Levels]) :-
+    findall(S, ( member(C, Level), rdf(C, rdfs:subClassOf, S), atom(S), \+ rdf_is_bnode(S),
+                 \+ memberchk(S, Seen) ), Ss),
+    sort(Ss, Next),
+    append(Seen, Next, Seen1),
+    levels(Next, Seen1, Levels).
+
+%!  designate(+SceneGraph, +DemoType, +Requirements, -Object, -Relaxation) is nondet.
+%
+%   Object is an individual of the scene that can stand for a demonstrated
+%   object of DemoType: an instance of DemoType or, failing that, of its
+%   nearest superclasses, meeting Requirements. Relaxation is
+%   `relaxation(DemoType, Via, Steps)`: Object was found as an instance of
+%   Via, Steps levels above DemoType (0: no relaxation). Most specific first;
+%   within a level by IRI; each object once.
+
+designate(Graph, DemoType, Reqs, Object, relaxation(Type, Via, Steps)) :-
+    kb_iri(DemoType, Type),
+    relaxation_levels(Type, Levels),
+    distinct(Object,
+             ( nth0(Steps, Levels, Classes),
+               member(Via, Classes),
+               \+ generic_class(Via),
+               scene_individuals(Graph, Individuals),
+               member(Object, Individuals),
+               instance_of(Object, Via),
+               maplist(meets(Object), Reqs) )).
+
+%   Relaxing to these would match anything: stop before them.
+generic_class(C) :-
+    member(G, [dul:'Entity', dul:'Object', dul:'PhysicalObject', dul:'PhysicalArtifact',
+               dul:'PhysicalBody', dul:'Agent', owl:'Thing']),
+    rdf_global_id(G, C), !.
+
+scene_individuals(Graph, Individuals) :-
+    findall(I, ( rdf(I, rdf:type, T, Graph), T \== 'http://www.w3.org/2002/07/owl#NamedIndividual',
+                 T \== 'http://www.w3.org/2002/07/owl#Ontology',
+                 \+ instance_of(I, soma:'RelevantPart') ), Is),
+    sort(Is, Individuals).
+
+meets(O, type(C)) :- instance_of(O, C).
+meets(O, not_type(C)) :- \+ instance_of(O, C).
+meets(O, feature(C)) :- holds(O, nrp:hasFeature, F), instance_of(F, C), !.
+
+%!  assign_objects(+SceneGraph, +Designators, -Assignment) is nondet.
+%
+%   Designators is a list of `d(Key, DemoType, Requirements)`; Assignment
+%   is a list of `Key-a(Object, Relaxation)`. Two demonstrated objects may
+%   map to one scene object (picked from a table and placed on another, in a
+%   scene with one table). Enumerated lazily, the first designator varying
+%   slowest.
+
+assign_objects(Graph, Designators, Assignment) :-
+    maplist(assign_one(Graph), Designators, Assignment).
+
+assign_one(Graph, d(Key, Type, Reqs), Key-a(O, R)) :-
+    designate(Graph, Type, Reqs, O, R).
+
+%!  skill_parameter(+TaskType, +SkillType, +Name, -Value) is semidet.
+%
+%   The knowledge base's value for parameter Name of skill type SkillType
+%   (a primitive task class, e.g. nrp:'MoveLinearRelativeContact') when
+%   grounding a task of TaskType: a setting for TaskType (or one of its
+%   superclasses) wins over one for any task.
+
+skill_parameter(TaskType0, Skill0, Name, Value) :-
+    kb_iri(TaskType0, TaskType), kb_iri(Skill0, Skill),
+    atom_string(Name, NameS),
+    (   rdf(S, nrp:forSkill, Skill), rdf(S, nrp:parameterName, NameS^^_),
+        rdf(S, nrp:forTask, T), subclass_of(TaskType, T)
+    ->  true
+    ;   rdf(S, nrp:forSkill, Skill), rdf(S, nrp:parameterName, NameS^^_),
+        \+ rdf(S, nrp:forTask, _)
+    ),
+    rdf(S, nrp:parameterValue, V),
+    (   V = Value^^_ -> true ; Value = V ).

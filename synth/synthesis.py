@@ -1,0 +1,275 @@
+"""Demonstration + scene -> source program: task abstraction, grounding, backtracking.
+
+:func:`synthesize` puts the demonstration's NEEM in the knowledge base, asks for its
+candidate task sequences (most specific first), and grounds each in the scene:
+
+1. object designators for the demonstrated objects (with what the tasks need of them) are
+   resolved in the scene by the knowledge base, relaxing types when needed;
+2. each task's action designator yields alternative motion sequences, validated in the
+   kinematic :class:`~synth.world.World` (IK, joint limits, collision-free paths, gripper
+   opening);
+
+an unreachable or colliding motion makes the search try the task's next grounding, then
+the previous task's next one, then the next object assignment, then the next candidate
+sequence. It stops at the first fully grounded program unless ``all_programs``; the report
+says what was tried and why each rejected attempt was rejected.
+
+Usage::
+
+    from synth.synthesis import synthesize
+    result = synthesize(kb, "examples/demos/hang_healingsalve_00.json", "lab")
+    result.program            # synth.program.Program, or None
+    print(result.report.text())
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from kb.bridge import KnowledgeBase, curie, quote_atom
+from sim.scene import Scene, load_scene
+from synth import neem
+from synth.abstraction import TaskCandidate, abstract
+from synth.actions import GROUNDINGS, OBJECT_REQUIREMENTS, ROLE_REQUIREMENTS, TASK_REQUIREMENTS, Context
+from synth.designators import Knowledge, ObjectDesignator, ObjectGrounding, resolve_objects
+from synth.program import PREFIXES, Program, Provenance, Subprogram
+from synth.trace import Trace, read_trace
+from synth.world import World
+
+
+@dataclass
+class Attempt:
+    """One candidate task sequence grounded with one object assignment, and what came of it."""
+
+    candidate: int
+    tasks: list[str]
+    assignment: dict[str, str]
+    relaxations: list[str]
+    ok: bool
+    reason: str = ""
+
+
+@dataclass
+class SynthesisReport:
+    """What synthesis tried: the attempts in order, the number of candidates, stage timings (s)."""
+
+    trace_id: str
+    scene: str
+    candidates: int = 0
+    attempts: list[Attempt] = field(default_factory=list)
+    failure: str | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def grounded_candidates(self) -> int:
+        """How many candidate sequences grounded to a program (the seed's "Plan succ.")."""
+        return len({a.candidate for a in self.attempts if a.ok})
+
+    def to_json(self) -> dict:
+        return asdict(self) | {"grounded_candidates": self.grounded_candidates}
+
+    def text(self) -> str:
+        lines = [f"synthesis of {self.trace_id} in scene {self.scene}: {self.candidates} candidate task "
+                 f"sequences, {self.grounded_candidates} grounded"]
+        if self.failure:
+            lines.append(f"  {self.failure}")
+        for a in self.attempts:
+            status = "ok" if a.ok else "rejected"
+            lines.append(f"  candidate {a.candidate}: {status}: {', '.join(a.tasks)}")
+            lines.append(f"      objects: {', '.join(f'{k} -> {v}' for k, v in a.assignment.items())}")
+            lines.extend(f"      relaxed: {r}" for r in a.relaxations)
+            if a.reason:
+                lines.append(f"      why: {a.reason}")
+        lines.append("  time: " + ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in self.timings.items()))
+        return "\n".join(lines)
+
+
+@dataclass
+class SynthesisResult:
+    programs: list[Program]
+    report: SynthesisReport
+
+    @property
+    def program(self) -> Program | None:
+        """The first grounded program, if any."""
+        return self.programs[0] if self.programs else None
+
+
+def synthesize(kb: KnowledgeBase, trace: Trace | str | Path, scene: Scene | str | Path, *,
+               all_programs: bool = False, max_candidates: int = 200, max_assignments: int = 64) -> SynthesisResult:
+    """Synthesize a program for ``scene`` from the demonstration ``trace`` (see the module doc)."""
+    t0 = time.perf_counter()
+    if not isinstance(scene, Scene):
+        scene = load_scene(kb, scene)
+    t1 = time.perf_counter()
+    if not isinstance(trace, Trace):
+        trace = read_trace(trace, known_class=neem.known_class_checker(kb))
+    neem.ingest(kb, trace)
+    t2 = time.perf_counter()
+    abstraction = abstract(kb, trace.id, max_candidates=max_candidates)
+    t3 = time.perf_counter()
+    report = SynthesisReport(trace.id, scene.name, candidates=len(abstraction.candidates),
+                             failure=None if abstraction.failure is None else str(abstraction.failure))
+    knowledge = Knowledge(kb)
+    programs: list[Program] = []
+    memo: dict = {}
+    for index, candidate in enumerate(abstraction.candidates, start=1):
+        for program in _ground_candidate(kb, scene, knowledge, trace, index, candidate, report, max_assignments, memo):
+            programs.append(program)
+            break
+        if programs and not all_programs:
+            break
+    t4 = time.perf_counter()
+    report.timings = {"scene": t1 - t0, "neem": t2 - t1, "abstraction": t3 - t2, "grounding": t4 - t3,
+                      "total": t4 - t0}
+    return SynthesisResult(programs, report)
+
+
+def _ground_candidate(kb, scene, knowledge, trace, index, candidate, report, max_assignments, memo):
+    designators = _object_designators(kb, trace, candidate)
+    types = [t.type for t in candidate]
+    tried = fresh = 0
+    for assignment in resolve_objects(kb, scene, designators):
+        tried += 1
+        if fresh >= max_assignments or tried > 50 * max_assignments:
+            break
+        if any(len({assignment[p.filler].iri for p in t.parameters}) < len(t.parameters) for t in candidate):
+            continue  # one object playing two roles of one task (a product supporting itself)
+        known = len(memo)
+        reasons: list[str] = []
+        motions = _ground_tasks(scene, knowledge, candidate, assignment, 0, World(scene), reasons, memo)
+        names = {k: curie(g.iri).rsplit("#", 1)[-1] for k, g in assignment.items()}
+        relaxed = [f"{k}: {g.relaxation}" for k, g in assignment.items() if g.relaxation.steps]
+        if motions is None:
+            if len(memo) == known:
+                continue  # failed on groundings already tried: the same objects in the failing tasks
+            fresh += 1
+            report.attempts.append(Attempt(index, types, names, relaxed, False,
+                                           reasons[-1] if reasons else "no grounding"))
+            continue
+        report.attempts.append(Attempt(index, types, names, relaxed, True))
+        yield _program(trace, scene, candidate, assignment, motions)
+    if tried == 0:
+        report.attempts.append(Attempt(index, types, {}, [], False,
+                                       "no scene objects for the demonstrated ones: "
+                                       + "; ".join(f"{d.key} ({curie(d.demo_type)}, needs {', '.join(d.requirements)})"
+                                                   for d in designators)))
+
+
+def _object_designators(kb: KnowledgeBase, trace: Trace, candidate: list[TaskCandidate]) -> list[ObjectDesignator]:
+    """One designator per demonstrated object the tasks use, with everything they need of it."""
+    needs: dict[str, list[str]] = {}
+    for task in candidate:
+        for p in task.parameters:
+            reqs = needs.setdefault(p.filler, [])
+            extra = ROLE_REQUIREMENTS.get(p.role, OBJECT_REQUIREMENTS) + TASK_REQUIREMENTS.get((task.type, p.role), ())
+            reqs.extend(r for r in extra if r not in reqs)
+    ns = neem.neem_namespace(trace.id)
+    out = []
+    for filler, reqs in needs.items():
+        iri = ns + filler
+        demo_type = kb.query_one(f"rdf({quote_atom(iri)}, rdf:type, T), T \\== owl:'NamedIndividual'")["T"]
+        out.append(ObjectDesignator(filler, iri, demo_type, tuple(reqs)))
+    # the most constrained first: they decide most
+    return sorted(out, key=lambda d: -len(d.requirements))
+
+
+def _ground_tasks(scene, knowledge, candidate, assignment, i, world, reasons, memo):
+    """Motions for tasks i.. (depth first, backtracking over each task's groundings), or None.
+
+    ``memo`` maps a grounded prefix (task types, actions and objects so far) to its
+    alternatives, so candidates and assignments that share a prefix do not ground it
+    twice; a prefix that failed stays failed.
+    """
+    if i == len(candidate):
+        return []
+    task = candidate[i]
+    nxt = candidate[i + 1] if i + 1 < len(candidate) else None
+    key = tuple(_task_key(t, assignment) for t in candidate[:i + 1]) + (_task_key(nxt, assignment),)
+    if key not in memo:
+        rule = GROUNDINGS.get(task.type)
+        ctx = Context(scene, knowledge, task, assignment, nxt, [])
+        if rule is None:
+            ctx.reasons.append(f"{task.type}: no action designator for this task type")
+        memo[key] = (_Lazy(rule(ctx, world) if rule else iter(())), ctx.reasons)
+    alternatives, why = memo[key]
+    for after, motions in alternatives:
+        rest = _ground_tasks(scene, knowledge, candidate, assignment, i + 1, after, reasons, memo)
+        if rest is not None:
+            return [(task, motions)] + rest
+    reasons.extend(r for r in why if r not in reasons)
+    return None
+
+
+class _Lazy:
+    """A re-iterable view of a generator: items are computed once, when first asked for."""
+
+    def __init__(self, items):
+        self._items, self._done = [], []
+        self._source = iter(items)
+
+    def __iter__(self):
+        i = 0
+        while True:
+            if i < len(self._items):
+                yield self._items[i]
+            elif self._source is None:
+                return
+            else:
+                try:
+                    self._items.append(next(self._source))
+                except StopIteration:
+                    self._source = None
+                    return
+                yield self._items[i]
+            i += 1
+
+
+def _task_key(task, assignment):
+    if task is None:
+        return None
+    return (task.type, task.action, tuple(assignment[p.filler].iri for p in task.parameters if p.filler in assignment))
+
+
+def _identifier(text: str) -> str:
+    name = re.sub(r"\W+", "_", text).strip("_") or "program"
+    return name if not name[0].isdigit() else "p_" + name
+
+
+def _program(trace: Trace, scene: Scene, candidate, assignment: dict[str, ObjectGrounding], grounded) -> Program:
+    subprograms = []
+    used: dict[str, int] = {}
+    for task, motions in grounded:
+        if not motions:
+            continue
+        base = re.sub(r"(?<!^)(?=[A-Z])", "_", _identifier(task.type.split(":", 1)[1])).lower()
+        used[base] = used.get(base, 0) + 1
+        name = base if used[base] == 1 else f"{base}_{used[base]}"
+        states = sorted({s for step in task.proof for s in step.trace_states})
+        facts = tuple(f"{p.filler} -> {curie(assignment[p.filler].iri).rsplit('#', 1)[-1]} "
+                      f"({assignment[p.filler].relaxation})" for p in task.parameters if p.filler in assignment)
+        prov = Provenance(_full(task.type), (task.action,), tuple(states), facts)
+        skills = []
+        seen: dict[str, int] = {}
+        for m in motions:
+            seen[m.name] = seen.get(m.name, 0) + 1
+            if seen[m.name] > 1:
+                m.name = f"{m.name}_{seen[m.name]}"
+            skills.append(m.to_skill(prov))
+        subprograms.append(Subprogram(name, _full(task.type), task.task, tuple(skills), prov))
+    return Program(
+        _identifier(f"{trace.id}_{scene.name}"),
+        description=f"Synthesized from demonstration {trace.id} for scene {scene.name}: "
+                    + ", ".join(t.type for t in candidate) + ".",
+        scene=scene.name, robot="ur5e_2f85", subprograms=tuple(subprograms),
+        provenance=Provenance(trace.task, tuple(t.action for t in candidate), (),
+                              (f"candidate task sequence: {', '.join(t.type for t in candidate)}",),
+                              f"synthesised from demonstration {trace.id}"))
+
+
+def _full(curie_text: str) -> str:
+    prefix, _, local = curie_text.partition(":")
+    return PREFIXES[prefix] + local

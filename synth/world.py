@@ -1,0 +1,254 @@
+"""The kinematic world that grounding validates motions in.
+
+A :class:`World` holds the robot's joint configuration in a scene, what the gripper
+holds, and a scratch MuJoCo state for collision queries. Grounding asks it to reach a
+TCP pose (:meth:`World.move`); it answers with the new configuration or raises
+:class:`Infeasible` saying why: no IK solution, a joint limit, a collision on the
+interpolated joint path (robot against the environment), or a gripper too small for the
+object. Worlds are cheap to :meth:`copy`, so a search can backtrack.
+
+Usage::
+
+    world = World(scene)
+    world.move(pregrasp_pose)                 # joint-space motion (Move to Point)
+    world.move(grasp_pose, linear=True)       # Cartesian straight line (Move Linear)
+    world.grasp("http://w3id.org/nrp/scene/lab#HealingSalve_0")
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+import torch
+
+from sim import robot as R
+from sim.kinematics import Kinematics
+from sim.scene import Scene
+
+_KINEMATICS: Kinematics | None = None
+
+
+def kinematics() -> Kinematics:
+    """The shared :class:`~sim.kinematics.Kinematics` (building the chain takes a moment)."""
+    global _KINEMATICS
+    if _KINEMATICS is None:
+        _KINEMATICS = Kinematics()
+    return _KINEMATICS
+
+
+class Infeasible(Exception):
+    """A motion or grasp that the robot cannot do in this scene; the message says why."""
+
+
+@dataclass
+class World:
+    """Robot configuration ``q`` (6,), held object and its pose in the TCP frame, in a scene."""
+
+    scene: Scene
+    q: np.ndarray = field(default_factory=lambda: R.HOME_Q.copy())
+    held: str | None = None
+    held_in_tcp: np.ndarray | None = None
+    path_steps: int = 12
+
+    def __post_init__(self) -> None:
+        m = self.scene.model
+        self._data = mujoco.MjData(m)
+        self._data.qpos[:] = self.scene.data.qpos
+        self._arm_qpos = np.array([m.jnt_qposadr[m.joint(n).id] for n in R.ARM_JOINT_NAMES])
+        base = m.body(R.BASE_BODY).id
+        robot_root = m.body_rootid[base]
+        self._robot_bodies = {b for b in range(m.nbody) if m.body_rootid[b] == robot_root}
+        self._mount = self.scene.robot_mount_matrix()
+        self._mount_inv = np.linalg.inv(self._mount)
+
+    def copy(self) -> "World":
+        """An independent copy (same scene), for backtracking."""
+        w = World(self.scene, self.q.copy(), self.held,
+                  None if self.held_in_tcp is None else self.held_in_tcp.copy(), self.path_steps)
+        w._data.qpos[:] = self._data.qpos
+        return w
+
+    # -------------------------------------------------------------- kinematics
+    def tcp_matrix(self, q: np.ndarray | None = None) -> np.ndarray:
+        """(4, 4) world pose of the TCP at ``q`` (default: the current configuration)."""
+        q = self.q if q is None else q
+        T = kinematics().fk(torch.as_tensor(q)[None])[0].numpy()
+        return self._mount @ T
+
+    def tcp_pose(self) -> np.ndarray:
+        """(7,) world pose of the TCP now."""
+        return R.matrix_to_pose(self.tcp_matrix())
+
+    def solve(self, pose_world, q_near: np.ndarray | None = None, seeds: int = 8) -> np.ndarray:
+        """Joint configuration (6,) for a world TCP pose, closest to ``q_near``; raises Infeasible."""
+        target = self._mount_inv @ R.pose_to_matrix(pose_world)
+        ref = self.q if q_near is None else q_near
+        res = kinematics().ik(torch.as_tensor(target)[None], seeds=seeds, q0=torch.as_tensor(ref)[None])
+        if not bool(res.success[0]):
+            p = np.asarray(pose_world)[:3] if np.ndim(pose_world) == 1 else np.asarray(pose_world)[:3, 3]
+            raise Infeasible(f"no IK solution for the TCP at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f})")
+        return res.q[0].numpy()
+
+    # -------------------------------------------------------------- collisions
+    def _place(self, q: np.ndarray) -> None:
+        d, m = self._data, self.scene.model
+        d.qpos[self._arm_qpos] = q
+        if self.held is not None:
+            body = m.body(self.scene.individuals[self.held].frame)
+            adr = m.jnt_qposadr[m.body_jntadr[body.id]]
+            T = self.tcp_matrix(q) @ self.held_in_tcp
+            d.qpos[adr:adr + 3] = T[:3, 3]
+            quat = np.zeros(4)
+            mujoco.mju_mat2Quat(quat, T[:3, :3].ravel())
+            d.qpos[adr + 3:adr + 7] = quat
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+
+    def collisions(self, q: np.ndarray, ignore: frozenset[str] = frozenset()) -> list[str]:
+        """Names of the robot and world bodies in contact at ``q`` (``"link <-> Table_0"``).
+
+        Contacts of the held object, and of the bodies named in ``ignore`` (e.g. the object
+        about to be grasped), do not count.
+        """
+        self._place(q)
+        m, d = self.scene.model, self._data
+        held = None if self.held is None else m.body(self.scene.individuals[self.held].frame).id
+        ignored = {m.body(n).id for n in ignore}
+        hits = []
+        for c in d.contact[:d.ncon]:
+            if c.dist > -1e-4:
+                continue
+            b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
+            if held in (b1, b2) or b1 in ignored or b2 in ignored:
+                continue
+            r1, r2 = b1 in self._robot_bodies, b2 in self._robot_bodies
+            if r1 != r2:
+                hits.append(f"{m.body(b1).name} <-> {m.body(b2).name}")
+        return hits
+
+    def penetration(self, q: np.ndarray, ignore: frozenset[str] = frozenset()) -> float:
+        """How deep (m, >= 0) the robot reaches into the environment at ``q``."""
+        self._place(q)
+        m, d = self.scene.model, self._data
+        ignored = {m.body(n).id for n in ignore}
+        depth = 0.0
+        for c in d.contact[:d.ncon]:
+            b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
+            if b1 in ignored or b2 in ignored or (b1 in self._robot_bodies) == (b2 in self._robot_bodies):
+                continue
+            depth = max(depth, -c.dist)
+        return depth
+
+    def _check_path(self, qs: list[np.ndarray], ignore: frozenset[str]) -> None:
+        for q in qs:
+            hits = self.collisions(q, ignore)
+            if hits:
+                raise Infeasible(f"collision on the path: {hits[0]}")
+
+    # ------------------------------------------------------------------ motions
+    def move(self, pose_world, *, linear: bool = False, ignore: frozenset[str] = frozenset()) -> np.ndarray:
+        """Move the TCP to a world pose; returns the new q or raises :class:`Infeasible`.
+
+        Joint-space motions check the straight joint-space path; linear ones solve IK along
+        the straight Cartesian line, which must stay continuous (no jump between solutions).
+        """
+        goal = R.pose_to_matrix(pose_world)
+        if linear:
+            start = self.tcp_matrix()
+            qs, q = [], self.q
+            for u in np.linspace(0.0, 1.0, self.path_steps // 2 + 1)[1:]:
+                T = start.copy()
+                T[:3, 3] = (1 - u) * start[:3, 3] + u * goal[:3, 3]
+                T[:3, :3] = _slerp_matrix(start[:3, :3], goal[:3, :3], u)
+                q_next = self.solve(T, q, seeds=2)   # warm-started from the previous waypoint
+                if np.max(np.abs(q_next - q)) > 0.5:
+                    raise Infeasible("the straight line passes a singularity (joint jump > 0.5 rad)")
+                qs.extend([q + 0.5 * (q_next - q), q_next])  # check midway too
+                q = q_next
+        else:
+            q_goal = self.solve(goal)
+            qs = [self.q + u * (q_goal - self.q) for u in np.linspace(0.0, 1.0, self.path_steps + 1)[1:]]
+        if not np.all((qs[-1] >= R.JOINT_LIMITS_LOWER) & (qs[-1] <= R.JOINT_LIMITS_UPPER)):
+            raise Infeasible("the goal configuration is outside the joint limits")
+        self._check_path(qs, ignore)
+        self.q = qs[-1]
+        return self.q
+
+    # ------------------------------------------------------------------ gripper
+    def grasp(self, obj: str, width: float) -> None:
+        """Hold ``obj`` (scene IRI) where it is now, if the gripper opens wide enough for ``width``."""
+        if width > R.GRIPPER_MAX_OPENING - 0.005:
+            raise Infeasible(f"the object is {width * 1000:.0f} mm wide; the gripper opens to "
+                             f"{R.GRIPPER_MAX_OPENING * 1000:.0f} mm")
+        self._place(self.q)
+        T_obj = self.scene.frame_matrix(obj, self._data)
+        self.held = obj
+        self.held_in_tcp = np.linalg.inv(self.tcp_matrix()) @ T_obj
+
+    def release(self) -> str | None:
+        """Let go of the held object (it stays where it is); returns its IRI."""
+        self._place(self.q)
+        obj, self.held, self.held_in_tcp = self.held, None, None
+        return obj
+
+    def support_gap(self) -> float:
+        """How far (m) the held object's bottom is above the highest thing beneath it (may be < 0)."""
+        self._place(self.q)
+        lo, hi = body_aabb(self.scene, self.held, self._data)
+        m = self.scene.model
+        held_root = m.body(self.scene.individuals[self.held].frame).id
+        top = -np.inf
+        for g in range(m.ngeom):
+            b = m.geom_bodyid[g]
+            if b in self._robot_bodies or _descends(m, b, held_root) or m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0:
+                continue
+            g_lo, g_hi = _geom_aabb(m, self._data, g)
+            if g_lo[0] < hi[0] and g_hi[0] > lo[0] and g_lo[1] < hi[1] and g_hi[1] > lo[1] and g_lo[2] < hi[2]:
+                top = max(top, g_hi[2])
+        return float(lo[2] - top)
+
+    def held_bottom_below_tcp(self) -> float:
+        """How far the held object's lowest point is below the TCP (m), 0 if nothing is held."""
+        if self.held is None:
+            return 0.0
+        self._place(self.q)
+        return float(self.tcp_matrix()[2, 3] - body_aabb(self.scene, self.held, self._data)[0][2])
+
+
+def _slerp_matrix(Ra: np.ndarray, Rb: np.ndarray, u: float) -> np.ndarray:
+    from scipy.spatial.transform import Rotation, Slerp
+
+    rots = Rotation.from_matrix(np.stack([Ra, Rb]))
+    return Slerp([0.0, 1.0], rots)([u]).as_matrix()[0]
+
+
+def body_aabb(scene: Scene, iri: str, data: mujoco.MjData | None = None,
+              own: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """World axis-aligned bounds ``(lo (3,), hi (3,))`` of an individual's body and its
+    children (``own``: of its body alone, e.g. a table without what is mounted on it)."""
+    m, d = scene.model, scene.data if data is None else data
+    root = m.body(scene.individuals[scene.iri(iri)].frame).id
+    bodies = {root} if own else {b for b in range(m.nbody) if _descends(m, b, root)}
+    boxes = [_geom_aabb(m, d, g) for g in range(m.ngeom) if m.geom_bodyid[g] in bodies]
+    if not boxes:
+        p = d.xpos[root]
+        return p.copy(), p.copy()
+    return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
+
+
+_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+
+
+def _geom_aabb(m: mujoco.MjModel, d: mujoco.MjData, g: int) -> tuple[np.ndarray, np.ndarray]:
+    """World axis-aligned bounds of one geom."""
+    center, half = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
+    pts = d.geom_xpos[g] + (center + half * _CORNERS) @ d.geom_xmat[g].reshape(3, 3).T
+    return pts.min(axis=0), pts.max(axis=0)
+
+
+def _descends(m: mujoco.MjModel, b: int, root: int) -> bool:
+    while b != root and b != 0:
+        b = m.body_parentid[b]
+    return b == root
