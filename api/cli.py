@@ -11,6 +11,7 @@ Usage::
     nrp neem export demo.json -o neem.ttl                # a trace's NEEM as Turtle / JSON-LD
     nrp neem ingest examples/demos/*.json                # check traces, build NEEMs
     nrp abstract demo.json [--json] [--max N]            # candidate task sequences + explanations
+    nrp synth demo.json --scene lab -o out/              # a program for the lab workcell
 
 Each subcommand is a small function ``cmd_<name>(args) -> int`` (the exit
 code); errors that users can fix print one line to stderr and exit 2.
@@ -189,6 +190,45 @@ def cmd_abstract(args: argparse.Namespace) -> int:
     return 1 if result.failure else 0
 
 
+# ---------------------------------------------------------------------- synth
+def cmd_synth(args: argparse.Namespace) -> int:
+    from kb.bridge import KnowledgeBase
+    from sim.scene import SceneError
+    from synth.program import to_text
+    from synth.synthesis import synthesize
+    from synth.trace import TraceError
+
+    out = Path(args.output)
+    with KnowledgeBase() as kb:
+        try:
+            result = synthesize(kb, args.trace, args.scene, all_programs=args.all)
+        except (TraceError, SceneError) as exc:
+            raise UsageError(str(exc)) from None
+    out.mkdir(parents=True, exist_ok=True)
+    report = result.report
+    _write(out / "report.json", json.dumps(report.to_json(), indent=2) + "\n")
+    _write(out / "report.txt", report.text() + "\n")
+    for i, program in enumerate(result.programs):
+        stem = "program" if i == 0 else f"program_{i + 1}"
+        program.save(out / f"{stem}.json")
+        _write(out / f"{stem}.txt", to_text(program))
+    if result.program is None:
+        print(f"no program: {report.failure or (report.attempts[-1].reason if report.attempts else 'no candidates')}"
+              f" (see {out / 'report.txt'})", file=sys.stderr)
+        return 1
+    subs = ", ".join(sp.name for sp in result.program.subprograms)
+    print(f"wrote {out / 'program.json'} and program.txt ({subs}); {len(report.attempts)} attempts, "
+          f"{report.timings['total']:.2f} s; report in {out / 'report.txt'}")
+    return 0
+
+
+def _write(path: Path, text: str) -> None:
+    """Write a file atomically (a reader never sees half of it)."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+
+
 # --------------------------------------------------------------------- record
 def cmd_record(args: argparse.Namespace) -> int:
     from sim.record import RecordingError, main_record
@@ -236,6 +276,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument("--max", type=int, default=10, help="at most this many candidates (default 10)")
     p.set_defaults(func=cmd_abstract)
+
+    p = sub.add_parser("synth", help="synthesize a robot program for a scene from a demonstration")
+    p.add_argument("trace", help="an nrp-trace/1 file")
+    p.add_argument("--scene", required=True, help="a scene name (lab, supermarket) or a path to its .xml/.ttl")
+    p.add_argument("-o", "--output", required=True, help="folder for program.json, program.txt and the report")
+    p.add_argument("--all", action="store_true", help="ground every candidate task sequence, not just the first")
+    p.set_defaults(func=cmd_synth)
 
     p = sub.add_parser("record", help="record a scripted demonstration in the MuJoCo supermarket")
     p.add_argument("--scenario", required=True, choices=["hang", "unhang", "place"])

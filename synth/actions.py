@@ -117,10 +117,14 @@ class Plan:
         self.world.grasp(obj, width)
         self._add("grasp", "grasp", {"width": round(width, 4)}, "close on the product across its width", ("force",))
 
-    def release(self) -> None:
-        gap = self.world.support_gap()
-        if gap > 0.02:
-            raise Infeasible(f"it would be let go {gap * 100:.0f} cm above what is beneath it")
+    def release(self, onto: str | None = None) -> None:
+        """Let go; only on ``onto`` (or on anything, if None): at most 2 cm above it, or over
+        its opening if it is a container."""
+        gap = self.world.support_gap(onto)
+        if gap > 0.02 and not _over_container(self.ctx, self.world, onto):
+            where = "what is beneath it" if onto is None else onto.rsplit("#", 1)[-1]
+            raise Infeasible(f"it would be let go {gap * 100:.0f} cm above {where}" if np.isfinite(gap)
+                             else f"it would not be let go over {where}")
         self.world.release()
         self._add("release", "release", {"width": R.GRIPPER_OPEN}, "let go")
 
@@ -307,24 +311,38 @@ def ground_insert_hole_onto_peg(ctx: Context, world: World):
     yield from _attempt(ctx, world, build)
 
 
-def _above_container(ctx: Context, plan: Plan, container: str) -> np.ndarray:
+def _above_container(ctx: Context, plan: Plan, container: str, height: float = 0.06) -> np.ndarray:
     lo, hi = body_aabb(ctx.scene, container)
     T = plan.world.tcp_matrix().copy()
-    T[:3, 3] = ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2] + 0.06 + plan.world.held_bottom_below_tcp())
+    T[:3, 3] = ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2] + height + plan.world.held_bottom_below_tcp())
     return T
 
 
 def ground_putting_into(ctx: Context, world: World):
+    """Above the opening, then lower it in: to 2 cm above the floor, or if the wrist would
+    hit the rim, only part of the way (it drops the rest)."""
     container = ctx.role("nrp:ContainerRole")
+    for height, fraction in ((0.06, 1.0), (0.06, 0.5), (0.15, 0.5), (0.15, 0.0)):
+        def build(p: Plan, height=height, fraction=fraction):
+            above = _above_container(ctx, p, container, height)
+            p.move_to_point("above", above, "above the container's opening")
+            lo, _ = body_aabb(ctx.scene, container)
+            depth = fraction * max(0.0, above[2, 3] - (lo[2] + 0.02 + p.world.held_bottom_below_tcp()))
+            p.move_linear("lower", _above(above, -depth), "lower it into the container",
+                          ignore=frozenset({_frame(ctx, container)}))
+        yield from _attempt(ctx, world, build)
 
-    def build(p: Plan):
-        above = _above_container(ctx, p, container)
-        p.move_to_point("above", above, "above the container's opening")
-        lo, _ = body_aabb(ctx.scene, container)
-        depth = above[2, 3] - (lo[2] + 0.02 + p.world.held_bottom_below_tcp())
-        p.move_linear("lower", _above(above, -max(0.0, depth)), "lower it into the container",
-                      ignore=frozenset({_frame(ctx, container)}))
-    yield from _attempt(ctx, world, build)
+
+def _over_container(ctx: Context, world: World, container: str | None = None) -> bool:
+    """Whether the held object is above the opening of ``container`` (None: any container)."""
+    lo, hi = body_aabb(ctx.scene, world.held, world._data)
+    centre = (lo + hi) / 2
+    for iri in ([container] if container else ctx.scene.individuals):
+        if ctx.knowledge.kb.ask(f"instance_of('{iri}', soma:'DesignedContainer')"):
+            c_lo, c_hi = body_aabb(ctx.scene, iri)
+            if c_lo[0] < centre[0] < c_hi[0] and c_lo[1] < centre[1] < c_hi[1] and lo[2] > c_lo[2]:
+                return True
+    return False
 
 
 def _place_poses(ctx: Context, plan: Plan, surface: str) -> Iterator[np.ndarray]:
@@ -367,13 +385,13 @@ def _ground_place(release: bool):
                 p.move_to_point("above", T, "above a free spot on the surface")
                 p.contact("put_down", 0.05, "down until it rests on the surface", ignore=frozenset({_frame(ctx, surface)}))
                 if release:
-                    p.release()
+                    p.release(surface)
             yield from _attempt(ctx, world, build)
     return ground
 
 
 def ground_releasing(ctx: Context, world: World):
-    yield from _attempt(ctx, world, lambda p: p.release() if p.world.held else None)
+    yield from _attempt(ctx, world, lambda p: p.release(ctx.role("nrp:Supporter")) if p.world.held else None)
 
 
 def ground_retracting(ctx: Context, world: World):
@@ -440,7 +458,13 @@ GROUNDINGS: dict[str, Callable[[Context, World], Iterator[tuple[World, list]]]] 
 ROLE_REQUIREMENTS = {
     "nrp:GripperRole": ("type(soma:'PrehensileEffector')",),
 }
+_CARRIER = "any_type([nrp:'PlacementSurface', soma:'DesignedContainer', soma:'DesignedFurniture', nrp:'Peg'])"
 TASK_REQUIREMENTS = {
+    ("soma:Placing", "nrp:Supporter"): (_CARRIER,),
+    ("soma:PuttingDown", "nrp:Supporter"): (_CARRIER,),
+    ("soma:Releasing", "nrp:Supporter"): (_CARRIER,),
+    ("soma:PickingUp", "nrp:Supporter"): (_CARRIER,),
+    ("soma:Lifting", "nrp:Supporter"): (_CARRIER,),
     # (task type, role): requirements
     ("nrp:InsertHoleOntoPeg", "nrp:GraspedObject"): ("feature(nrp:'Hole')",),
     ("nrp:InsertHoleOntoPeg", "nrp:Supporter"): ("type(nrp:'Peg')", "feature(nrp:'Tip')"),

@@ -116,10 +116,17 @@ def synthesize(kb: KnowledgeBase, trace: Trace | str | Path, scene: Scene | str 
     knowledge = Knowledge(kb)
     programs: list[Program] = []
     memo: dict = {}
-    for index, candidate in enumerate(abstraction.candidates, start=1):
-        for program in _ground_candidate(kb, scene, knowledge, trace, index, candidate, report, max_assignments, memo):
-            programs.append(program)
-            break
+    # most specific first across candidates too: first only the least relaxed objects, then any
+    for relax in (False, True):
+        for index, candidate in enumerate(abstraction.candidates, start=1):
+            if all_programs and any(a.ok and a.candidate == index for a in report.attempts):
+                continue
+            for program in _ground_candidate(kb, scene, knowledge, trace, index, candidate, report,
+                                             max_assignments, memo, relax):
+                programs.append(program)
+                break
+            if programs and not all_programs:
+                break
         if programs and not all_programs:
             break
     t4 = time.perf_counter()
@@ -128,14 +135,21 @@ def synthesize(kb: KnowledgeBase, trace: Trace | str | Path, scene: Scene | str 
     return SynthesisResult(programs, report)
 
 
-def _ground_candidate(kb, scene, knowledge, trace, index, candidate, report, max_assignments, memo):
+def _ground_candidate(kb, scene, knowledge, trace, index, candidate, report, max_assignments, memo, relax):
+    """Programs from one candidate, one per object assignment that grounds. Without ``relax``
+    only the least relaxed objects of each designator are tried; with it, only the others."""
     designators = _object_designators(kb, trace, candidate)
     types = [t.type for t in candidate]
     tried = fresh = 0
+    least: dict[str, int] = {}
     for assignment in resolve_objects(kb, scene, designators):
         tried += 1
         if fresh >= max_assignments or tried > 50 * max_assignments:
             break
+        if not least:
+            least = {k: g.relaxation.steps for k, g in assignment.items()}  # the first is the least relaxed
+        if relax != any(g.relaxation.steps > least[k] for k, g in assignment.items()):
+            continue
         if any(len({assignment[p.filler].iri for p in t.parameters}) < len(t.parameters) for t in candidate):
             continue  # one object playing two roles of one task (a product supporting itself)
         known = len(memo)
@@ -152,7 +166,7 @@ def _ground_candidate(kb, scene, knowledge, trace, index, candidate, report, max
             continue
         report.attempts.append(Attempt(index, types, names, relaxed, True))
         yield _program(trace, scene, candidate, assignment, motions)
-    if tried == 0:
+    if tried == 0 and not relax:
         report.attempts.append(Attempt(index, types, {}, [], False,
                                        "no scene objects for the demonstrated ones: "
                                        + "; ".join(f"{d.key} ({curie(d.demo_type)}, needs {', '.join(d.requirements)})"
@@ -173,8 +187,9 @@ def _object_designators(kb: KnowledgeBase, trace: Trace, candidate: list[TaskCan
         iri = ns + filler
         demo_type = kb.query_one(f"rdf({quote_atom(iri)}, rdf:type, T), T \\== owl:'NamedIndividual'")["T"]
         out.append(ObjectDesignator(filler, iri, demo_type, tuple(reqs)))
-    # the most constrained first: they decide most
-    return sorted(out, key=lambda d: -len(d.requirements))
+    # the most constrained last: Prolog varies the last designator fastest, and the objects
+    # with the most requirements (the product) are the likeliest cause of a failure
+    return sorted(out, key=lambda d: len(d.requirements))
 
 
 def _ground_tasks(scene, knowledge, candidate, assignment, i, world, reasons, memo):

@@ -193,16 +193,20 @@ class World:
         obj, self.held, self.held_in_tcp = self.held, None, None
         return obj
 
-    def support_gap(self) -> float:
-        """How far (m) the held object's bottom is above the highest thing beneath it (may be < 0)."""
+    def support_gap(self, onto: str | None = None) -> float:
+        """How far (m) the held object's bottom is above the highest thing beneath it (may be
+        < 0); with ``onto`` (a scene IRI), above the highest part of that thing beneath it."""
         self._place(self.q)
         lo, hi = body_aabb(self.scene, self.held, self._data)
         m = self.scene.model
         held_root = m.body(self.scene.individuals[self.held].frame).id
+        onto_root = None if onto is None else m.body(self.scene.individuals[onto].frame).id
         top = -np.inf
         for g in range(m.ngeom):
             b = m.geom_bodyid[g]
             if b in self._robot_bodies or _descends(m, b, held_root) or m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0:
+                continue
+            if onto_root is not None and not _descends(m, b, onto_root):
                 continue
             g_lo, g_hi = _geom_aabb(m, self._data, g)
             if g_lo[0] < hi[0] and g_hi[0] > lo[0] and g_lo[1] < hi[1] and g_hi[1] > lo[1] and g_lo[2] < hi[2]:

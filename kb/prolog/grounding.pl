@@ -18,8 +18,9 @@ O = '.../scene/lab#HealingSalve_0',
 R = relaxation('...#HangingDummy', '...#HangingProduct', 1).
 ```
 
-Requirements: `type(Class)` (must be an instance of Class), `not_type(Class)`,
-`feature(Class)` (must have a feature of Class). assign_objects/3 resolves
+Requirements: `type(Class)` (must be an instance of Class), `any_type(Classes)`
+(of one of them), `not_type(Class)`, `feature(Class)` (must have a feature of
+Class). assign_objects/3 resolves
 several designators at once, each to a different object, lazily on
 backtracking: the order in which the grounder (Python) tries them.
 */
@@ -81,6 +82,7 @@ scene_individuals(Graph, Individuals) :-
     sort(Is, Individuals).
 
 meets(O, type(C)) :- instance_of(O, C).
+meets(O, any_type(Cs)) :- member(C, Cs), instance_of(O, C), !.
 meets(O, not_type(C)) :- \+ instance_of(O, C).
 meets(O, feature(C)) :- holds(O, nrp:hasFeature, F), instance_of(F, C), !.
 

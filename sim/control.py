@@ -1,0 +1,675 @@
+"""Control of the UR5e + 2F-85 in the MuJoCo physics: joint servos, Cartesian and force control.
+
+One :class:`Controller` per execution owns the physics stepping of a scene and records the
+robot's state at a fixed rate. Everything the skills (:mod:`sim.skills`) do goes through it::
+
+    from sim.control import Controller
+    ctl = Controller(scene)                     # scene: a sim.scene.Scene (or anything with .model, .data)
+    T = ctl.tcp_matrix()                        # (4, 4) world pose of the TCP
+    q_goal = ...                                # (6,) joint goal
+    ctl.begin_record()
+    ctl.move_joints(q_goal, duration=2.0)       # interpolated joint targets for the position servos
+    rows = ctl.end_record(success=True)         # (T, 22) trajectory, see COLUMNS
+
+Joint-space control
+    The arm's actuators are position servos (gravity compensated by the model). The controller
+    feeds them interpolated joint targets ``q_cmd`` with velocity feed-forward
+    (``ctrl = q_cmd + kv / kp * qdot_cmd``, which cancels the servos' velocity lag).
+
+Cartesian control
+    A commanded TCP pose is turned into joint targets by damped-least-squares differential IK on
+    a scratch ``MjData`` (MuJoCo's site Jacobian), warm-started from the previous target, once per
+    control tick (:attr:`Controller.control_steps` physics steps, 300 Hz by default).
+
+Force / admittance control
+    The wrist force-torque sensor (sensors ``ft_force`` / ``ft_torque`` at site ``ft_sensor``) is
+    tared by :meth:`Controller.tare` at a skill's start if the tool (gripper and held object)
+    touches nothing (decided from the physics' contacts; a skill starting in contact keeps the
+    previous tare). The bias (the gripper's and held object's weight) is rotated with the tool,
+    its torque lever being their centre of mass from the model, so re-orienting after taring
+    keeps the weight compensated. :meth:`Controller.wrench` is the tared, low-pass filtered
+    (:attr:`Controller.filter_tau`) wrench **that the tool exerts on the environment**, at the TCP,
+    in the TCP frame: pressing the tool along +z gives ``fz > 0``. The skills build admittance
+    laws on it (the commanded pose moves in proportion to the force error);
+    :meth:`Controller.press` holds a static force through the servos' stiffness.
+
+Gripper
+    ``ctrl`` is the commanded opening. :meth:`Controller.set_grip_force` limits the pad force by
+    stiffening the gripper servo and clamping its force range **in the model** (restored with
+    ``set_grip_force(None)``, which the opening skills do).
+
+Recording
+    :attr:`Controller.rate` Hz (50 by default), rows ``[eos, success, tcp x y z qx qy qz qw,
+    6 arm joints, gripper opening, fx fy fz tx ty tz]`` (:data:`COLUMNS`); the wrench is the
+    tared one of :meth:`wrench` (unfiltered). Skills start and end on the sampling grid, so a
+    skill's trajectory has its first row at its start and its last row at its end.
+
+Poses are world poses; 7-vectors are ``[x, y, z, qx, qy, qz, qw]`` (scalar-last), as
+everywhere in nrp.
+"""
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass
+from typing import Callable
+
+import mujoco
+import numpy as np
+
+from sim import robot as R
+
+__all__ = ["COLUMNS", "Contact", "Controller", "Trapezoid", "pose_from_matrix", "rotation_error",
+           "rotvec_matrix", "trapezoid"]
+
+#: The columns of a recorded trajectory row.
+COLUMNS: tuple[str, ...] = ("eos", "success", "x", "y", "z", "qx", "qy", "qz", "qw",
+                            *(f"q{i}" for i in range(1, 7)), "gripper",
+                            "fx", "fy", "fz", "tx", "ty", "tz")
+
+#: Geoms of the gripper that may touch a held object (its pads and finger links).
+FINGER_GEOMS = ("left_pad", "right_pad", "left_finger_link", "right_finger_link")
+
+
+# --------------------------------------------------------------------------- small math
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors (``np.cross`` is slow for single vectors)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def pose_from_matrix(T: np.ndarray) -> np.ndarray:
+    """(4, 4) -> (7,) ``[x, y, z, qx, qy, qz, qw]``."""
+    return R.matrix_to_pose(T)
+
+
+def rotation_error(R_target: np.ndarray, R_now: np.ndarray) -> np.ndarray:
+    """(3,) rotation vector (world frame) that turns ``R_now`` (3, 3) into ``R_target`` (3, 3)."""
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R_target @ R_now.T).reshape(9))
+    if q[0] < 0:
+        q = -q
+    v = np.zeros(3)
+    mujoco.mju_quat2Vel(v, q, 1.0)
+    return v
+
+
+def rotvec_matrix(v: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation of the rotation vector ``v`` (3,) (axis * angle)."""
+    angle = float(np.linalg.norm(v))
+    if angle < 1e-12:
+        return np.eye(3)
+    q = np.zeros(4)
+    mujoco.mju_axisAngle2Quat(q, np.asarray(v, float) / angle, angle)
+    m = np.zeros(9)
+    mujoco.mju_quat2Mat(m, q)
+    return m.reshape(3, 3)
+
+
+@dataclass(frozen=True)
+class Trapezoid:
+    """A trapezoidal velocity profile over ``length`` (``s`` from 0 to ``length``).
+
+    >>> p = trapezoid(0.1, vel=0.05, acc=0.1)
+    >>> round(p.duration, 3), round(p.position(p.duration), 6)
+    (2.5, 0.1)
+    """
+
+    length: float
+    vel: float            # reached peak velocity (<= the given maximum)
+    acc: float
+    t_acc: float          # duration of the acceleration (and of the deceleration) phase
+    duration: float
+
+    def position(self, t: float) -> float:
+        """Distance travelled after ``t`` seconds (clamped to ``[0, length]``)."""
+        if t <= 0.0 or self.length <= 0.0:
+            return 0.0
+        if t >= self.duration:
+            return self.length
+        if t < self.t_acc:
+            return 0.5 * self.acc * t * t
+        cruise = self.duration - 2 * self.t_acc
+        s_acc = 0.5 * self.acc * self.t_acc ** 2
+        if t < self.t_acc + cruise:
+            return s_acc + self.vel * (t - self.t_acc)
+        left = self.duration - t
+        return self.length - 0.5 * self.acc * left * left
+
+    def velocity(self, t: float) -> float:
+        """Speed at ``t`` (0 outside the profile)."""
+        if t <= 0.0 or t >= self.duration or self.length <= 0.0:
+            return 0.0
+        return min(self.vel, self.acc * t, self.acc * (self.duration - t))
+
+
+def trapezoid(length: float, vel: float, acc: float) -> Trapezoid:
+    """The fastest trapezoidal (or triangular) profile over ``length`` with speed ``<= vel``
+    and acceleration ``<= acc`` (all > 0)."""
+    length = max(float(length), 0.0)
+    if length == 0.0:
+        return Trapezoid(0.0, 0.0, acc, 0.0, 0.0)
+    if vel * vel / acc >= length:         # triangular: never reaches vel
+        peak = math.sqrt(length * acc)
+        t_acc = peak / acc
+        return Trapezoid(length, peak, acc, t_acc, 2 * t_acc)
+    t_acc = vel / acc
+    return Trapezoid(length, vel, acc, t_acc, 2 * t_acc + (length - vel * t_acc) / vel)
+
+
+@dataclass(frozen=True)
+class Contact:
+    """A contact found by a collision query: geom names, their bodies and the signed distance (m)."""
+
+    geom1: str
+    geom2: str
+    body1: str
+    body2: str
+    dist: float
+    index: int = 0        # the path sample it was found at
+
+    def __str__(self) -> str:
+        return f"{self.geom1}/{self.geom2} ({self.dist * 1000:.1f} mm)"
+
+
+# --------------------------------------------------------------------------- the controller
+
+_GRIP_DEFAULTS: "weakref.WeakKeyDictionary[mujoco.MjModel, tuple[np.ndarray, ...]]" = weakref.WeakKeyDictionary()
+
+
+def _mount_from_base(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    """(4, 4) world pose of the robot's mount frame (the frame of :mod:`sim.kinematics`)."""
+    robot = R.robot_spec().compile()
+    d = mujoco.MjData(robot)
+    mujoco.mj_kinematics(robot, d)
+    b = robot.body(R.BASE_BODY).id
+    base_in_mount = np.eye(4)
+    base_in_mount[:3, :3] = d.xmat[b].reshape(3, 3)
+    base_in_mount[:3, 3] = d.xpos[b]
+    bid = model.body(R.BASE_BODY).id
+    base = np.eye(4)
+    base[:3, :3] = data.xmat[bid].reshape(3, 3)
+    base[:3, 3] = data.xpos[bid]
+    return base @ np.linalg.inv(base_in_mount)
+
+
+class Controller:
+    """Steps a scene's physics and controls its UR5e + 2F-85 (see the module docs).
+
+    Args:
+        scene: a :class:`sim.scene.Scene`, or any object with ``model`` and ``data`` (MuJoCo)
+            whose model holds the robot without a name prefix (:func:`sim.robot.attach_robot`).
+        rate: recording rate (Hz); ``1 / (rate * timestep)`` must be a whole number of steps.
+        control_steps: physics steps per control tick of the Cartesian and force controllers.
+        record: record trajectories (``False``: :meth:`end_record` returns an empty array).
+        seed: seed of the skills' sampling (``move_to_region``).
+
+    Attributes:
+        held: body id of the object between the gripper pads since the last successful grasp
+            (``None`` when nothing is held); collision checks carry it along with the TCP.
+    """
+
+    filter_tau = 0.008          # low-pass time constant of the wrench (s)
+
+    def __init__(self, scene, rate: float = 50.0, control_steps: int = 2, record: bool = True,
+                 seed: int = 0) -> None:
+        self.scene = scene
+        self.seed = int(seed)
+        self.model: mujoco.MjModel = scene.model
+        self.data: mujoco.MjData = scene.data
+        m, d = self.model, self.data
+        self.dt = float(m.opt.timestep)
+        self.record_every = int(round(1.0 / (rate * self.dt)))
+        if self.record_every < 1 or abs(self.record_every * rate * self.dt - 1.0) > 1e-6:
+            raise ValueError(f"rate {rate} Hz is not a whole number of {self.dt:.6g} s steps")
+        self.rate = rate
+        self.control_steps = int(control_steps)
+        if self.record_every % self.control_steps:
+            raise ValueError("control_steps must divide the steps per recorded sample")
+        self.recording_enabled = record
+        self.arm_qpos = R.arm_qpos_indices(m)
+        self.arm_dof = R.arm_dof_indices(m)
+        self.arm_act = R.arm_actuator_indices(m)
+        self.grip_act = m.actuator(R.GRIPPER_ACTUATOR_NAME).id
+        self.tcp_site = m.site(R.TCP_SITE).id
+        self.ft_site = m.site(R.FT_SITE).id
+        self.force_adr = m.sensor(R.FT_FORCE_SENSOR).adr[0]
+        self.torque_adr = m.sensor(R.FT_TORQUE_SENSOR).adr[0]
+        # the servos: ctrl = q + kv/kp * qdot cancels the velocity lag of kp (ctrl - q) - kv qdot
+        kp = m.actuator_gainprm[self.arm_act, 0]
+        kv = -m.actuator_biasprm[self.arm_act, 2]
+        self.feedforward = kv / kp
+        self.kp = kp
+        self.q_lower = m.jnt_range[[m.joint(n).id for n in R.ARM_JOINT_NAMES], 0].copy()
+        self.q_upper = m.jnt_range[[m.joint(n).id for n in R.ARM_JOINT_NAMES], 1].copy()
+        # the gripper servo as compiled (remembered per model: set_grip_force changes the model)
+        self._grip_defaults = _GRIP_DEFAULTS.setdefault(m, (
+            m.actuator_gainprm[self.grip_act].copy(), m.actuator_biasprm[self.grip_act].copy(),
+            m.actuator_forcerange[self.grip_act].copy()))
+        # bodies: the robot's subtree (from its base), the fingers
+        base = m.body(R.BASE_BODY).id
+        self.robot_bodies = frozenset(b for b in range(m.nbody) if self._descends(b, base))
+        self.finger_geoms = frozenset(m.geom(g).id for g in FINGER_GEOMS)
+        self.pad_geoms = (m.geom(R.GRIPPER_PAD_GEOMS[0]).id, m.geom(R.GRIPPER_PAD_GEOMS[1]).id)
+        gripper = m.body(R.GRIPPER_BASE_BODY).id
+        self.tool_bodies = frozenset(b for b in range(m.nbody) if self._descends(b, gripper))
+        self.scratch = mujoco.MjData(m)
+        self._jp, self._jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        mujoco.mj_forward(m, d)
+        self.mount = _mount_from_base(m, d)
+        self.q_cmd = d.ctrl[self.arm_act].copy()
+        self.held: int | None = None
+        self.steps = 0                 # physics steps taken by this controller
+        self._rows: list[np.ndarray] = []
+        self._recording = False
+        self._bias_force = np.zeros(3)  # sensor frame, at tare
+        self._bias_torque = np.zeros(3)
+        self._bias_rot = np.eye(3)      # world rotation of the sensor at tare
+        self._bias_com = np.zeros(3)    # lever of the bias force (sensor frame)
+        self._filtered = np.zeros(6)
+        self.tare()
+
+    def _descends(self, body: int, root: int) -> bool:
+        while body > 0:
+            if body == root:
+                return True
+            body = int(self.model.body_parentid[body])
+        return body == root
+
+    # ------------------------------------------------------------------ state
+
+    @property
+    def time(self) -> float:
+        """Simulation time (s)."""
+        return float(self.data.time)
+
+    def q(self) -> np.ndarray:
+        """(6,) measured arm joint positions."""
+        return self.data.qpos[self.arm_qpos].copy()
+
+    def qdot(self) -> np.ndarray:
+        """(6,) measured arm joint velocities."""
+        return self.data.qvel[self.arm_dof].copy()
+
+    def tcp_matrix(self) -> np.ndarray:
+        """(4, 4) world pose of the TCP (measured)."""
+        return R.site_pose(self.model, self.data, R.TCP_SITE)
+
+    def tcp_pose(self) -> np.ndarray:
+        """(7,) world pose of the TCP (measured)."""
+        return pose_from_matrix(self.tcp_matrix())
+
+    def gripper_opening(self) -> float:
+        """Pad-to-pad opening (m)."""
+        return float(R.gripper_opening(self.model, self.data))
+
+    def raw_wrench(self) -> np.ndarray:
+        """(6,) the F/T sensor's reading (force the wrist exerts on the tool, torque about the
+        sensor origin), sensor frame, untared."""
+        d = self.data
+        return np.concatenate([d.sensordata[self.force_adr:self.force_adr + 3],
+                               d.sensordata[self.torque_adr:self.torque_adr + 3]])
+
+    def _sensor_rot(self) -> np.ndarray:
+        return self.data.site_xmat[self.ft_site].reshape(3, 3)
+
+    def _bias(self) -> np.ndarray:
+        """(6,) the tare bias now: the tare-time weight, rotated with the sensor."""
+        f = self._sensor_rot().T @ (self._bias_rot @ self._bias_force)
+        return np.concatenate([f, _cross(self._bias_com, f) + self._bias_torque])
+
+    def _tared(self) -> np.ndarray:
+        """(6,) wrench the tool exerts on the environment, at the TCP, TCP frame (unfiltered)."""
+        w = self.raw_wrench() - self._bias()
+        d = self.data
+        Rs, Rt = self._sensor_rot(), d.site_xmat[self.tcp_site].reshape(3, 3)
+        r = Rs.T @ (d.site_xpos[self.tcp_site] - d.site_xpos[self.ft_site])   # TCP in the sensor frame
+        f, tau = w[:3], w[3:] - _cross(r, w[:3])
+        rel = Rt.T @ Rs
+        return np.concatenate([rel @ f, rel @ tau])
+
+    def wrench(self, filtered: bool = True) -> np.ndarray:
+        """(6,) tared wrench the tool exerts on the environment ``[fx, fy, fz, tx, ty, tz]`` at the
+        TCP in the TCP frame (N, Nm); low-pass filtered unless ``filtered=False``."""
+        return self._filtered.copy() if filtered else self._tared()
+
+    def world_force(self, filtered: bool = True) -> np.ndarray:
+        """(3,) the force of :meth:`wrench` in the world frame."""
+        Rt = self.data.site_xmat[self.tcp_site].reshape(3, 3)
+        return Rt @ self.wrench(filtered)[:3]
+
+    def tool_contacts(self) -> list[Contact]:
+        """Contacts of the tool (gripper and held object) with anything else, now."""
+        m, d = self.model, self.data
+        tool = set(self.tool_bodies) | ({self.held} if self.held is not None else set())
+        out = []
+        for c in d.contact[:d.ncon]:
+            b1, b2 = int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])
+            if (b1 in tool) != (b2 in tool):
+                if self.held is not None and {b1, b2} & {self.held} and (c.geom1 in self.finger_geoms
+                                                                           or c.geom2 in self.finger_geoms):
+                    continue
+                out.append(self._contact(c.geom1, c.geom2, c.dist))
+        return out
+
+    def tare(self, samples: int = 1) -> bool:
+        """Take the current sensor reading as the bias (weight of the gripper and held object),
+        if the tool touches nothing; returns whether it tared. Resets the wrench filter."""
+        if self.tool_contacts():
+            return False
+        w = self.raw_wrench()
+        self._bias_force = w[:3].copy()
+        self._bias_rot = self._sensor_rot().copy()
+        self._bias_com = self._tool_com()
+        self._bias_torque = w[3:] - _cross(self._bias_com, self._bias_force)   # residual offset
+        self._filtered = self._tared()
+        return True
+
+    def _tool_com(self) -> np.ndarray:
+        """(3,) centre of mass of the gripper and the held object, in the sensor frame (the
+        lever of the weight that the tare removes)."""
+        m, d = self.model, self.data
+        bodies = list(self.tool_bodies) + ([self.held] if self.held is not None else [])
+        mass = m.body_mass[bodies]
+        com = (mass[:, None] * d.xipos[bodies]).sum(0) / mass.sum()
+        return self._sensor_rot().T @ (com - d.site_xpos[self.ft_site])
+
+    # ------------------------------------------------------------------ stepping and recording
+
+    def step(self, n: int = 1) -> None:
+        """Advance the physics ``n`` steps (recording on the sampling grid, filtering the wrench)."""
+        m, d = self.model, self.data
+        every = self.control_steps
+        alpha = every * self.dt / (self.filter_tau + every * self.dt)
+        for _ in range(n):
+            mujoco.mj_step(m, d)
+            self.steps += 1
+            if self.steps % every == 0:
+                self._filtered += alpha * (self._tared() - self._filtered)
+            if self._recording and self.steps % self.record_every == 0:
+                self._rows.append(self._row())
+
+    def hold(self, seconds: float) -> None:
+        """Keep the current targets for ``seconds`` (rounded up to control ticks)."""
+        self.step(self.control_steps * max(1, int(math.ceil(seconds / (self.control_steps * self.dt) - 1e-9))))
+
+    def _row(self) -> np.ndarray:
+        row = np.zeros(len(COLUMNS))
+        row[2:9] = self.tcp_pose()
+        row[9:15] = self.data.qpos[self.arm_qpos]
+        row[15] = self.gripper_opening()
+        row[16:22] = self._tared()
+        return row
+
+    def align(self) -> None:
+        """Step (holding the targets) up to the next sampling instant."""
+        left = (-self.steps) % self.record_every
+        if left:
+            self.step(left)
+
+    def begin_record(self) -> None:
+        """Start a skill's trajectory: align to the sampling grid and record the first row."""
+        self.align()
+        self._rows = [self._row()]
+        self._recording = self.recording_enabled
+
+    def end_record(self, success: bool) -> np.ndarray:
+        """End a skill's trajectory on the sampling grid: (T, 22) rows with the EOS token set on
+        the last row and the success token on every row (:data:`COLUMNS`)."""
+        was = self._recording
+        self.align()                   # the step reaching the grid records the last row
+        self._recording = False
+        if not was:
+            return np.zeros((0, len(COLUMNS)))
+        rows = np.array(self._rows)
+        rows[:, 1] = float(success)
+        rows[-1, 0] = 1.0
+        self._rows = []
+        return rows
+
+    # ------------------------------------------------------------------ arm commands
+
+    def set_arm_target(self, q: np.ndarray, qdot: np.ndarray | None = None) -> None:
+        """Command joint targets (6,) (and their velocity (6,), for the feed-forward)."""
+        self.q_cmd = np.clip(np.asarray(q, float), self.q_lower, self.q_upper)
+        ctrl = self.q_cmd if qdot is None else self.q_cmd + self.feedforward * np.asarray(qdot, float)
+        self.data.ctrl[self.arm_act] = ctrl
+
+    def move_joints(self, q_goal: np.ndarray, duration: float, profile: Callable[[float], float] | None = None,
+                    stop: Callable[[], bool] | None = None) -> bool:
+        """Interpolate the joint targets from ``q_cmd`` to ``q_goal`` (6,) in ``duration`` s.
+
+        ``profile(t / duration)`` maps time to path fraction (default: a smooth quintic);
+        ``stop()`` is polled every tick (True aborts; the method then returns False).
+        """
+        q0 = self.q_cmd.copy()
+        q1 = np.asarray(q_goal, float)
+        profile = profile or (lambda u: u * u * u * (10 - 15 * u + 6 * u * u))
+        tick = self.control_steps * self.dt
+        n = max(1, int(math.ceil(duration / tick - 1e-9)))
+        prev = 0.0
+        for i in range(1, n + 1):
+            s = profile(min(1.0, i / n))
+            self.set_arm_target(q0 + s * (q1 - q0), (s - prev) * (q1 - q0) / tick)
+            prev = s
+            self.step(self.control_steps)
+            if stop is not None and stop():
+                self.set_arm_target(self.q_cmd)
+                return False
+        self.set_arm_target(q1)
+        return True
+
+    def press(self, force: np.ndarray) -> None:
+        """Hold the arm where it is, pushing the tool with ``force`` (3,) (world, N) against what
+        it touches: joint targets ``q + J^T [force; 0] / kp`` (the servos' static stiffness)."""
+        q = self.q()
+        tau = self.jacobian(q)[:3].T @ np.asarray(force, float)
+        self.set_arm_target(q + tau / self.kp)
+
+    def settle(self, q_goal: np.ndarray | None = None, timeout: float = 1.5, tol: float = 2e-3,
+               vel_tol: float = 0.02) -> bool:
+        """Hold the targets until the arm is within ``tol`` rad of ``q_goal`` (default the
+        targets) and slower than ``vel_tol`` rad/s, or ``timeout`` s passed; whether it settled."""
+        goal = self.q_cmd if q_goal is None else np.asarray(q_goal, float)
+        tick = self.control_steps
+        for _ in range(int(timeout / (tick * self.dt)) + 1):
+            if np.max(np.abs(self.q() - goal)) < tol and np.max(np.abs(self.qdot())) < vel_tol:
+                return True
+            self.step(tick)
+        return False
+
+    # ------------------------------------------------------------------ kinematics (scratch data)
+
+    def _scratch_arm(self, q: np.ndarray, jacobian: bool = False) -> None:
+        s = self.scratch
+        s.qpos[self.arm_qpos] = q
+        mujoco.mj_kinematics(self.model, s)
+        if jacobian:
+            mujoco.mj_comPos(self.model, s)
+
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        """(4, 4) world TCP pose at arm configuration ``q`` (6,)."""
+        self._scratch_arm(q)
+        return R.site_pose(self.model, self.scratch, R.TCP_SITE)
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """(6, 6) world-frame geometric Jacobian of the TCP (rows [v; w]) at ``q`` (6,)."""
+        self._scratch_arm(q, jacobian=True)
+        return self._site_jacobian()
+
+    def _site_jacobian(self) -> np.ndarray:
+        mujoco.mj_jacSite(self.model, self.scratch, self._jp, self._jr, self.tcp_site)
+        J = np.empty((6, 6))
+        J[:3] = self._jp[:, self.arm_dof]
+        J[3:] = self._jr[:, self.arm_dof]
+        return J
+
+    def ik_step(self, T_target: np.ndarray, q: np.ndarray, iterations: int = 1, damping: float = 1e-3,
+                max_step: float = 0.2) -> tuple[np.ndarray, float, float]:
+        """Damped-least-squares differential IK towards ``T_target`` (4, 4) from ``q`` (6,):
+        ``(q_new, position error m, rotation error rad)``, the errors measured at the start of
+        the last iteration (an upper bound of the errors at ``q_new``)."""
+        q = np.asarray(q, float).copy()
+        s, sid = self.scratch, self.tcp_site
+        pe = re = 0.0
+        eye = damping ** 2 * np.eye(6)
+        for _ in range(iterations):
+            self._scratch_arm(q, jacobian=True)
+            J = self._site_jacobian()
+            e = np.empty(6)
+            e[:3] = T_target[:3, 3] - s.site_xpos[sid]
+            e[3:] = rotation_error(T_target[:3, :3], s.site_xmat[sid].reshape(3, 3))
+            pe, re = float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:]))
+            dq = J.T @ np.linalg.solve(J @ J.T + eye, e)
+            big = float(np.max(np.abs(dq)))
+            if big > max_step:
+                dq *= max_step / big
+            q = np.minimum(np.maximum(q + dq, self.q_lower), self.q_upper)
+        return q, pe, re
+
+    def solve_ik(self, T_target: np.ndarray, q: np.ndarray, iterations: int = 50, pos_tol: float = 1e-5,
+                 rot_tol: float = 1e-4) -> tuple[np.ndarray, bool]:
+        """Local IK (iterated :meth:`ik_step`) from ``q``: ``(q (6,), converged)``."""
+        q = np.asarray(q, float).copy()
+        for _ in range(iterations):
+            q_next, pe, re = self.ik_step(T_target, q, iterations=1, damping=1e-4, max_step=0.3)
+            if pe < pos_tol and re < rot_tol:
+                return q, True
+            q = q_next
+        return q, False
+
+    def track(self, T_target: np.ndarray, iterations: int = 1) -> tuple[float, float]:
+        """One control tick of Cartesian control: joint targets from differential IK towards
+        ``T_target`` (4, 4), then :attr:`control_steps` physics steps; the IK errors (m, rad)."""
+        q_prev = self.q_cmd.copy()
+        q, pe, re = self.ik_step(T_target, q_prev, iterations=iterations)
+        self.set_arm_target(q, (q - q_prev) / (self.control_steps * self.dt))
+        self.step(self.control_steps)
+        return pe, re
+
+    # ------------------------------------------------------------------ gripper
+
+    def set_gripper(self, width: float) -> None:
+        """Command the pad-to-pad opening (m)."""
+        self.data.ctrl[self.grip_act] = float(np.clip(width, R.GRIPPER_CLOSED, R.GRIPPER_MAX_OPENING))
+
+    def set_grip_force(self, force: float | None) -> None:
+        """Limit the squeeze of each pad to ``force`` N (``None``: the model's own servo).
+
+        The gripper's servo is stiffened so that it saturates at the limit while closing on an
+        object (the model's default servo saturates at about 30 N per pad only when nearly open).
+        """
+        gain, bias, frc = (a.copy() for a in self._grip_defaults)
+        if force is not None:
+            tendon = 2.0 * float(force)                 # tendon coefficients 0.5: pad force = tendon / 2
+            kp = max(-2 * gain[0], tendon / 0.004)      # saturate 4 mm before the target
+            kp = min(kp, 60000.0)
+            gain[0] = -kp / 2
+            bias[0], bias[1] = kp * R.GRIPPER_MAX_OPENING / 2, -kp
+            frc = np.array([-tendon, tendon])
+        m = self.model
+        m.actuator_gainprm[self.grip_act] = gain
+        m.actuator_biasprm[self.grip_act] = bias
+        m.actuator_forcerange[self.grip_act] = frc
+
+    def gripper_speed(self) -> float:
+        """Opening speed (m/s, negative while closing)."""
+        m, d = self.model, self.data
+        a = m.joint(R.GRIPPER_JOINT_NAMES[0]).dofadr[0]
+        b = m.joint(R.GRIPPER_JOINT_NAMES[1]).dofadr[0]
+        return float(-(d.qvel[a] + d.qvel[b]))
+
+    def between_pads(self) -> int | None:
+        """The body (id) that both pads (or finger links) touch, if any and not the robot's."""
+        m, d = self.model, self.data
+        left = {m.geom("left_pad").id, m.geom("left_finger_link").id}
+        right = {m.geom("right_pad").id, m.geom("right_finger_link").id}
+        touching: dict[str, set[int]] = {"l": set(), "r": set()}
+        for c in d.contact[:d.ncon]:
+            for mine, other in ((c.geom1, c.geom2), (c.geom2, c.geom1)):
+                body = int(m.geom_bodyid[other])
+                if body in self.robot_bodies:
+                    continue
+                if mine in left:
+                    touching["l"].add(body)
+                elif mine in right:
+                    touching["r"].add(body)
+        both = touching["l"] & touching["r"]
+        return min(both) if both else None
+
+    # ------------------------------------------------------------------ collision queries
+
+    def _contact(self, g1: int, g2: int, dist: float, index: int = 0) -> Contact:
+        m = self.model
+        return Contact(m.geom(g1).name or f"geom{g1}", m.geom(g2).name or f"geom{g2}",
+                       m.body(int(m.geom_bodyid[g1])).name, m.body(int(m.geom_bodyid[g2])).name, float(dist), index)
+
+    def path_contacts(self, path: np.ndarray, tolerance: float = 5e-4, first_only: bool = True) -> list[Contact]:
+        """Unexpected contacts along a joint path (N, 6), checked in the scratch data.
+
+        Every sample puts the arm at the path's configuration, the rest of the world as it is
+        now, and the held object (if any) where the TCP carries it. Reported: contacts between
+        robot geoms and the world, between the held object and the world, and between robot
+        links (self-collision; the model already excludes neighbouring links), deeper than
+        ``tolerance``. Ignored: the held object with the robot, the gripper with itself, and
+        pairs already in contact at the path's first sample unless they get more than 2 mm
+        deeper (e.g. a grasped product leaving the surface it lies on).
+        """
+        m, s, d = self.model, self.scratch, self.data
+        path = np.atleast_2d(np.asarray(path, float))
+        s.qpos[:] = d.qpos
+        s.qvel[:] = 0
+        held = self.held
+        if held is not None:
+            jnt = m.body_jntadr[held]
+            free = jnt >= 0 and m.jnt_type[jnt] == mujoco.mjtJoint.mjJNT_FREE
+            T_tcp = self.tcp_matrix()
+            T_obj = np.eye(4)
+            T_obj[:3, :3] = d.xmat[held].reshape(3, 3)
+            T_obj[:3, 3] = d.xpos[held]
+            rel = np.linalg.inv(T_tcp) @ T_obj
+            adr = m.jnt_qposadr[jnt] if free else None
+        found: list[Contact] = []
+        start: dict[tuple[int, int], float] = {}
+        for i, q in enumerate(path):
+            s.qpos[self.arm_qpos] = q
+            mujoco.mj_kinematics(m, s)
+            if held is not None and free:
+                T = R.site_pose(m, s, R.TCP_SITE) @ rel
+                s.qpos[adr:adr + 3] = T[:3, 3]
+                quat = np.zeros(4)
+                mujoco.mju_mat2Quat(quat, np.ascontiguousarray(T[:3, :3]).reshape(9))
+                s.qpos[adr + 3:adr + 7] = quat
+                mujoco.mj_kinematics(m, s)
+            mujoco.mj_collision(m, s)
+            for c in s.contact[:s.ncon]:
+                b1, b2 = int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])
+                r1, r2 = b1 in self.robot_bodies or b1 == held, b2 in self.robot_bodies or b2 == held
+                if not r1 and not r2:      # world-world
+                    continue
+                if r1 and r2 and (held in (b1, b2) or (b1 in self.tool_bodies and b2 in self.tool_bodies)):
+                    continue               # the held object with the robot, the gripper with itself
+                key = (min(c.geom1, c.geom2), max(c.geom1, c.geom2))
+                if i == 0:
+                    start[key] = min(start.get(key, 0.0), float(c.dist))
+                    continue
+                limit = start[key] - 0.002 if key in start else -tolerance
+                if c.dist < limit:
+                    found.append(self._contact(c.geom1, c.geom2, c.dist, i))
+            if found and first_only:
+                return found
+        return found
+
+    def interpolate(self, q0: np.ndarray, q1: np.ndarray, max_step: float = 0.005) -> np.ndarray:
+        """(N, 6) straight joint-space path from ``q0`` to ``q1``, joints moving <= ``max_step`` rad
+        between samples (both ends included)."""
+        q0, q1 = np.asarray(q0, float), np.asarray(q1, float)
+        n = max(1, int(math.ceil(np.max(np.abs(q1 - q0)) / max_step)))
+        u = np.linspace(0.0, 1.0, n + 1)[:, None]
+        return q0 + u * (q1 - q0)
+
+    def world_to_mount(self, T_world: np.ndarray) -> np.ndarray:
+        """A world pose (4, 4) in the robot's mount frame (the frame of :mod:`sim.kinematics`)."""
+        return np.linalg.inv(self.mount) @ T_world
+

@@ -1,0 +1,119 @@
+"""Execute a source program (:class:`synth.program.Program`) in the MuJoCo physics.
+
+::
+
+    from synth.program import Program
+    from sim.execute import run_program
+    program = Program.load("tests/data/sim/lab_hang.json")
+    goal = {"relation": "hangs_on", "object": scene.iri("HealingSalve_0"), "target": scene.iri("ShelfMountingBar_0")}
+    report = run_program(program, scene, perturb_seed=3, goal=goal)
+    report.success, report.task_success, report.failed     # (True, True, None)
+    report.skill_results[0].trajectory.shape                 # (T, 22), see sim.control.COLUMNS
+    save_trajectories("run.npz", report.skill_results)       # for training
+
+The scene is reset to its initial state (keyframe ``home``, bars at their nominal places)
+and, with ``perturb_seed``, perturbed (:func:`sim.perturb.perturb`). Skills run in program
+order (subprograms, then their skills) on one :class:`sim.control.Controller`; execution stops
+at the first failing skill. With a ``goal`` (see :func:`sim.goals.check_goal`) the physics runs
+on for ``settle`` s after the last skill and the goal is checked (``task_success``); without one
+``task_success`` is ``None``. The physics state is left as the execution ended.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+from sim.control import Controller
+from sim.goals import GoalCheck, check_goal
+from sim.perturb import Perturbation, perturb, unperturb
+from sim.skills import SkillResult, execute_skill, load_trajectories, save_trajectories
+
+__all__ = ["ExecutionReport", "load_trajectories", "run_program", "save_trajectories"]
+
+
+@dataclass
+class ExecutionReport:
+    """The outcome of :func:`run_program`.
+
+    ``success``: every skill succeeded; ``task_success``: the goal holds afterwards (``None``
+    without a goal); ``failed``: ``"subprogram/skill"`` of the failing skill; ``sim_time`` and
+    ``wall_time`` in seconds (``real_time_factor`` = their ratio).
+    """
+
+    success: bool
+    skill_results: list[SkillResult]
+    task_success: bool | None
+    sim_time: float
+    wall_time: float
+    failed: str | None = None
+    goal: GoalCheck | None = None
+    perturbation: Perturbation | None = None
+    paths: list[str] = field(default_factory=list)    # "subprogram/skill" of each result
+
+    @property
+    def real_time_factor(self) -> float:
+        """Simulated seconds per wall-clock second."""
+        return self.sim_time / self.wall_time if self.wall_time > 0 else float("inf")
+
+    def summary(self) -> str:
+        """One line per executed skill, then the outcome."""
+        lines = [f"{path:<28} {r.skill:<28} {'ok  ' if r.success else 'FAIL'} {r.duration:6.2f} s  {r.reason}"
+                 for path, r in zip(self.paths, self.skill_results)]
+        task = "n/a" if self.task_success is None else ("yes" if self.task_success else "no")
+        lines.append(f"success={self.success} task_success={task} sim {self.sim_time:.2f} s, wall "
+                     f"{self.wall_time:.2f} s ({self.real_time_factor:.1f}x real time)"
+                     + (f"; goal: {self.goal.reason}" if self.goal is not None else ""))
+        return "\n".join(lines)
+
+
+def run_program(program, scene, *, perturb_seed: int | None = None, record: bool = True,
+                goal: Mapping[str, Any] | Sequence[Mapping[str, Any]] | None = None, reset: bool = True,
+                settle: float = 0.5, perturbation: Mapping[str, float] | None = None,
+                controller: Controller | None = None) -> ExecutionReport:
+    """Run ``program`` in ``scene``'s physics (module docs).
+
+    Args:
+        program: the source program.
+        scene: a :class:`sim.scene.Scene` (or a ``model``/``data`` holder with our robot).
+        perturb_seed: perturb the initial world with this seed (``None``: nominal world).
+        record: record the skills' trajectories.
+        goal: the task's goal, checked after the execution.
+        reset: start from the scene's initial state (and nominal bar positions).
+        settle: seconds the physics runs on before the goal check.
+        perturbation: keyword arguments of :func:`sim.perturb.perturb` (``bar_tip``, ``product``).
+        controller: run on this controller instead of a new one (``reset`` must be False).
+    """
+    if program.scene and getattr(scene, "name", None) and program.scene != scene.name:
+        raise ValueError(f"program {program.name!r} is for scene {program.scene!r}, not {scene.name!r}")
+    wall = time.perf_counter()
+    applied = None
+    if reset:
+        if controller is not None:
+            raise ValueError("a given controller runs on the current state: pass reset=False")
+        unperturb(scene)
+        scene.reset()
+        if perturb_seed is not None:
+            applied = perturb(scene, perturb_seed, **dict(perturbation or {}))
+    elif perturb_seed is not None:
+        raise ValueError("perturb_seed needs reset=True")
+    ctl = controller or Controller(scene, record=record)
+    t0 = ctl.time
+    results: list[SkillResult] = []
+    paths: list[str] = []
+    failed = None
+    for sub, skill in program.skills():
+        result = execute_skill(ctl, skill)
+        results.append(result)
+        paths.append(f"{sub.name}/{skill.name}")
+        if not result.success:
+            failed = paths[-1]
+            break
+    checked = None
+    if goal is not None:
+        ctl.hold(settle)
+        checked = check_goal(scene, goal)
+    return ExecutionReport(success=failed is None, skill_results=results,
+                           task_success=None if checked is None else bool(checked), sim_time=ctl.time - t0,
+                           wall_time=time.perf_counter() - wall, failed=failed, goal=checked,
+                           perturbation=applied, paths=paths)
