@@ -1,6 +1,6 @@
 """Synthesis benchmark and the seed's "Plan succ." column.
 
-Run: .venv/bin/python bench/synth.py [--plan-succ] [--scenes lab supermarket]
+Run: .venv/bin/python bench/synth.py [--plan-succ] [--scenes lab supermarket] [--demos STEM ...]
 Prints the time to the first valid program for one demo per scenario in each scene (IK and
 collision checks included), with the time per stage; with --plan-succ, for every demo in
 examples/demos/ and each scene, how many candidate task sequences ground to a program,
@@ -31,6 +31,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--plan-succ", action="store_true")
     parser.add_argument("--scenes", nargs="+", default=["lab", "supermarket"])
+    parser.add_argument("--demos", nargs="+", help="demo file stems (default: all of examples/demos)")
     args = parser.parse_args()
     with KnowledgeBase() as kb:
         scenes = {name: load_scene(kb, name) for name in args.scenes}
@@ -49,7 +50,10 @@ def main() -> None:
         print()
         table: dict[tuple[str, str], list[tuple[int, int]]] = defaultdict(list)
         t_all = time.perf_counter()
-        for path in sorted(glob.glob(str(ROOT / "examples/demos/*.json"))):
+        paths = sorted(glob.glob(str(ROOT / "examples/demos/*.json")))
+        if args.demos:
+            paths = [p for p in paths if Path(p).stem in args.demos]
+        for path in paths:
             variant = Path(path).stem.split("_")[1]
             for scene_name, scene in scenes.items():
                 result = synthesize(kb, path, scene, all_programs=True)
