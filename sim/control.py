@@ -180,18 +180,11 @@ _GRIP_DEFAULTS: "weakref.WeakKeyDictionary[mujoco.MjModel, tuple[np.ndarray, ...
 
 def _mount_from_base(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
     """(4, 4) world pose of the robot's mount frame (the frame of :mod:`sim.kinematics`)."""
-    robot = R.robot_spec().compile()
-    d = mujoco.MjData(robot)
-    mujoco.mj_kinematics(robot, d)
-    b = robot.body(R.BASE_BODY).id
-    base_in_mount = np.eye(4)
-    base_in_mount[:3, :3] = d.xmat[b].reshape(3, 3)
-    base_in_mount[:3, 3] = d.xpos[b]
     bid = model.body(R.BASE_BODY).id
     base = np.eye(4)
     base[:3, :3] = data.xmat[bid].reshape(3, 3)
     base[:3, 3] = data.xpos[bid]
-    return base @ np.linalg.inv(base_in_mount)
+    return base @ np.linalg.inv(R.base_in_mount())
 
 
 class Controller:

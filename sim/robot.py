@@ -46,6 +46,8 @@ Quaternions are scalar-LAST ``[qx, qy, qz, qw]`` everywhere in this project
 """
 from __future__ import annotations
 
+import functools
+
 import re
 from pathlib import Path
 from typing import Sequence
@@ -228,6 +230,19 @@ def set_recommended_options(spec: mujoco.MjSpec, timestep: float = 0.002) -> muj
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = 10.0
     return spec
+
+
+@functools.lru_cache(maxsize=None)
+def base_in_mount() -> np.ndarray:
+    """(4, 4) pose of the robot's ``base`` body in its mount frame (the kinematics frame)."""
+    m = robot_spec().compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    b = m.body(BASE_BODY).id
+    T = np.eye(4)
+    T[:3, :3] = d.xmat[b].reshape(3, 3)
+    T[:3, 3] = d.xpos[b]
+    return T
 
 
 def attach_robot(

@@ -110,19 +110,6 @@ def _quat_xyzw(m: np.ndarray) -> np.ndarray:
     return R.quat_wxyz_to_xyzw(q)
 
 
-@functools.lru_cache(maxsize=None)
-def _base_in_mount() -> np.ndarray:
-    """(4, 4) pose of the robot's ``base`` body in its mount frame (the kinematics frame)."""
-    m = R.robot_spec().compile()
-    d = mujoco.MjData(m)
-    mujoco.mj_kinematics(m, d)
-    b = m.body(R.BASE_BODY).id
-    T = np.eye(4)
-    T[:3, :3] = d.xmat[b].reshape(3, 3)
-    T[:3, 3] = d.xpos[b]
-    return T
-
-
 @dataclass
 class Scene:
     """A loaded scene: the compiled MuJoCo model and data and the individuals of its map."""
@@ -198,7 +185,7 @@ class Scene:
         if ind.frame != R.BASE_BODY and not ind.frame.endswith("/" + R.BASE_BODY):
             # the robot's own body is its mount frame (build_scenes.py makes it so)
             return self.frame_matrix(iri)
-        return self.frame_matrix(iri) @ np.linalg.inv(_base_in_mount())
+        return self.frame_matrix(iri) @ np.linalg.inv(R.base_in_mount())
 
     @property
     def robot_base_pose(self) -> np.ndarray:
