@@ -34,7 +34,6 @@ in nrp) in the MuJoCo world frame.
 """
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
