@@ -12,6 +12,8 @@ Usage::
     nrp neem ingest examples/demos/*.json                # check traces, build NEEMs
     nrp abstract demo.json [--json] [--max N]            # candidate task sequences + explanations
     nrp synth demo.json --scene lab -o out/              # a program for the lab workcell
+    nrp run program.json --scene lab [--perturb 3] [--render out.png]   # execute it in MuJoCo
+    nrp eval examples/demos --scene lab -o out/          # synthesize + execute every demo: table, CSV, plot
 
 Each subcommand is a small function ``cmd_<name>(args) -> int`` (the exit
 code); errors that users can fix print one line to stderr and exit 2.
@@ -222,6 +224,77 @@ def cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------- run / eval
+def cmd_run(args: argparse.Namespace) -> int:
+    if args.render:
+        os.environ.setdefault("MUJOCO_GL", "osmesa")   # before mujoco is imported
+    from kb.bridge import KnowledgeBase
+    from sim.evaluate import goal_for, parse_goal, render
+    from sim.execute import run_program
+    from sim.scene import SceneError, load_scene
+    from synth.program import Program, ProgramError
+
+    try:
+        program = Program.load(args.program)
+    except (OSError, ValueError, ProgramError) as exc:
+        raise UsageError(f"{args.program}: {exc}") from None
+    with KnowledgeBase() as kb:
+        try:
+            scene = load_scene(kb, args.scene)
+        except SceneError as exc:
+            raise UsageError(str(exc)) from None
+        try:
+            goal = parse_goal(args.goal, scene) if args.goal else goal_for(program, scene)
+            report = run_program(program, scene, perturb_seed=args.perturb, goal=goal, record=False)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+    if goal is None:
+        print("no goal given or inferred from the program: task success is not checked")
+    else:
+        short = lambda iri: iri.rsplit("#", 1)[-1]  # noqa: E731
+        print(f"goal: {short(goal['object'])} {goal['relation']} {short(goal['target'])}")
+    print(report.summary())
+    if args.render:
+        render(scene, args.render)
+        print(f"wrote {args.render}")
+    return 0 if report.success and report.task_success is not False else 1
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    import time
+
+    from kb.bridge import KnowledgeBase
+    from sim.evaluate import evaluate_demos, plot, table, write_csv
+    from sim.scene import SceneError, load_scene
+
+    folder = Path(args.folder)
+    if not folder.is_dir() or not any(folder.glob("*.json")):
+        raise UsageError(f"{folder}: no demonstrations (*.json) at its top level")
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+
+    def progress(row) -> None:
+        print(f"{row.demo:<32} cands {row.candidates:>3} (tried {row.considered}), grounded {row.grounded}, "
+              f"task {row.task_successes}/{row.executions}  [{row.synth_time:.1f} s + {row.exec_time:.1f} s]",
+              flush=True)
+
+    with KnowledgeBase() as kb:
+        try:
+            scene = load_scene(kb, args.scene)
+        except SceneError as exc:
+            raise UsageError(str(exc)) from None
+        rows = evaluate_demos(kb, folder, scene, perturb_seeds=args.perturb_seeds,
+                              max_candidates=args.max_candidates, progress=progress)
+    wall = time.perf_counter() - t0
+    write_csv(rows, out / "eval.csv")
+    plot(rows, out / "eval.png", title=f"{folder.name} in scene {args.scene}")
+    print()
+    print(table(rows))
+    print(f"\n{len(rows)} demos in {wall:.0f} s; wrote {out / 'eval.csv'} and {out / 'eval.png'}")
+    return 0
+
+
 def _write(path: Path, text: str) -> None:
     """Write a file atomically (a reader never sees half of it)."""
     tmp = path.with_suffix(path.suffix + ".tmp")
@@ -283,6 +356,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="folder for program.json, program.txt and the report")
     p.add_argument("--all", action="store_true", help="ground every candidate task sequence, not just the first")
     p.set_defaults(func=cmd_synth)
+
+    p = sub.add_parser("run", help="execute a program (JSON) in a scene's MuJoCo physics")
+    p.add_argument("program", help="a program.json (nrp-program/1)")
+    p.add_argument("--scene", required=True, help="a scene name (lab, supermarket) or a path to its .xml/.ttl")
+    p.add_argument("--perturb", type=int, metavar="SEED", help="perturb the bars and products with this seed")
+    p.add_argument("--render", metavar="PNG", help="write an image of the final state (offscreen, OSMesa)")
+    p.add_argument("--goal", metavar="REL:OBJ:TARGET",
+                   help="e.g. hangs_on:HealingSalve_0:ShelfMountingBar_0 (default: inferred from the program)")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("eval", help="synthesize and execute every demonstration of a folder: table, CSV, plot")
+    p.add_argument("folder", help="a folder of nrp-trace/1 files (its top level only)")
+    p.add_argument("--scene", required=True, help="a scene name (lab, supermarket) or a path to its .xml/.ttl")
+    p.add_argument("-o", "--output", default="eval_out", help="folder for eval.csv and eval.png (default eval_out)")
+    p.add_argument("--perturb-seeds", type=int, default=0,
+                   help="each program runs unperturbed and once per seed 0..N-1 (default 0: unperturbed only)")
+    p.add_argument("--max-candidates", type=int, default=4,
+                   help="candidate task sequences synthesis grounds per demo (default 4)")
+    p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("record", help="record a scripted demonstration in the MuJoCo supermarket")
     p.add_argument("--scenario", required=True, choices=["hang", "unhang", "place"])

@@ -196,6 +196,19 @@ def _tcp_holding(world: World, product_pose: np.ndarray) -> np.ndarray:
     return product_pose @ np.linalg.inv(world.held_in_tcp)
 
 
+#: Hanging by touch (seed's Listing 4.9: approach, touch the tip, spiral, slide on) needs the
+#: tip to *meet the tab*: with the hole exactly on the bar's axis the touch finds nothing (the
+#: bar threads the hole) and fails in the physics. So the approach raises the product by
+#: TOUCH_OFFSET (world z): the tip meets the tab's frame below the hole (16 mm high, bar radius
+#: 4 mm), and the spiral (its extents set for this task in skills.ttl, 20 mm) finds the hole.
+TOUCH_OFFSET = 0.008
+
+
+def _touch_approach(T: np.ndarray) -> np.ndarray:
+    """The pre-touch TCP matrix: ``T`` raised by :data:`TOUCH_OFFSET`."""
+    return _above(T, TOUCH_OFFSET)
+
+
 def _prehang(ctx: Context, world: World, product: str, bar: str, standoff: float) -> np.ndarray:
     """The TCP matrix with the held product's hole on the bar's axis, ``standoff`` before the tip."""
     nominal_tcp = R.pose_to_matrix(prehang_tcp_pose(ctx.scene, product, bar, standoff=standoff))
@@ -285,8 +298,8 @@ def ground_making_contact(ctx: Context, world: World):
 
     def build(p: Plan):
         if _is_peg(ctx, target):
-            p.move_to_point("approach", _prehang(ctx, p.world, product, target, p.standoff()),
-                            "hole on the bar's axis in front of its tip")
+            p.move_to_point("approach", _touch_approach(_prehang(ctx, p.world, product, target, p.standoff())),
+                            f"in front of the bar's tip, the hole {TOUCH_OFFSET * 1000:.0f} mm above its axis")
             p.contact("touch", p.standoff(), "until the tab touches the bar tip", ignore=frozenset({_frame(ctx, target)}))
         else:
             p.move_to_point("approach", _above(p.world.tcp_matrix(), 0.0), "hold position")
@@ -300,10 +313,11 @@ def ground_insert_hole_onto_peg(ctx: Context, world: World):
 
     def build(p: Plan):
         standoff = p.standoff()
-        pre = _prehang(ctx, p.world, product, bar, standoff)
-        at_tip = _prehang(ctx, p.world, product, bar, 0.0)
+        pre = _touch_approach(_prehang(ctx, p.world, product, bar, standoff))
+        at_tip = _touch_approach(_prehang(ctx, p.world, product, bar, 0.0))
         if np.linalg.norm(p.world.tcp_matrix()[:3, 3] - at_tip[:3, 3]) > 2e-3:  # not touching the tip yet
-            p.move_to_point("approach", pre, f"hole on the bar's axis, {standoff * 100:.0f} cm before its tip")
+            p.move_to_point("approach", pre, f"{standoff * 100:.0f} cm before the bar's tip, the hole "
+                                             f"{TOUCH_OFFSET * 1000:.0f} mm above its axis")
             p.contact("touch", standoff, "until the tab touches the bar tip", ignore=ignore)
         p.spiral("search", "find the bar tip with the hole")
         p.insert("slide_on", "slide the product onto the bar", ignore=ignore)

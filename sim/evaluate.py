@@ -1,0 +1,304 @@
+"""Evaluation of synthesized programs in the physics: the goal a program should reach, and
+the seed's Table 4.1/4.2 analog over a folder of demonstrations.
+
+::
+
+    from sim.evaluate import goal_for, evaluate_demos
+    goal = goal_for(program, scene)     # {"relation": "hangs_on", "object": salve_iri, "target": bar_iri}
+    rows = evaluate_demos(kb, "examples/demos", scene)
+    print(table(rows))
+
+**Goal inference** (:func:`goal_for`) adds nothing to the program: it takes the *last*
+subprogram whose task type leaves the product somewhere (:data:`GOAL_TASKS`: hanging,
+putting into, placing, putting down, stacking, releasing), and the scene objects named in
+that subprogram's provenance (its ``kb_facts`` lines ``"<demo object> -> <scene object>
+(<types>)"``). The product is the object with a free joint in the MJCF; the target is the
+other non-robot object. The relation follows from the *target* in the scene, not from the
+task type: a thing with an ``nrp:Tip`` feature (a peg, a mounting bar) gives ``hangs_on``, a
+container (a site ``<body>_interior`` or a type whose name contains ``Basket``/``Container``)
+gives ``in``, anything else ``on``. So ``Transporting, Releasing`` over a basket is judged as
+"in the basket" like ``PuttingInto``. A program without such a subprogram has no goal
+(``None``): its executions count as failed tasks.
+
+**Evaluation** (:func:`evaluate_demo`): each demonstration is synthesized with
+``all_programs=True`` (one program per candidate task sequence that grounds, the candidates
+capped at ``max_candidates``); every program runs once per perturbation seed
+once in the nominal world and once per perturbation seed ``0 .. perturb_seeds-1``. "Plan succ."
+is grounded candidates / candidates considered, "task succ." executions whose goal holds /
+executions. If none of the first ``max_candidates`` candidates grounds (unhanging in the lab,
+where nothing hangs: the ExtractHoleFromPeg candidates come first), the demo is synthesized
+once more without the cap and without ``all_programs``: its first grounded program is
+executed, and "considered" is the candidates tried up to it. The scene is reset (and unperturbed) before each synthesis, since grounding reads
+the current physics state.
+"""
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import mujoco
+
+__all__ = ["GOAL_TASKS", "DemoResult", "evaluate_demo", "evaluate_demos", "goal_for", "parse_goal", "plot", "render",
+           "summarize", "table", "variant_of", "write_csv"]
+
+NRP = "http://w3id.org/nrp/robot#"
+SOMA = "http://www.ease-crc.org/ont/SOMA.owl#"
+
+#: Task types (full IRIs) whose end state is the task's goal.
+GOAL_TASKS = tuple(NRP + t for t in ("InsertHoleOntoPeg", "PegInHoleInsertion", "PuttingInto", "Stacking")) + \
+    tuple(SOMA + t for t in ("Placing", "PuttingDown", "Releasing"))
+
+
+def _scene_objects(sub) -> list[str]:
+    """The scene objects (local names) of a subprogram's provenance ``kb_facts``."""
+    out = []
+    for fact in sub.provenance.kb_facts:
+        if " -> " not in fact:
+            continue
+        local = fact.split(" -> ", 1)[1].split(" ", 1)[0].strip()
+        if local and local not in out:
+            out.append(local)
+    return out
+
+
+def _is_free(scene, iri: str) -> bool:
+    m = scene.model
+    ind = scene.individuals.get(iri)
+    if ind is None or ind.kind != "body":
+        return False
+    b = m.body(ind.frame).id
+    j = m.body_jntadr[b]
+    return j >= 0 and m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE
+
+
+def _is_robot(scene, iri: str) -> bool:
+    from sim.goals import _robot_bodies
+
+    ind = scene.individuals.get(iri)
+    if ind is None:
+        return False
+    m = scene.model
+    body = m.body(ind.frame).id if ind.kind == "body" else int(m.site_bodyid[m.site(ind.frame).id])
+    return body in _robot_bodies(m)
+
+
+def _relation(scene, target: str) -> str:
+    if any(owner == target and NRP + "Tip" in scene.individuals[f].types for f, owner in scene.features.items()):
+        return "hangs_on"
+    ind = scene.individuals[target]
+    if ind.kind == "body" and mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_SITE, ind.frame + "_interior") >= 0:
+        return "in"
+    if any(k in t.rsplit("#", 1)[-1] for t in ind.types for k in ("Basket", "Container")):
+        return "in"
+    return "on"
+
+
+def goal_for(program, scene) -> dict[str, str] | None:
+    """The goal ``{"relation", "object", "target"}`` (IRIs) ``program`` should reach in ``scene``,
+    from its last goal task (module docs), or ``None``."""
+    for sub in reversed(program.subprograms):
+        if sub.task_type not in GOAL_TASKS:
+            continue
+        iris = [scene.iri(n) for n in _scene_objects(sub)]
+        iris = [i for i in iris if i in scene.individuals and not _is_robot(scene, i)]
+        products = [i for i in iris if _is_free(scene, i)]
+        targets = [i for i in iris if i not in products]
+        if not products or not targets:
+            continue          # e.g. a Releasing without a supporter: look further back
+        return {"relation": _relation(scene, targets[0]), "object": products[0], "target": targets[0]}
+    return None
+
+
+def parse_goal(text: str, scene) -> dict[str, str]:
+    """``"hangs_on:HealingSalve_0:ShelfMountingBar_0"`` -> a goal with the scene's IRIs."""
+    parts = text.split(":")
+    if len(parts) != 3:
+        raise ValueError(f"goal {text!r}: expected RELATION:OBJECT:TARGET, e.g. hangs_on:HealingSalve_0:ShelfMountingBar_0")
+    relation, obj, target = parts
+    for name in (obj, target):
+        if scene.iri(name) not in scene.individuals:
+            raise ValueError(f"goal {text!r}: {name!r} is not an individual of scene {scene.name!r}")
+    return {"relation": relation, "object": scene.iri(obj), "target": scene.iri(target)}
+
+
+def variant_of(path: str | Path) -> str:
+    """The product variant of a demonstration file: the second ``_`` field of its name."""
+    parts = Path(path).stem.split("_")
+    return parts[1] if len(parts) > 1 else parts[0]
+
+
+@dataclass
+class DemoResult:
+    """One demonstration's row of the evaluation."""
+
+    demo: str
+    variant: str
+    scenario: str
+    candidates: int             # candidate task sequences of the abstraction (uncapped)
+    considered: int             # candidates synthesis tried (capped at max_candidates)
+    grounded: int               # candidates that grounded to a program
+    executions: int
+    task_successes: int
+    skill_successes: int        # executions whose every skill succeeded
+    synth_time: float
+    exec_time: float
+    failures: list[str] = field(default_factory=list)   # "program k seed s: reason" (first few)
+
+    @property
+    def plan_success(self) -> float:
+        return self.grounded / self.considered if self.considered else 0.0
+
+    @property
+    def task_success(self) -> float:
+        return self.task_successes / self.executions if self.executions else 0.0
+
+
+def evaluate_demo(kb, path: str | Path, scene, *, perturb_seeds: int = 0, max_candidates: int = 4,
+                  max_failures: int = 5) -> DemoResult:
+    """Synthesize all programs of one demonstration and execute them (module docs)."""
+    from sim.execute import run_program
+    from sim.perturb import unperturb
+    from synth.abstraction import abstract
+    from synth.synthesis import synthesize
+
+    path = Path(path)
+    unperturb(scene)
+    scene.reset()
+    t0 = time.perf_counter()
+    result = synthesize(kb, path, scene, all_programs=True, max_candidates=max_candidates)
+    trace_id = result.report.trace_id
+    total = len(abstract(kb, trace_id).candidates) if result.report.candidates >= max_candidates \
+        else result.report.candidates
+    considered, grounded = result.report.candidates, result.report.grounded_candidates
+    if not result.programs and total > considered:
+        # none of the first max_candidates grounds: the first program over all candidates
+        unperturb(scene)
+        scene.reset()
+        result = synthesize(kb, path, scene)
+        tried = [a.candidate for a in result.report.attempts]
+        considered, grounded = (max(tried) if tried else total), result.report.grounded_candidates
+    t1 = time.perf_counter()
+    seeds: list[int | None] = [None] + list(range(perturb_seeds))
+    executions = successes = skills_ok = 0
+    failures: list[str] = []
+    for k, program in enumerate(result.programs):
+        goal = goal_for(program, scene)
+        for seed in seeds:
+            executions += 1
+            if goal is None:
+                if len(failures) < max_failures:
+                    failures.append(f"program {k} seed {seed}: no goal inferred")
+                continue
+            report = run_program(program, scene, perturb_seed=seed, goal=goal, record=False)
+            skills_ok += report.success
+            successes += bool(report.task_success)
+            if not report.task_success and len(failures) < max_failures:
+                why = f"{report.failed}: {report.skill_results[-1].reason}" if report.failed else report.goal.reason
+                failures.append(f"program {k} seed {seed}: {why}")
+    unperturb(scene)
+    scene.reset()
+    return DemoResult(path.name, variant_of(path), path.stem.split("_")[0], total, considered, grounded, executions, successes, skills_ok, t1 - t0,
+                      time.perf_counter() - t1, failures)
+
+
+def evaluate_demos(kb, folder: str | Path, scene, *, perturb_seeds: int = 0, max_candidates: int = 4,
+                   progress=None) -> list[DemoResult]:
+    """:func:`evaluate_demo` for every ``*.json`` at the top level of ``folder`` (sorted)."""
+    rows = []
+    for path in sorted(Path(folder).glob("*.json")):
+        row = evaluate_demo(kb, path, scene, perturb_seeds=perturb_seeds, max_candidates=max_candidates)
+        rows.append(row)
+        if progress:
+            progress(row)
+    return rows
+
+
+def summarize(rows: Iterable[DemoResult]) -> list[dict[str, Any]]:
+    """Per product variant: # demos, # candidates (mean), plan succ., task succ."""
+    groups: dict[str, list[DemoResult]] = {}
+    for r in rows:
+        groups.setdefault(r.variant, []).append(r)
+    out = []
+    for variant, rs in sorted(groups.items()):
+        considered = sum(r.considered for r in rs)
+        executions = sum(r.executions for r in rs)
+        out.append({"variant": variant, "demos": len(rs), "candidates": sum(r.candidates for r in rs) / len(rs),
+                    "grounded": sum(r.grounded for r in rs), "considered": considered,
+                    "plan_success": sum(r.grounded for r in rs) / considered if considered else 0.0,
+                    "task_successes": sum(r.task_successes for r in rs), "executions": executions,
+                    "task_success": sum(r.task_successes for r in rs) / executions if executions else 0.0})
+    return out
+
+
+def table(rows: Iterable[DemoResult]) -> str:
+    """The per-variant table as text."""
+    lines = [f"{'variant':<14} {'# demos':>7} {'# cands (mean)':>15} {'plan succ.':>16} {'task succ.':>16}"]
+    for s in summarize(rows):
+        lines.append(f"{s['variant']:<14} {s['demos']:>7} {s['candidates']:>15.1f} "
+                     f"{s['grounded']:>4}/{s['considered']:<4} {s['plan_success']:>5.0%} "
+                     f"{s['task_successes']:>4}/{s['executions']:<4} {s['task_success']:>5.0%}")
+    return "\n".join(lines)
+
+
+CSV_FIELDS = ("demo", "variant", "scenario", "candidates", "considered", "grounded", "plan_success", "executions",
+              "task_successes", "task_success", "skill_successes", "synth_time", "exec_time", "failures")
+
+
+def write_csv(rows: Iterable[DemoResult], path: str | Path) -> None:
+    """One row per demonstration."""
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+        w.writeheader()
+        for r in rows:
+            d: Mapping[str, Any] = asdict(r)
+            w.writerow({**{k: d[k] for k in CSV_FIELDS if k in d}, "plan_success": round(r.plan_success, 4),
+                        "task_success": round(r.task_success, 4), "synth_time": round(r.synth_time, 2),
+                        "exec_time": round(r.exec_time, 2), "failures": " | ".join(r.failures)})
+
+
+def plot(rows: Iterable[DemoResult], path: str | Path, title: str = "") -> None:
+    """A bar plot of plan and task success per product variant (matplotlib, Agg)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    summary = summarize(rows)
+    x = np.arange(len(summary))
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.bar(x - 0.2, [s["plan_success"] * 100 for s in summary], 0.4, label="plan succ.")
+    ax.bar(x + 0.2, [s["task_success"] * 100 for s in summary], 0.4, label="task succ. (simulation)")
+    ax.set_xticks(x, [f"{s['variant']}\n({s['demos']} demos)" for s in summary])
+    ax.set_ylabel("%")
+    ax.set_ylim(0, 105)
+    ax.legend(loc="lower right")
+    ax.set_title(title or "synthesized programs per product variant")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def render(scene, path: str | Path, width: int = 640, height: int = 480) -> None:
+    """Write a PNG of the scene's current state with MuJoCo's offscreen renderer.
+
+    MuJoCo picks its GL backend when it is first imported: set ``MUJOCO_GL`` (``osmesa`` or
+    ``egl``) before that (``nrp run --render`` does); the default here only helps if it was not
+    imported yet."""
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "osmesa")
+    import mujoco as mj
+    from PIL import Image
+
+    m = scene.model
+    width, height = min(width, m.vis.global_.offwidth), min(height, m.vis.global_.offheight)
+    renderer = mj.Renderer(m, height=height, width=width)
+    try:
+        renderer.update_scene(scene.data)
+        Image.fromarray(renderer.render()).save(str(path))
+    finally:
+        renderer.close()
