@@ -22,6 +22,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
+from kb.bridge import expand
 from sim import robot as R
 from sim.scene import Scene, grasp_tcp_pose, prehang_tcp_pose
 from synth.abstraction import TaskCandidate
@@ -52,10 +53,7 @@ class Context:
 
     @property
     def task_iri(self) -> str:
-        from synth.program import PREFIXES
-
-        prefix, _, local = self.task.type.partition(":")
-        return PREFIXES[prefix] + local
+        return expand(self.task.type)
 
 
 class Plan:

@@ -29,13 +29,13 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from kb.bridge import KnowledgeBase, curie, quote_atom
+from kb.bridge import KnowledgeBase, curie, expand, quote_atom
 from sim.scene import Scene, load_scene
 from synth import neem
 from synth.abstraction import TaskCandidate, abstract
 from synth.actions import GROUNDINGS, OBJECT_REQUIREMENTS, ROLE_REQUIREMENTS, TASK_REQUIREMENTS, Context
 from synth.designators import Knowledge, ObjectDesignator, ObjectGrounding, resolve_objects
-from synth.program import PREFIXES, Program, Provenance, Subprogram
+from synth.program import Program, Provenance, Subprogram
 from synth.trace import Trace, read_trace
 from synth.world import World
 
@@ -266,7 +266,7 @@ def _program(trace: Trace, scene: Scene, candidate, assignment: dict[str, Object
         states = sorted({s for step in task.proof for s in step.trace_states})
         facts = tuple(f"{p.filler} -> {curie(assignment[p.filler].iri).rsplit('#', 1)[-1]} "
                       f"({assignment[p.filler].relaxation})" for p in task.parameters if p.filler in assignment)
-        prov = Provenance(_full(task.type), (task.action,), tuple(states), facts)
+        prov = Provenance(expand(task.type), (task.action,), tuple(states), facts)
         skills = []
         seen: dict[str, int] = {}
         for m in motions:
@@ -274,7 +274,7 @@ def _program(trace: Trace, scene: Scene, candidate, assignment: dict[str, Object
             if seen[m.name] > 1:
                 m.name = f"{m.name}_{seen[m.name]}"
             skills.append(m.to_skill(prov))
-        subprograms.append(Subprogram(name, _full(task.type), task.task, tuple(skills), prov))
+        subprograms.append(Subprogram(name, expand(task.type), task.task, tuple(skills), prov))
     return Program(
         _identifier(f"{trace.id}_{scene.name}"),
         description=f"Synthesized from demonstration {trace.id} for scene {scene.name}: "
@@ -283,8 +283,3 @@ def _program(trace: Trace, scene: Scene, candidate, assignment: dict[str, Object
         provenance=Provenance(trace.task, tuple(t.action for t in candidate), (),
                               (f"candidate task sequence: {', '.join(t.type for t in candidate)}",),
                               f"synthesised from demonstration {trace.id}"))
-
-
-def _full(curie_text: str) -> str:
-    prefix, _, local = curie_text.partition(":")
-    return PREFIXES[prefix] + local
