@@ -6,9 +6,11 @@ the gripper of ``sim/robots/gripper_2f85.xml``, compiled by MuJoCo), so the
 geometry has one source of truth.  :func:`chain_from_mjmodel` does what
 ``pk.build_chain_from_mjcf`` does, in float64 (see there why).
 
-Performance note: on a busy 2-core CPU torch's intra-op thread pool can make
-these small batched ops 10-100x slower; ``torch.set_num_threads(1)`` is
-usually fastest here (see ``bench/kinematics.py``).
+Performance note: on a busy 2-core CPU torch's intra-op thread pool makes
+these small batched ops 10-100x slower (a batch of eight 6x6 solves: 1.3 ms
+with 2 threads while the other core is busy, 18 us with one).  FK, Jacobian
+and IK therefore run single-threaded for batches of up to
+:data:`SMALL_BATCH` rows (:func:`one_thread`), whatever the process setting.
 
 Conventions
 -----------
@@ -39,8 +41,10 @@ several times slower because it iterates the whole batch.
 """
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
-from typing import NamedTuple, Optional
+from typing import Callable, Iterator, NamedTuple, Optional, TypeVar
 
 import mujoco
 import numpy as np
@@ -50,7 +54,39 @@ from pytorch_kinematics.transforms import rotation_conversions as rc
 
 from sim import robot as R
 
-__all__ = ["IKResult", "Kinematics", "pose7_to_matrix", "matrix_to_pose7", "pose_error"]
+__all__ = ["IKResult", "Kinematics", "one_thread", "pose7_to_matrix", "matrix_to_pose7", "pose_error"]
+
+#: Batches of up to this many rows run on one torch thread (see the module docs).
+SMALL_BATCH = 512
+
+_F = TypeVar("_F", bound=Callable)
+
+
+@contextlib.contextmanager
+def one_thread() -> Iterator[None]:
+    """Run torch on one intra-op thread inside the block, then restore the setting."""
+    n = torch.get_num_threads()
+    if n == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
+
+
+def _small_batches_on_one_thread(method: _F) -> _F:
+    """Decorator: call ``method(self, x, ...)`` under :func:`one_thread` when ``x`` has at
+    most :data:`SMALL_BATCH` rows (a single pose or configuration counts as one)."""
+    @functools.wraps(method)
+    def wrapper(self, x, *args, **kwargs):
+        rows = int(np.prod(np.shape(x)[:-2 if np.ndim(x) >= 2 and np.shape(x)[-2:] == (4, 4) else -1]))
+        if rows > SMALL_BATCH:
+            return method(self, x, *args, **kwargs)
+        with one_thread():
+            return method(self, x, *args, **kwargs)
+    return wrapper  # type: ignore[return-value]
 
 
 class IKResult(NamedTuple):
@@ -207,18 +243,22 @@ class Kinematics:
         return ((q >= self.lower - tol) & (q <= self.upper + tol)).all(dim=-1)
 
     # ---------------------------------------------------------------- FK / J
+    @_small_batches_on_one_thread
     def fk(self, q) -> torch.Tensor:
         """TCP pose. q: (B, 6) -> (B, 4, 4) in the mount frame."""
         return self.chain.forward_kinematics_tensor(self._q(q))[self._eef]
 
+    @_small_batches_on_one_thread
     def fk_pose7(self, q) -> torch.Tensor:
         """TCP pose. q: (B, 6) -> (B, 7) ``[x, y, z, qx, qy, qz, qw]``."""
         return matrix_to_pose7(self.fk(q))
 
+    @_small_batches_on_one_thread
     def jacobian(self, q) -> torch.Tensor:
         """Geometric Jacobian of the TCP. q: (B, 6) -> (B, 6, 6), rows [v; w]."""
         return self.chain.jacobian_tensor(self._q(q))
 
+    @_small_batches_on_one_thread
     def fk_and_jacobian(self, q) -> tuple[torch.Tensor, torch.Tensor]:
         """q: (B, 6) -> ((B, 4, 4) TCP pose, (B, 6, 6) Jacobian), one FK pass."""
         J, T = self.chain.jacobian_tensor(self._q(q), ret_eef_pose=True)
@@ -247,6 +287,7 @@ class Kinematics:
             best_d = torch.where(better, d, best_d)
         return best
 
+    @_small_batches_on_one_thread
     def ik(
         self,
         target,

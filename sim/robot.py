@@ -102,10 +102,12 @@ FT_TORQUE_SENSOR = "ft_torque"
 HOME_KEY = "home"
 
 # ---------------------------------------------------------------- numbers
-#: UR5e DH parameters (Universal Robots, metres / radians).
+#: UR5e DH parameters of our model (metres / radians): Universal Robots' published values
+#: with the lengths rounded to the millimetre as in the MuJoCo Menagerie UR5e (UR's own:
+#: d1 0.1625, a3 -0.3922, d4 0.1333, d5 0.0997, d6 0.0996).
 UR5E_DH = {
-    "d": (0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996),
-    "a": (0.0, -0.425, -0.3922, 0.0, 0.0, 0.0),
+    "d": (0.163, 0.0, 0.0, 0.134, 0.1, 0.1),
+    "a": (0.0, -0.425, -0.392, 0.0, 0.0, 0.0),
     "alpha": (np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0),
 }
 

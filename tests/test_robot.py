@@ -2,16 +2,12 @@
 
 Reference: the MuJoCo Menagerie UR5e at ``<repo>/../shared/robots/
 menagerie_ur5e/ur5e.xml`` (shipped without meshes; mesh geoms are stripped
-in memory).  Our arm is written from UR's DH parameters, while the Menagerie
-model rounds the link lengths (d1 0.163 vs 0.1625, a3 0.392 vs 0.3922,
-d4 0.134 vs 0.1333, d5 0.1 vs 0.0997, d6 0.1 vs 0.0996).  Therefore:
-
-* with the reference's link lengths substituted, every link frame of our
-  model equals the reference's to < 1e-6 m / 1e-6 rad (same base frame,
-  frame conventions, joint axes and zero configuration);
-* as written (DH lengths), orientations still agree to < 1e-6 rad and
-  positions differ only by the rounding (at most ~1.5 mm, at the flange), and the
-  flange pose equals UR's analytic DH FK to ~1e-12.
+in memory).  Our arm is written from UR's DH parameters with the lengths rounded
+to the millimetre as the Menagerie model does (d1 0.163, a3 0.392, d4 0.134,
+d5 0.1, d6 0.1).  Therefore every link frame and the flange of our model equal
+the reference's to < 1e-6 m / 1e-6 rad on 1000 random configurations (same base
+frame, frame conventions, joint axes, zero configuration and lengths), and the
+flange pose equals the analytic DH FK of ``R.UR5E_DH`` to ~1e-12.
 """
 from __future__ import annotations
 
@@ -114,21 +110,6 @@ def reference_flange(mref, dref) -> np.ndarray:
     return body_pose(mref, dref, "wrist_3_link") @ A
 
 
-def arm_with_reference_lengths(mref: mujoco.MjModel) -> mujoco.MjModel:
-    """Our arm, with the link lengths replaced by the reference's values."""
-    spec = R.arm_spec()
-    bp = {mref.body(i).name: mref.body_pos[i] for i in range(mref.nbody)}
-    spec.body("shoulder_link").pos[2] = bp["shoulder_link"][2]  # d1
-    spec.body("forearm_link").pos[2] = bp["forearm_link"][2]  # |a2|
-    spec.body("wrist_1_link").pos[2] = bp["wrist_1_link"][2]  # |a3|
-    d4 = bp["upper_arm_link"][1] + bp["forearm_link"][1] + bp["wrist_2_link"][1]
-    ours = spec.body("upper_arm_link").pos[1] + spec.body("forearm_link").pos[1]
-    spec.body("wrist_2_link").pos[1] = d4 - ours  # d4
-    spec.body("wrist_3_link").pos[2] = bp["wrist_3_link"][2]  # d5
-    spec.body("flange").pos[1] = 0.1  # d6 of the reference's attachment_site
-    return spec.compile()
-
-
 def compare_with_reference(m, mref, n=N_FK, seed=0):
     d, dref = mujoco.MjData(m), mujoco.MjData(mref)
     qa, qr = R.arm_qpos_indices(m), R.arm_qpos_indices(mref)
@@ -147,22 +128,11 @@ def compare_with_reference(m, mref, n=N_FK, seed=0):
     return perr, rerr
 
 
-def test_frames_match_menagerie_with_reference_lengths():
-    mref = load_menagerie()
-    perr, rerr = compare_with_reference(arm_with_reference_lengths(mref), mref)
-    assert max(perr.values()) < 1e-6, perr
-    assert max(rerr.values()) < 1e-6, rerr
-
-
-def test_fk_vs_menagerie_as_written():
+def test_fk_matches_menagerie():
     mref = load_menagerie()
     perr, rerr = compare_with_reference(R.arm_spec().compile(), mref)
-    # orientation does not depend on link lengths: identical
+    assert max(perr.values()) < 1e-6, perr
     assert max(rerr.values()) < 1e-6, rerr
-    # positions differ only by Menagerie's rounding of the DH lengths
-    # (sum of the length differences is 2.1 mm; observed max ~1.5 mm at the flange)
-    assert max(perr.values()) < 2.5e-3, perr
-    assert perr["flange"] > 1e-4  # we really use UR's DH values, not the rounded ones
 
 
 def test_flange_equals_ur_dh_fk():
@@ -181,7 +151,7 @@ def test_flange_equals_ur_dh_fk():
     d.qpos[:] = 0
     mujoco.mj_kinematics(m, d)
     p_ur = np.linalg.inv(R.T_MOUNT_URBASE) @ np.r_[R.site_pose(m, d, R.FLANGE_SITE)[:3, 3], 1.0]
-    np.testing.assert_allclose(p_ur[:3], [-0.8172, -0.2329, 0.0628], atol=1e-12)
+    np.testing.assert_allclose(p_ur[:3], [-0.817, -0.234, 0.063], atol=1e-12)
 
 
 # ---------------------------------------------------------------- model content

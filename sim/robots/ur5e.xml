@@ -1,16 +1,19 @@
 <!--
   nrp UR5e arm model (MJCF, MuJoCo >= 3.11).  Written for this project from
   Universal Robots' published UR5e DH parameters and link masses; no meshes
-  (capsules/cylinders only).
+  (capsules/cylinders only).  The link lengths are UR's DH lengths rounded to the
+  millimetre, as in the MuJoCo Menagerie UR5e, so that our FK equals that
+  reference model (UR's unrounded values: d1 0.1625, a3 -0.3922, d4 0.1333,
+  d5 0.0997, d6 0.0996; the flange moves by at most 1.5 mm between the two).
 
   DH (UR convention, metres / radians):
-      d     = [0.1625, 0,      0,       0.1333, 0.0997, 0.0996]
-      a     = [0,     -0.425, -0.3922,  0,      0,      0     ]
+      d     = [0.163,  0,      0,       0.134,  0.1,    0.1   ]
+      a     = [0,     -0.425, -0.392,   0,      0,      0     ]
       alpha = [pi/2,   0,      0,       pi/2,  -pi/2,   0     ]
 
   Where each DH length appears below (body positions):
       d1 = shoulder_link z,   |a2| = forearm_link z,   |a3| = wrist_1_link z,
-      d4 = upper_arm y + forearm y + wrist_2 y = 0.138 - 0.131 + 0.1263,
+      d4 = upper_arm y + forearm y + wrist_2 y = 0.138 - 0.131 + 0.127,
       d5 = wrist_3_link z,    d6 = flange y.
   The 0.138 / -0.131 split of d4 is only where the upper-arm and forearm
   tubes sit along the (parallel) shoulder/elbow/wrist-1 axes; it does not
@@ -80,7 +83,7 @@
       <inertial mass="4.0" pos="0 0 0.03" diaginertia="0.0061063 0.0061063 0.01125"/>
       <geom name="base_collision" type="cylinder" size="0.075 0.045" pos="0 0 0.045"/>
 
-      <body name="shoulder_link" pos="0 0 0.1625" gravcomp="1">
+      <body name="shoulder_link" pos="0 0 0.163" gravcomp="1">
         <inertial mass="3.761" pos="0 0.00193 -0.02561"
                   fullinertia="0.0070021 0.00657286 0.00648091 0.00001053 -0.00000073 0.00049994"/>
         <joint name="shoulder_pan_joint" class="ur5e_size3" axis="0 0 1" actuatorgravcomp="true"/>
@@ -100,27 +103,27 @@
             <geom name="elbow_collision" class="ur5e_blue" type="cylinder" size="0.055" fromto="0 0.015 0 0 0.135 0"/>
             <geom name="forearm_collision" size="0.038" fromto="0 0 0.06 0 0 0.34"/>
 
-            <body name="wrist_1_link" pos="0 0 0.3922" quat="0.7071067811865476 0 0.7071067811865476 0" gravcomp="1">
+            <body name="wrist_1_link" pos="0 0 0.392" quat="0.7071067811865476 0 0.7071067811865476 0" gravcomp="1">
               <inertial mass="1.37" pos="0 0.1245 0.01634"
                   fullinertia="0.00165491 0.00135962 0.00126279 -0.00000282 -0.00000438 0.00010157"/>
               <joint name="wrist_1_joint" class="ur5e_size1" actuatorgravcomp="true"/>
               <geom name="wrist_1_collision" class="ur5e_blue" type="cylinder" size="0.045" fromto="0 -0.035 0 0 0.085 0"/>
 
-              <body name="wrist_2_link" pos="0 0.1263 0" gravcomp="1">
+              <body name="wrist_2_link" pos="0 0.127 0" gravcomp="1">
                 <inertial mass="1.3" pos="0 0.01634 0.0979"
                   fullinertia="0.00135617 0.00096614 0.00127827 0.00000444 0.00000274 0.00005048"/>
                 <joint name="wrist_2_joint" class="ur5e_size1" axis="0 0 1" actuatorgravcomp="true"/>
                 <geom name="wrist_2_collision" class="ur5e_blue" type="cylinder" size="0.045" fromto="0 0 -0.045 0 0 0.06"/>
-                <geom name="wrist_3_joint_collision" class="ur5e_blue" type="cylinder" size="0.045" fromto="0 -0.035 0.0997 0 0.055 0.0997"/>
+                <geom name="wrist_3_joint_collision" class="ur5e_blue" type="cylinder" size="0.045" fromto="0 -0.035 0.1 0 0.055 0.1"/>
 
-                <body name="wrist_3_link" pos="0 0 0.0997" gravcomp="1">
+                <body name="wrist_3_link" pos="0 0 0.1" gravcomp="1">
                   <inertial mass="0.365" pos="0 0.098441 0"
                   fullinertia="0.00018694 0.00025756 0.00018908 -0.00000017 -0.00000006 0.00000092"/>
                   <joint name="wrist_3_joint" class="ur5e_size1" actuatorgravcomp="true"/>
-                  <geom name="flange_collision" type="cylinder" size="0.0375" fromto="0 0.06 0 0 0.0996 0"/>
+                  <geom name="flange_collision" type="cylinder" size="0.0375" fromto="0 0.06 0 0 0.1 0"/>
 
                   <!-- DH frame 6 / tool0: z out of the flange -->
-                  <body name="flange" pos="0 0.0996 0" quat="0.7071067811865476 -0.7071067811865476 0 0">
+                  <body name="flange" pos="0 0.1 0" quat="0.7071067811865476 -0.7071067811865476 0 0">
                     <site name="flange"/>
                     <site name="ft_sensor"/>
                     <site name="tcp"/>

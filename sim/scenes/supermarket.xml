@@ -100,7 +100,7 @@
       <body name="base" childclass="ur5e" quat="0.707107 0 0 0.707107">
         <inertial pos="0 0 0.03" mass="4" diaginertia="0.0061063 0.0061063 0.01125"/>
         <geom name="base_collision" size="0.075 0.045" pos="0 0 0.045" type="cylinder"/>
-        <body name="shoulder_link" pos="0 0 0.1625" gravcomp="1">
+        <body name="shoulder_link" pos="0 0 0.163" gravcomp="1">
           <inertial pos="0 0.00193 -0.02561" quat="0.73527 0.287588 -0.218944 0.573354" mass="3.761" diaginertia="0.00703079 0.0070003 0.00602478"/>
           <joint name="shoulder_pan_joint" class="ur5e_size3" pos="0 0 0" axis="0 0 1" actuatorgravcomp="true"/>
           <geom name="shoulder_collision" class="ur5e_blue" size="0.06 0.0575" pos="0 0 -0.0075" quat="0 1 0 0"/>
@@ -114,20 +114,20 @@
               <joint name="elbow_joint" class="ur5e_size3_elbow" pos="0 0 0" axis="0 1 0" actuatorgravcomp="true"/>
               <geom name="elbow_collision" class="ur5e_blue" size="0.055 0.06" pos="0 0.075 0" quat="0.707107 0.707107 0 0" type="cylinder"/>
               <geom name="forearm_collision" size="0.038 0.14" pos="0 0 0.2" quat="0 1 0 0"/>
-              <body name="wrist_1_link" pos="0 0 0.3922" quat="0.707107 0 0.707107 0" gravcomp="1">
+              <body name="wrist_1_link" pos="0 0 0.392" quat="0.707107 0 0.707107 0" gravcomp="1">
                 <inertial pos="0 0.1245 0.01634" quat="0.960609 0.277707 0.00515042 -0.00913626" mass="1.37" diaginertia="0.00165502 0.00142363 0.00119868"/>
                 <joint name="wrist_1_joint" class="ur5e_size1" pos="0 0 0" axis="0 1 0" actuatorgravcomp="true"/>
                 <geom name="wrist_1_collision" class="ur5e_blue" size="0.045 0.06" pos="0 0.025 0" quat="0.707107 0.707107 0 0" type="cylinder"/>
-                <body name="wrist_2_link" pos="0 0.1263 0" gravcomp="1">
+                <body name="wrist_2_link" pos="0 0.127 0" gravcomp="1">
                   <inertial pos="0 0.01634 0.0979" quat="0.759847 0.649632 -0.0119443 0.0216264" mass="1.3" diaginertia="0.00135637 0.00128607 0.00095814"/>
                   <joint name="wrist_2_joint" class="ur5e_size1" pos="0 0 0" axis="0 0 1" actuatorgravcomp="true"/>
                   <geom name="wrist_2_collision" class="ur5e_blue" size="0.045 0.0525" pos="0 0 0.0075" quat="0 1 0 0" type="cylinder"/>
-                  <geom name="wrist_3_joint_collision" class="ur5e_blue" size="0.045 0.045" pos="0 0.01 0.0997" quat="0.707107 0.707107 0 0" type="cylinder"/>
-                  <body name="wrist_3_link" pos="0 0 0.0997" gravcomp="1">
+                  <geom name="wrist_3_joint_collision" class="ur5e_blue" size="0.045 0.045" pos="0 0.01 0.1" quat="0.707107 0.707107 0 0" type="cylinder"/>
+                  <body name="wrist_3_link" pos="0 0 0.1" gravcomp="1">
                     <inertial pos="0 0.098441 0" quat="0.502794 0.495973 0.490358 0.510644" mass="0.365" diaginertia="0.000257573 0.000189069 0.000186938"/>
                     <joint name="wrist_3_joint" class="ur5e_size1" pos="0 0 0" axis="0 1 0" actuatorgravcomp="true"/>
-                    <geom name="flange_collision" size="0.0375 0.0198" pos="0 0.0798 0" quat="0.707107 0.707107 0 0" type="cylinder"/>
-                    <body name="flange" pos="0 0.0996 0" quat="0.707107 -0.707107 0 0">
+                    <geom name="flange_collision" size="0.0375 0.02" pos="0 0.08 0" quat="0.707107 0.707107 0 0" type="cylinder"/>
+                    <body name="flange" pos="0 0.1 0" quat="0.707107 -0.707107 0 0">
                       <site name="flange" pos="0 0 0"/>
                       <site name="ft_sensor" pos="0 0 0"/>
                       <body name="gripper_base" childclass="g2f85" gravcomp="1">
