@@ -2,7 +2,7 @@
 
 Run: .venv/bin/python bench/synth.py [--plan-succ] [--scenes lab supermarket] [--demos STEM ...]
 Prints the time to the first valid program for one demo per scenario in each scene (IK and
-collision checks included), with the time per stage; with --plan-succ, for every demo in
+collision checks included, IK cache cleared before each), with the time per stage; with --plan-succ, for every demo in
 examples/demos/ and each scene, how many candidate task sequences ground to a program,
 and the per-variant table.
 """
@@ -23,6 +23,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 from kb.bridge import KnowledgeBase  # noqa: E402
 from sim.scene import load_scene  # noqa: E402
 from synth.synthesis import synthesize  # noqa: E402
+from synth.world import clear_ik_cache  # noqa: E402
 
 FIRST = ["hang_healingsalve_00", "unhang_healingsalve_00", "place_healingsalve_00"]
 
@@ -39,6 +40,7 @@ def main() -> None:
         print(f"{'demo':26s} {'scene':12s} {'first program':>14s}   stages (ms)")
         for name in FIRST:
             for scene_name, scene in scenes.items():
+                clear_ik_cache()    # cold: no IK answer of an earlier run reused
                 t0 = time.perf_counter()
                 result = synthesize(kb, ROOT / f"examples/demos/{name}.json", scene)
                 dt = time.perf_counter() - t0

@@ -68,7 +68,9 @@ def resolve_objects(kb: KnowledgeBase, scene: Scene, designators: list[ObjectDes
     """Assignments of scene objects to ``designators``, lazily.
 
     Prolog enumerates them most specific first (``assign_objects/3``); they are fetched
-    ``page`` at a time, so a search that stops early asks for no more.
+    in pages, the first of ``page`` answers and each next one twice as large (a page
+    re-solves the answers before its offset, so doubling keeps the total work linear), so
+    a search that stops early asks for little more than it uses.
     """
     goal = f"assign_objects({quote_atom(scene.graph)}, [{', '.join(d.term() for d in designators)}], A)"
     offset = 0
@@ -79,6 +81,7 @@ def resolve_objects(kb: KnowledgeBase, scene: Scene, designators: list[ObjectDes
         if len(answers) < page:
             return
         offset += page
+        page *= 2
 
 
 def _grounding(term: dict) -> ObjectGrounding:

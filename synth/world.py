@@ -38,6 +38,29 @@ def kinematics() -> Kinematics:
     return _KINEMATICS
 
 
+#: IK answers by (target, reference, seeds): grounding asks the same poses again on every
+#: alternative it backtracks over, and the IK is deterministic (fixed RNG seed).
+_IK_CACHE: dict[tuple[bytes, bytes, int], tuple[bool, np.ndarray]] = {}
+_IK_CACHE_SIZE = 20_000
+
+
+def _solve_ik(target: np.ndarray, ref: np.ndarray, seeds: int) -> tuple[bool, np.ndarray]:
+    """``(success, q (6,))`` for a mount-frame TCP target (4, 4) nearest ``ref`` (6,), memoised."""
+    key = (np.round(target, 10).tobytes(), np.round(ref, 10).tobytes(), seeds)
+    hit = _IK_CACHE.get(key)
+    if hit is None:
+        res = kinematics().ik(torch.as_tensor(target)[None], seeds=seeds, q0=torch.as_tensor(ref)[None])
+        if len(_IK_CACHE) >= _IK_CACHE_SIZE:
+            _IK_CACHE.clear()
+        hit = _IK_CACHE[key] = (bool(res.success[0]), res.q[0].numpy())
+    return hit[0], hit[1].copy()
+
+
+def clear_ik_cache() -> None:
+    """Forget the memoised IK answers (for cold-start timings)."""
+    _IK_CACHE.clear()
+
+
 class Infeasible(Exception):
     """A motion or grasp that the robot cannot do in this scene; the message says why."""
 
@@ -85,11 +108,11 @@ class World:
         """Joint configuration (6,) for a world TCP pose, closest to ``q_near``; raises Infeasible."""
         target = self._mount_inv @ R.pose_to_matrix(pose_world)
         ref = self.q if q_near is None else q_near
-        res = kinematics().ik(torch.as_tensor(target)[None], seeds=seeds, q0=torch.as_tensor(ref)[None])
-        if not bool(res.success[0]):
+        ok, q = _solve_ik(target, np.asarray(ref, dtype=float), seeds)
+        if not ok:
             p = np.asarray(pose_world)[:3] if np.ndim(pose_world) == 1 else np.asarray(pose_world)[:3, 3]
             raise Infeasible(f"no IK solution for the TCP at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f})")
-        return res.q[0].numpy()
+        return q
 
     # -------------------------------------------------------------- collisions
     def _place(self, q: np.ndarray) -> None:
@@ -156,17 +179,7 @@ class World:
         """
         goal = R.pose_to_matrix(pose_world)
         if linear:
-            start = self.tcp_matrix()
-            qs, q = [], self.q
-            for u in np.linspace(0.0, 1.0, self.path_steps // 2 + 1)[1:]:
-                T = start.copy()
-                T[:3, 3] = (1 - u) * start[:3, 3] + u * goal[:3, 3]
-                T[:3, :3] = _slerp_matrix(start[:3, :3], goal[:3, :3], u)
-                q_next = self.solve(T, q, seeds=2)   # warm-started from the previous waypoint
-                if np.max(np.abs(q_next - q)) > 0.5:
-                    raise Infeasible("the straight line passes a singularity (joint jump > 0.5 rad)")
-                qs.extend([q + 0.5 * (q_next - q), q_next])  # check midway too
-                q = q_next
+            qs = self._linear_path(goal)
         else:
             q_goal = self.solve(goal)
             qs = [self.q + u * (q_goal - self.q) for u in np.linspace(0.0, 1.0, self.path_steps + 1)[1:]]
@@ -175,6 +188,43 @@ class World:
         self._check_path(qs, ignore)
         self.q = qs[-1]
         return self.q
+
+    def _linear_path(self, goal: np.ndarray) -> list[np.ndarray]:
+        """Joint configurations along the straight Cartesian line to ``goal`` (4, 4), with a
+        check midway between waypoints; raises :class:`Infeasible` at a joint jump.
+
+        All waypoints are solved in one batched IK call, each seeded with the joint-space
+        interpolation to the goal's solution; where that fails (or jumps), the waypoints
+        are solved one by one, each warm-started from the previous one.
+        """
+        start = self.tcp_matrix()
+        us = np.linspace(0.0, 1.0, self.path_steps // 2 + 1)[1:]
+        Ts = np.repeat(start[None], len(us), axis=0)
+        Ts[:, :3, 3] = (1 - us)[:, None] * start[:3, 3] + us[:, None] * goal[:3, 3]
+        for k, u in enumerate(us):
+            Ts[k, :3, :3] = _slerp_matrix(start[:3, :3], goal[:3, :3], u)
+        q_goal = self.solve(goal, self.q, seeds=2)
+        guesses = self.q + us[:, None] * (q_goal - self.q)
+        res = kinematics().ik(torch.as_tensor(self._mount_inv @ Ts), seeds=1, q0=torch.as_tensor(guesses))
+        waypoints = res.q.numpy()
+        if not bool(res.success.all()) or not self._continuous(waypoints):
+            waypoints, q = [], self.q
+            for T in Ts:
+                q = self.solve(T, q, seeds=2)   # warm-started from the previous waypoint
+                waypoints.append(q)
+            waypoints = np.array(waypoints)
+            if not self._continuous(waypoints):
+                raise Infeasible("the straight line passes a singularity (joint jump > 0.5 rad)")
+        qs, q = [], self.q
+        for q_next in waypoints:
+            qs.extend([q + 0.5 * (q_next - q), q_next])  # check midway too
+            q = q_next
+        return qs
+
+    def _continuous(self, waypoints: np.ndarray) -> bool:
+        """No joint moves more than 0.5 rad between consecutive waypoints (N, 6) from ``q``."""
+        steps = np.diff(np.vstack([self.q[None], waypoints]), axis=0)
+        return bool(np.max(np.abs(steps)) <= 0.5)
 
     # ------------------------------------------------------------------ gripper
     def grasp(self, obj: str, width: float) -> None:
