@@ -90,14 +90,27 @@ class Plan:
         self.world.move(T, linear=True, ignore=ignore)
         self._add("move_linear", name, {"goal": _pose(T)}, note, ("vel", "acc"))
 
-    def contact(self, name: str, distance: float, note: str, ignore: frozenset[str] = frozenset()) -> None:
-        """Move along the approach axis until contact, expected after ``distance``."""
+    def contact(self, name: str, distance: float, note: str, ignore: frozenset[str] = frozenset(),
+                onto: str | None = None) -> None:
+        """Move along the approach axis until contact, expected after ``distance``; with
+        ``onto`` (a scene IRI) the held object must then have reached that thing's top."""
         self.world.move(_along_tcp_z(self.world.tcp_matrix(), distance), linear=True, ignore=ignore)
+        if onto is not None and self.world.held is not None:
+            gap = self.world.support_gap(onto)
+            if gap > 0.005:
+                where = onto.rsplit("#", 1)[-1]
+                raise Infeasible(f"nothing of {where} to touch within {distance * 1000:.0f} mm"
+                                 if np.isfinite(gap) else f"it is not above {where}")
         self._add("move_linear_relative_contact", name,
                   {"direction": TCP_Z, "max_distance": round(distance + 0.02, 4)}, note,
                   ("force_threshold", "vel", "acc"))
 
-    def spiral(self, name: str, note: str) -> None:
+    def spiral(self, name: str, note: str, expected: np.ndarray | None = None,
+               ignore: frozenset[str] = frozenset()) -> None:
+        """A spiral search; ``expected`` (4, 4) is the TCP pose it should end at (the hole
+        found), where the kinematic world then continues from."""
+        if expected is not None:
+            self.world.move(expected, linear=True, ignore=ignore)
         self._add("spiral_search_relative", name, {}, note,
                   ("min_force", "max_force", "min_depth", "max_depth", "extents_x", "extents_y",
                    "path_increment", "vel", "acc"))
@@ -117,7 +130,12 @@ class Plan:
 
     def release(self, onto: str | None = None) -> None:
         """Let go; only on ``onto`` (or on anything, if None): at most 2 cm above it, or over
-        its opening if it is a container."""
+        its opening if it is a container; and at a bar (peg) only if the product hangs on it."""
+        bars = set(_pegs_near(self.ctx, self.world)) | ({onto} if _is_peg(self.ctx, onto) else set())
+        for bar in sorted(bars):
+            if not _threaded(self.ctx, self.world, bar):
+                raise Infeasible(f"it would fall: the product is at {bar.rsplit('#', 1)[-1]} but does not hang "
+                                 "on it (the bar does not pass through its hole)")
         gap = self.world.support_gap(onto)
         if gap > 0.02 and not _over_container(self.ctx, self.world, onto):
             where = "what is beneath it" if onto is None else onto.rsplit("#", 1)[-1]
@@ -299,9 +317,14 @@ def ground_making_contact(ctx: Context, world: World):
             p.move_to_point("approach", _touch_approach(_prehang(ctx, p.world, product, target, p.standoff())),
                             f"in front of the bar's tip, the hole {TOUCH_OFFSET * 1000:.0f} mm above its axis")
             p.contact("touch", p.standoff(), "until the tab touches the bar tip", ignore=frozenset({_frame(ctx, target)}))
-        else:
-            p.move_to_point("approach", _above(p.world.tcp_matrix(), 0.0), "hold position")
-            p.contact("touch", 0.05, "towards the target until contact", ignore=frozenset({_frame(ctx, target)}))
+            return
+        spots = _place_poses(ctx, p, target)
+        T = next(spots, None)
+        if T is None:
+            raise Infeasible(f"no free spot to touch on {target.rsplit('#', 1)[-1]}")
+        p.move_to_point("approach", T, "above a free spot on the target")
+        p.contact("touch", 0.05, "down until it touches the target", ignore=frozenset({_frame(ctx, target)}), onto=target)
+
     yield from _attempt(ctx, world, build)
 
 
@@ -317,7 +340,8 @@ def ground_insert_hole_onto_peg(ctx: Context, world: World):
             p.move_to_point("approach", pre, f"{standoff * 100:.0f} cm before the bar's tip, the hole "
                                              f"{TOUCH_OFFSET * 1000:.0f} mm above its axis")
             p.contact("touch", standoff, "until the tab touches the bar tip", ignore=ignore)
-        p.spiral("search", "find the bar tip with the hole")
+        p.spiral("search", "find the bar tip with the hole", expected=_prehang(ctx, p.world, product, bar, 0.0),
+                 ignore=ignore)
         p.insert("slide_on", "slide the product onto the bar", ignore=ignore)
         p.release()
     yield from _attempt(ctx, world, build)
@@ -395,7 +419,8 @@ def _ground_place(release: bool):
         for T in _place_poses(ctx, Plan(ctx, world), surface):
             def build(p: Plan, T=T):
                 p.move_to_point("above", T, "above a free spot on the surface")
-                p.contact("put_down", 0.05, "down until it rests on the surface", ignore=frozenset({_frame(ctx, surface)}))
+                p.contact("put_down", 0.05, "down until it rests on the surface", ignore=frozenset({_frame(ctx, surface)}),
+                          onto=surface)
                 if release:
                     p.release(surface)
             yield from _attempt(ctx, world, build)
@@ -422,6 +447,27 @@ def _feature(ctx: Context, thing: str, local_type: str) -> str:
     if answer is None:
         raise Infeasible(f"{thing.rsplit('#', 1)[-1]} has no nrp:{local_type}")
     return answer["F"]
+
+
+def _pegs_near(ctx: Context, world: World, margin: float = 0.01) -> list[str]:
+    """The pegs (bars) of the scene whose bounding box comes within ``margin`` of the held product's."""
+    lo, hi = body_aabb(ctx.scene, world.held, world._data)
+    near = []
+    for iri in ctx.scene.individuals:
+        if iri != world.held and _is_peg(ctx, iri):
+            b_lo, b_hi = body_aabb(ctx.scene, iri)
+            if np.all(b_lo - margin < hi) and np.all(lo < b_hi + margin):
+                near.append(iri)
+    return near
+
+
+def _threaded(ctx: Context, world: World, bar: str, tolerance: float = 0.006) -> bool:
+    """Whether the held product's hole is on ``bar`` between its base and tip (within
+    ``tolerance``, about the hole's clearance around the bar), in the world's current state."""
+    hole = world.frame_matrix(_feature(ctx, world.held, "Hole"))[:3, 3]
+    base, tip = ctx.scene.frame_matrix(bar)[:3, 3], ctx.scene.frame_matrix(_feature(ctx, bar, "Tip"))[:3, 3]
+    u = np.dot(hole - base, tip - base) / np.dot(tip - base, tip - base)
+    return 0.0 <= u <= 1.0 and _distance_to_segment(hole, base, tip) <= tolerance
 
 
 def _distance_to_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:

@@ -243,6 +243,11 @@ class World:
         obj, self.held, self.held_in_tcp = self.held, None, None
         return obj
 
+    def frame_matrix(self, iri: str) -> np.ndarray:
+        """(4, 4) world pose of a scene individual or feature now (a held one moves with the TCP)."""
+        self._place(self.q)
+        return self.scene.frame_matrix(iri, self._data)
+
     def support_gap(self, onto: str | None = None) -> float:
         """How far (m) the held object's bottom is above the highest thing beneath it (may be
         < 0); with ``onto`` (a scene IRI), above the highest part of that thing beneath it."""

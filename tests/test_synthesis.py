@@ -158,3 +158,33 @@ def test_synth_command(tmp_path):
     report = json.loads((out / "report.json").read_text())
     assert report["grounded_candidates"] == 1 and report["attempts"][-1]["ok"]
     assert "candidate" in (out / "report.txt").read_text()
+
+
+
+@pytest.fixture(scope="module")
+def hang_all(kb, scenes):
+    """Every program of the first six candidates of a hanging demo in the lab."""
+    return synthesize(kb, DEMOS / "hang_healingsalve_00.json", scenes["lab"], all_programs=True, max_candidates=6)
+
+
+def _touches_bar(sub) -> bool:
+    return any("-> ShelfMountingBar_0" in fact for fact in sub.provenance.kb_facts)
+
+
+def test_letting_go_at_a_bar_it_does_not_hang_on_is_rejected(hang_all):
+    # "make contact with the bar, then release" is a candidate of a hanging demo; in the
+    # robot's world the product would fall off the bar's tip, so that grounding is refused
+    reasons = [a.reason for a in hang_all.report.attempts if not a.ok]
+    assert any("it would fall: the product is at ShelfMountingBar_0 but does not hang on it" in r for r in reasons)
+    assert hang_all.programs
+    for program in hang_all.programs:
+        subs = program.subprograms
+        for before, after in zip(subs, subs[1:]):
+            assert not (before.name == "making_contact" and _touches_bar(before) and after.name == "releasing")
+
+
+def test_contact_moves_must_reach_what_they_touch(hang_all):
+    # a touch or put-down whose contact move would end in the air is refused in grounding
+    reasons = [a.reason for a in hang_all.report.attempts if not a.ok]
+    assert any(r.endswith("ShoppingBasket_0 to touch within 50 mm") for r in reasons)
+    assert any(r.endswith("ShelfMountingBar_0 to touch within 50 mm") for r in reasons)
