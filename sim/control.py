@@ -63,6 +63,9 @@ __all__ = ["COLUMNS", "Contact", "Controller", "Trapezoid", "pose_from_matrix", 
            "rotvec_matrix", "trapezoid"]
 
 #: The columns of a recorded trajectory row.
+#: Contacts shallower than this (m) along a planned path are touching, not colliding.
+PATH_CONTACT_TOLERANCE = 5e-4
+
 COLUMNS: tuple[str, ...] = ("eos", "success", "x", "y", "z", "qx", "qy", "qz", "qw",
                             *(f"q{i}" for i in range(1, 7)), "gripper",
                             "fx", "fy", "fz", "tx", "ty", "tz")
@@ -598,7 +601,8 @@ class Controller:
         return Contact(m.geom(g1).name or f"geom{g1}", m.geom(g2).name or f"geom{g2}",
                        m.body(int(m.geom_bodyid[g1])).name, m.body(int(m.geom_bodyid[g2])).name, float(dist), index)
 
-    def path_contacts(self, path: np.ndarray, tolerance: float = 5e-4, first_only: bool = True) -> list[Contact]:
+    def path_contacts(self, path: np.ndarray, tolerance: float = PATH_CONTACT_TOLERANCE,
+                      first_only: bool = True) -> list[Contact]:
         """Unexpected contacts along a joint path (N, 6), checked in the scratch data.
 
         Every sample puts the arm at the path's configuration, the rest of the world as it is

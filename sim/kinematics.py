@@ -366,6 +366,31 @@ class Kinematics:
         pe, re = err[:, :3].norm(dim=-1), err[:, 3:].norm(dim=-1)
         return IKResult(q=q, success=(pe < pos_tol) & (re < rot_tol), pos_err=pe, rot_err=re)
 
+    def ik_solutions(self, target, q_ref, extra: int = 4, seed: int = 0) -> list[np.ndarray]:
+        """Distinct IK solutions of one TCP target, nearest ``q_ref`` first.
+
+        ``target``: (4, 4) or (7,) mount-frame pose; ``q_ref``: (6,). The IK starts from
+        ``q_ref``, :data:`sim.robot.HOME_Q` and ``extra`` random configurations (seeded), each
+        solution is shifted by multiples of 2 pi towards ``q_ref`` inside the limits, and
+        solutions within 0.01 rad of an earlier one are dropped. Returns (6,) arrays sorted
+        by L1 distance to ``q_ref`` (empty if the pose is unreachable). Motion planners try
+        them in this order until one has a collision-free path.
+        """
+        T = self._target(target)
+        ref = np.asarray(q_ref, dtype=float).reshape(6)
+        rng = np.random.default_rng(seed)
+        q0s = np.vstack([ref, R.HOME_Q, rng.uniform(-math.pi, math.pi, (extra, 6))])
+        res = self.ik(T.expand(len(q0s), 4, 4), seeds=8, q0=torch.as_tensor(q0s, dtype=self.dtype), max_iters=100)
+        ok = res.success
+        if not bool(ok.any()):
+            return []
+        wrapped = self.wrap_to_reference(res.q[ok], torch.as_tensor(ref, dtype=self.dtype).expand(int(ok.sum()), 6))
+        found: list[np.ndarray] = []
+        for q in wrapped.numpy():
+            if not any(np.max(np.abs(q - f)) < 1e-2 for f in found):
+                found.append(q)
+        return sorted(found, key=lambda q: float(np.abs(q - ref).sum()))
+
     def _dls(self, T_t, q, S, max_iters, pos_stop, rot_stop, damping, lm_damping, max_step,
              restart_every: int = 0, gen: Optional[torch.Generator] = None):
         """Batched DLS on q (B*S, 6), S seeds per target T_t (B, 4, 4).

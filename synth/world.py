@@ -24,10 +24,20 @@ import numpy as np
 import torch
 
 from sim import robot as R
+from sim.control import PATH_CONTACT_TOLERANCE
 from sim.kinematics import Kinematics
 from sim.scene import Scene
 
 _KINEMATICS: Kinematics | None = None
+
+#: Largest joint step (rad) between the checked samples of a joint-space path: about 1.5 cm
+#: at the gripper. Coarser sampling let grounding accept paths that graze a bar or a shelf
+#: between samples, which the physics' denser check (0.005 rad) then refuses.
+JOINT_PATH_STEP = 0.02
+#: Contacts shallower than this (m) are touching, not colliding: the physics' own threshold.
+CONTACT_TOLERANCE = PATH_CONTACT_TOLERANCE
+#: How much deeper (m) a contact that exists where a path starts may get along it.
+DEEPER = 0.002
 
 
 def kinematics() -> Kinematics:
@@ -56,9 +66,14 @@ def _solve_ik(target: np.ndarray, ref: np.ndarray, seeds: int) -> tuple[bool, np
     return hit[0], hit[1].copy()
 
 
+#: IK solution lists of joint-space motions by (goal, start configuration).
+_SOLUTIONS: dict[tuple[bytes, bytes], list[np.ndarray]] = {}
+
+
 def clear_ik_cache() -> None:
     """Forget the memoised IK answers (for cold-start timings)."""
     _IK_CACHE.clear()
+    _SOLUTIONS.clear()
 
 
 class Infeasible(Exception):
@@ -83,6 +98,9 @@ class World:
         base = m.body(R.BASE_BODY).id
         robot_root = m.body_rootid[base]
         self._robot_bodies = {b for b in range(m.nbody) if m.body_rootid[b] == robot_root}
+        self._robot_mask = np.zeros(m.nbody, dtype=bool)
+        self._robot_mask[list(self._robot_bodies)] = True
+        self._tcp_site = m.site(R.TCP_SITE).id
         self._mount = self.scene.robot_mount_matrix()
         self._mount_inv = np.linalg.inv(self._mount)
 
@@ -115,41 +133,61 @@ class World:
         return q
 
     # -------------------------------------------------------------- collisions
+    def _body_id(self, iri_or_body: str) -> int:
+        """MuJoCo body id of a scene individual (IRI) or of a body name."""
+        ind = self.scene.individuals.get(iri_or_body)
+        return self.scene.model.body(ind.frame if ind is not None else iri_or_body).id
+
     def _place(self, q: np.ndarray) -> None:
+        """Put the arm at ``q`` and the held object where the TCP carries it; run MuJoCo's
+        kinematics and collision detection on the scratch data."""
         d, m = self._data, self.scene.model
         d.qpos[self._arm_qpos] = q
+        mujoco.mj_kinematics(m, d)
         if self.held is not None:
-            body = m.body(self.scene.individuals[self.held].frame)
-            adr = m.jnt_qposadr[m.body_jntadr[body.id]]
-            T = self.tcp_matrix(q) @ self.held_in_tcp
+            T_tcp = np.eye(4)
+            T_tcp[:3, :3] = d.site_xmat[self._tcp_site].reshape(3, 3)
+            T_tcp[:3, 3] = d.site_xpos[self._tcp_site]
+            T = T_tcp @ self.held_in_tcp
+            adr = m.jnt_qposadr[m.body_jntadr[self._body_id(self.held)]]
             d.qpos[adr:adr + 3] = T[:3, 3]
             quat = np.zeros(4)
-            mujoco.mju_mat2Quat(quat, T[:3, :3].ravel())
+            mujoco.mju_mat2Quat(quat, np.ascontiguousarray(T[:3, :3]).ravel())
             d.qpos[adr + 3:adr + 7] = quat
-        mujoco.mj_kinematics(m, d)
+            mujoco.mj_kinematics(m, d)
         mujoco.mj_collision(m, d)
 
-    def collisions(self, q: np.ndarray, ignore: frozenset[str] = frozenset()) -> list[str]:
-        """Names of the robot and world bodies in contact at ``q`` (``"link <-> Table_0"``).
-
-        Contacts of the held object, and of the bodies named in ``ignore`` (e.g. the object
-        about to be grasped), do not count.
-        """
+    def _contacts(self, q: np.ndarray, ignore: frozenset[str]) -> dict[tuple[int, int], float]:
+        """``{(body, body): depth}`` of the unexpected contacts at ``q``: robot with world and
+        held object with world (not robot with held object), bodies in ``ignore`` left out,
+        deeper than :data:`CONTACT_TOLERANCE`."""
         self._place(q)
         m, d = self.scene.model, self._data
-        held = None if self.held is None else m.body(self.scene.individuals[self.held].frame).id
-        ignored = {m.body(n).id for n in ignore}
-        hits = []
-        for c in d.contact[:d.ncon]:
-            if c.dist > -1e-4:
-                continue
-            b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
-            if held in (b1, b2) or b1 in ignored or b2 in ignored:
-                continue
-            r1, r2 = b1 in self._robot_bodies, b2 in self._robot_bodies
-            if r1 != r2:
-                hits.append(f"{m.body(b1).name} <-> {m.body(b2).name}")
-        return hits
+        n = d.ncon
+        if n == 0:
+            return {}
+        dist = d.contact.dist[:n]
+        b1, b2 = m.geom_bodyid[d.contact.geom1[:n]], m.geom_bodyid[d.contact.geom2[:n]]
+        held = -1 if self.held is None else self._body_id(self.held)
+        ignored = np.array([self._body_id(i) for i in ignore], dtype=int)
+        r1, r2 = self._robot_mask[b1], self._robot_mask[b2]
+        h1, h2 = b1 == held, b2 == held
+        robot_world = (r1 != r2) & ~h1 & ~h2
+        held_world = (h1 != h2) & ~r1 & ~r2
+        keep = (dist < -CONTACT_TOLERANCE) & (robot_world | held_world) & \
+            ~np.isin(b1, ignored) & ~np.isin(b2, ignored)
+        out: dict[tuple[int, int], float] = {}
+        for i in np.flatnonzero(keep):
+            pair = (int(min(b1[i], b2[i])), int(max(b1[i], b2[i])))
+            out[pair] = max(out.get(pair, 0.0), float(-dist[i]))
+        return out
+
+    def collisions(self, q: np.ndarray, ignore: frozenset[str] = frozenset()) -> list[str]:
+        """Names of the bodies in unexpected contact at ``q`` (``"link <-> Table_0"``): the
+        robot or the held object with the world; the bodies named in ``ignore`` (e.g. the
+        object about to be grasped) do not count."""
+        m = self.scene.model
+        return [f"{m.body(a).name} <-> {m.body(b).name}" for a, b in self._contacts(q, ignore)]
 
     def penetration(self, q: np.ndarray, ignore: frozenset[str] = frozenset()) -> float:
         """How deep (m, >= 0) the robot reaches into the environment at ``q``."""
@@ -165,10 +203,17 @@ class World:
         return depth
 
     def _check_path(self, qs: list[np.ndarray], ignore: frozenset[str]) -> None:
+        """Raise :class:`Infeasible` at the first unexpected contact along ``qs``. As in the
+        physics' check (:meth:`sim.control.Controller.path_contacts`), pairs already in contact
+        where the path starts (a product leaving what it stands on) count only if they get
+        :data:`DEEPER` deeper."""
+        start = self._contacts(self.q, ignore)
+        m = self.scene.model
         for q in qs:
-            hits = self.collisions(q, ignore)
-            if hits:
-                raise Infeasible(f"collision on the path: {hits[0]}")
+            for (a, b), depth in self._contacts(q, ignore).items():
+                if depth > start.get((a, b), -np.inf) + (DEEPER if (a, b) in start else 0.0):
+                    raise Infeasible(f"collision on the path: {m.body(a).name} <-> {m.body(b).name} "
+                                     f"({depth * 1000:.1f} mm deep)")
 
     # ------------------------------------------------------------------ motions
     def move(self, pose_world, *, linear: bool = False, ignore: frozenset[str] = frozenset()) -> np.ndarray:
@@ -180,14 +225,38 @@ class World:
         goal = R.pose_to_matrix(pose_world)
         if linear:
             qs = self._linear_path(goal)
-        else:
-            q_goal = self.solve(goal)
-            qs = [self.q + u * (q_goal - self.q) for u in np.linspace(0.0, 1.0, self.path_steps + 1)[1:]]
-        if not np.all((qs[-1] >= R.JOINT_LIMITS_LOWER) & (qs[-1] <= R.JOINT_LIMITS_UPPER)):
-            raise Infeasible("the goal configuration is outside the joint limits")
-        self._check_path(qs, ignore)
-        self.q = qs[-1]
-        return self.q
+            if not np.all((qs[-1] >= R.JOINT_LIMITS_LOWER) & (qs[-1] <= R.JOINT_LIMITS_UPPER)):
+                raise Infeasible("the goal configuration is outside the joint limits")
+            self._check_path(qs, ignore)
+            self.q = qs[-1]
+            return self.q
+        return self._joint_move(goal, ignore)
+
+    def _joint_move(self, goal: np.ndarray, ignore: frozenset[str]) -> np.ndarray:
+        """A straight joint-space motion to the world TCP pose ``goal`` (4, 4) by the first IK
+        solution, nearest first, whose path is free (as the physics' move_to_point chooses)."""
+        key = (np.round(goal, 10).tobytes(), np.round(self.q, 10).tobytes())
+        solutions = _SOLUTIONS.get(key)
+        if solutions is None:
+            solutions = kinematics().ik_solutions(self._mount_inv @ goal, self.q)
+            if len(_SOLUTIONS) >= _IK_CACHE_SIZE:
+                _SOLUTIONS.clear()
+            _SOLUTIONS[key] = solutions
+        if not solutions:
+            p = goal[:3, 3]
+            raise Infeasible(f"no IK solution for the TCP at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f})")
+        first: Infeasible | None = None
+        for q_goal in solutions:
+            n = max(self.path_steps, int(np.ceil(np.max(np.abs(q_goal - self.q)) / JOINT_PATH_STEP)))
+            qs = [self.q + u * (q_goal - self.q) for u in np.linspace(0.0, 1.0, n + 1)[1:]]
+            try:
+                self._check_path(qs, ignore)
+            except Infeasible as exc:
+                first = first or exc
+                continue
+            self.q = q_goal.copy()
+            return self.q
+        raise Infeasible(f"{first} (every one of {len(solutions)} IK solutions)")
 
     def _linear_path(self, goal: np.ndarray) -> list[np.ndarray]:
         """Joint configurations along the straight Cartesian line to ``goal`` (4, 4), with a
