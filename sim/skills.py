@@ -17,6 +17,10 @@ What each skill does (forces are those the tool exerts on the environment, tared
 skill's start when the tool touches nothing, see :mod:`sim.control`):
 
 ``move_to_point``
+    With a ``path`` (joint waypoints planned e.g. by :mod:`shadow.planner`): the path must start
+    at the current configuration and end at the goal (2 mm, 0.01 rad); the polyline through it
+    is checked for contacts like below and followed with a trapezoidal profile in path length
+    (peak TCP speed ``vel``, acceleration ``acc``, joint speed <= 1 rad/s). Without one:
     IK of the goal (batched DLS of :mod:`sim.kinematics` from several seeds), the solutions
     ordered by joint distance from the current configuration; the first whose straight
     joint-space path is free of unexpected contacts (:meth:`Controller.path_contacts`, the
@@ -142,7 +146,7 @@ def _run(ctl: Controller, skill: str, name: str | None, params: Mapping[str, Any
 def _plain(value: Any) -> Any:
     """A parameter value as plain JSON-able Python (lists of floats for vectors and poses)."""
     if isinstance(value, (tuple, list, np.ndarray)):
-        return [float(x) for x in value]
+        return [_plain(x) if isinstance(x, (tuple, list, np.ndarray)) else float(x) for x in value]
     if isinstance(value, (bool, np.bool_)):
         return bool(value)
     if isinstance(value, (int, np.integer)):
@@ -211,14 +215,11 @@ def _wrap_near(q: np.ndarray, ref: np.ndarray, lower: np.ndarray, upper: np.ndar
 
 def _ik_candidates(ctl: Controller, T_goal: np.ndarray, extra: int = 4) -> list[np.ndarray]:
     """Distinct IK solutions (6,) of the world TCP pose ``T_goal`` (4, 4), closest to the current
-    joint targets first (L1 distance)."""
+    joint targets first (L1 distance): :meth:`sim.kinematics.Kinematics.ik_solutions`, each
+    polished on the physics model."""
     q_now = ctl.q_cmd.copy()
-    rng = np.random.default_rng(0)
-    q0s = np.vstack([q_now, R.HOME_Q, rng.uniform(-math.pi, math.pi, (extra, 6))])
-    qs, ok = _batched_ik(ctl, np.repeat(T_goal[None], len(q0s), axis=0), q0s)
     found: list[np.ndarray] = []
-    for q in qs[ok]:
-        q = _wrap_near(q, q_now, ctl.q_lower, ctl.q_upper)
+    for q in _kinematics().ik_solutions(np.linalg.inv(ctl.mount) @ T_goal, q_now, extra):
         q, converged = ctl.solve_ik(T_goal, q)
         if converged and not any(np.max(np.abs(q - f)) < 1e-2 for f in found):
             found.append(q)
@@ -269,17 +270,82 @@ def _plan_to(ctl: Controller, T_goal: np.ndarray) -> tuple[np.ndarray | None, np
     return None, None, f"every path collides ({len(candidates)} IK solutions): " + "; ".join(collisions[:3])
 
 
-def move_to_point(ctl: Controller, goal: Sequence[float], vel: float = 0.25, acc: float = 0.5, *,
-                  name: str | None = None) -> SkillResult:
-    """Collision-checked joint-space motion of the TCP to ``goal`` (7,) (world)."""
+def move_to_point(ctl: Controller, goal: Sequence[float], vel: float = 0.25, acc: float = 0.5,
+                  path: Sequence[Sequence[float]] | None = None, *, name: str | None = None) -> SkillResult:
+    """Collision-checked joint-space motion of the TCP to ``goal`` (7,) (world); along the joint
+    waypoints ``path`` (K, 6) (a planned path, e.g. by :mod:`shadow.planner`) when given."""
+    params = {"goal": goal, "vel": vel, "acc": acc} | ({} if path is None else {"path": path})
+
     def body() -> None:
         T_goal = R.pose_to_matrix(np.asarray(goal, float))
-        q, path, why = _plan_to(ctl, T_goal)
+        if path is not None:
+            _follow_planned_path(ctl, np.asarray(path, float), vel, acc, T_goal)
+        q, line, why = _plan_to(ctl, T_goal)
         if q is None:
             raise _fail(why)
-        _execute_joint_path(ctl, q, path, vel, acc, T_goal)
+        _execute_joint_path(ctl, q, line, vel, acc, T_goal)
 
-    return _run(ctl, "move_to_point", name, {"goal": goal, "vel": vel, "acc": acc}, body)
+    return _run(ctl, "move_to_point", name, params, body)
+
+
+def _densify(waypoints: np.ndarray, max_step: float = 0.005) -> np.ndarray:
+    """(M, 6) the polyline through joint waypoints (K, 6), joints moving <= ``max_step`` rad per sample."""
+    out = [waypoints[:1]]
+    for a, b in zip(waypoints[:-1], waypoints[1:]):
+        n = max(1, int(math.ceil(np.max(np.abs(b - a)) / max_step)))
+        out.append(a + np.linspace(0.0, 1.0, n + 1)[1:, None] * (b - a))
+    return np.concatenate(out)
+
+
+def _follow_planned_path(ctl: Controller, waypoints: np.ndarray, vel: float, acc: float, T_goal: np.ndarray) -> None:
+    """Follow joint waypoints (K, 6) from the current joint targets to ``T_goal``: checked (shape,
+    start, end, contacts along the densified path), then time-scaled by a trapezoid in path
+    length with peak TCP speed ``vel`` / acceleration ``acc`` and joint speed <= :data:`JOINT_VEL`."""
+    if waypoints.ndim != 2 or waypoints.shape[1] != 6 or len(waypoints) < 2:
+        raise _fail(f"path: expected (K >= 2, 6) joint waypoints, got shape {waypoints.shape}")
+    gap = float(np.max(np.abs(waypoints[0] - ctl.q_cmd)))
+    if gap > 0.01:
+        raise _fail(f"path: starts {gap:.3f} rad away from the current configuration")
+    T_end = ctl.fk(waypoints[-1])
+    miss = float(np.linalg.norm(T_end[:3, 3] - T_goal[:3, 3]))
+    turn = float(np.linalg.norm(rotation_error(T_goal[:3, :3], T_end[:3, :3])))
+    if miss > POS_TOL or turn > ROT_TOL:
+        raise _fail(f"path: ends {miss * 1000:.1f} mm, {math.degrees(turn):.2f} deg from the goal")
+    dense = _densify(np.vstack([ctl.q_cmd, waypoints[1:]]))
+    hits = ctl.path_contacts(dense)
+    if hits:
+        raise _fail(f"the path collides: {hits[0]} at {100 * hits[0].index / (len(dense) - 1):.0f} %")
+    # time scaling over the joint-space arc length u in [0, 1]
+    steps = np.linalg.norm(np.diff(dense, axis=0), axis=1)
+    u = np.concatenate([[0.0], np.cumsum(steps)])
+    u /= max(u[-1], 1e-12)
+    pts = np.array([ctl.fk(q)[:3, 3] for q in dense[:: max(1, len(dense) // 200)]])
+    sub = u[:: max(1, len(dense) // 200)]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dx_du = np.nanmax(np.linalg.norm(np.diff(pts, axis=0), axis=1) / np.diff(sub)) if len(sub) > 1 else 0.0
+        dq_du = np.nanmax(np.max(np.abs(np.diff(dense, axis=0)), axis=1) / np.diff(u))
+    v = min(vel / dx_du if dx_du > 1e-9 else math.inf, JOINT_VEL / dq_du if dq_du > 1e-9 else math.inf)
+    a = min(acc / dx_du if dx_du > 1e-9 else math.inf, JOINT_ACC / dq_du if dq_du > 1e-9 else math.inf)
+    profile = trapezoid(1.0, v, a) if math.isfinite(v) else trapezoid(0.0, 1.0, 1.0)
+    tick, t = _ticks(ctl), 0.0
+    q_prev = ctl.q_cmd.copy()
+    while t < profile.duration:
+        t += tick
+        s = profile.position(t)
+        q = np.array([np.interp(s, u, dense[:, j]) for j in range(6)])
+        ctl.set_arm_target(q, (q - q_prev) / tick)
+        q_prev = q
+        ctl.step(ctl.control_steps)
+    q_goal = dense[-1]
+    ctl.set_arm_target(q_goal)
+    ctl.settle(q_goal, timeout=1.5, tol=2e-4, vel_tol=0.005)      # a planned goal: settle to ~0.1 mm
+    T = ctl.tcp_matrix()
+    pe = float(np.linalg.norm(T[:3, 3] - T_goal[:3, 3]))
+    re = float(np.linalg.norm(rotation_error(T_goal[:3, :3], T[:3, :3])))
+    if pe > POS_TOL or re > ROT_TOL:
+        raise _fail(f"did not arrive: {pe * 1000:.1f} mm, {math.degrees(re):.2f} deg from the goal",
+                    pos_error=pe, rot_error=re)
+    raise _ok(f"arrived along the planned path ({pe * 1000:.2f} mm)", pos_error=pe, rot_error=re)
 
 
 def _box_samples(center: np.ndarray, extents: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:

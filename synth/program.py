@@ -87,7 +87,7 @@ NRP = "http://w3id.org/nrp/robot#"
 SHOP = "http://w3id.org/nrp/shop#"
 #: The prefixes of CURIEs in the text form.
 PREFIXES: Mapping[str, str] = MappingProxyType({"soma": SOMA, "dul": DUL, "nrp": NRP, "shop": SHOP})
-KINDS = ("pose", "vector3", "scalar", "int", "bool", "str")
+KINDS = ("pose", "vector3", "scalar", "int", "bool", "str", "path")
 #: The units of scalars and vectors; ``""`` is dimensionless.
 UNITS = ("", "m", "m/s", "m/s^2", "N", "Nm", "s", "rad")
 #: How far a pose's quaternion norm may be from 1.
@@ -96,8 +96,8 @@ SCHEMA: Mapping[str, Any] = json.loads(
     (Path(__file__).parent / "schemas" / "program-1.schema.json").read_text("utf-8")
 )
 
-Kind = Literal["pose", "vector3", "scalar", "int", "bool", "str"]
-Value = tuple[float, ...] | float | int | bool | str
+Kind = Literal["pose", "vector3", "scalar", "int", "bool", "str", "path"]
+Value = tuple[float, ...] | tuple[tuple[float, ...], ...] | float | int | bool | str
 
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 _IRI = re.compile(r"[A-Za-z][A-Za-z0-9+.-]*:[^\s<>\"{}|\\^`]+\Z")
@@ -220,6 +220,19 @@ def _vector3(value: Any, unit: str) -> tuple[float, ...]:
     return _floats(value, 3, "a vector3 [x, y, z]")
 
 
+def _path(value: Any, unit: str) -> tuple[tuple[float, ...], ...]:
+    items = None if isinstance(value, (str, bytes)) or not isinstance(value, Iterable) else list(value)
+    if items is None or len(items) < 2:
+        raise ProgramError("", f"expected a path: at least 2 joint waypoints of 6 numbers, got {_show(value)}")
+    if unit != "rad":
+        raise ProgramError("", f"a path's joint positions are in 'rad', got unit {unit!r}")
+    waypoints = []
+    for index, item in enumerate(items):
+        with _at(f"[{index}]"):
+            waypoints.append(_floats(item, 6, "a joint waypoint [q1, ..., q6]"))
+    return tuple(waypoints)
+
+
 def _scalar(value: Any, unit: str) -> float:
     if not _finite(value):
         raise ProgramError("", f"expected a finite number, got {_show(value)}")
@@ -243,7 +256,8 @@ def _str(value: Any, unit: str) -> str:
     return value
 
 
-_NORMALISERS = {"pose": _pose, "vector3": _vector3, "scalar": _scalar, "int": _int, "bool": _bool, "str": _str}
+_NORMALISERS = {"pose": _pose, "vector3": _vector3, "scalar": _scalar, "int": _int, "bool": _bool, "str": _str,
+                "path": _path}
 
 
 def _normalised(kind: Any, value: Any, unit: Any) -> Value:
@@ -272,7 +286,8 @@ class Param:
 
     ``kind`` is one of :data:`KINDS`: ``pose`` (7 numbers ``[x, y, z, qx, qy, qz, qw]``,
     scalar-last unit quaternion, unit ``"m"``), ``vector3``, ``scalar`` (unit one of
-    :data:`UNITS`), ``int``, ``bool`` or ``str`` (no unit). Values are normalised: numbers
+    :data:`UNITS`), ``int``, ``bool`` or ``str`` (no unit), ``path`` (2 or more joint
+    waypoints of 6 numbers, unit ``"rad"``: a planned joint path, text ``path((...), (...))``). Values are normalised: numbers
     to ``float`` (``int`` for an int), sequences to tuples.
 
     >>> Param(20, "N")
@@ -298,6 +313,8 @@ class Param:
         match self.kind:
             case "pose":
                 return f"pose({', '.join(map(_number, self.value))})"
+            case "path":
+                return "path(" + ", ".join(f"({', '.join(map(_number, q))})" for q in self.value) + ")"
             case "vector3":
                 return f"vec({', '.join(map(_number, self.value))}){unit}"
             case "scalar":
@@ -309,7 +326,11 @@ class Param:
 
     def to_json(self) -> dict[str, Any]:
         """``{"kind": ..., "value": ..., "unit": ...}``."""
-        value = list(self.value) if isinstance(self.value, tuple) else self.value
+        value = self.value
+        if self.kind == "path":
+            value = [list(q) for q in value]
+        elif isinstance(value, tuple):
+            value = list(value)
         return {"kind": self.kind, "value": value, "unit": self.unit}
 
 
@@ -318,7 +339,8 @@ class ParamSpec:
     """A skill parameter's declaration: kind, unit, default and domain.
 
     ``domain`` is the closed interval ``[lo, hi]`` that a scalar or int, or each component
-    of a vector3, must lie in; ``default`` is ``None`` for a required parameter.
+    of a vector3, must lie in; ``default`` is ``None`` for a required parameter, unless
+    ``optional``: then a skill may leave it out and has no value for it.
     """
 
     kind: Kind
@@ -326,11 +348,12 @@ class ParamSpec:
     default: Value | None = None
     domain: tuple[float, float] | None = None
     doc: str = ""
+    optional: bool = False
 
     def describe(self) -> str:
         """``'a scalar in m/s'``, ``'a pose'``."""
         article = "an" if self.kind == "int" else "a"
-        return f"{article} {self.kind}" + (f" in {self.unit}" if self.unit and self.kind != "pose" else "")
+        return f"{article} {self.kind}" + (f" in {self.unit}" if self.unit and self.kind not in ("pose", "path") else "")
 
     def check(self, value: Param | Value) -> Param:
         """``value`` (a :class:`Param`, or a bare value in this spec's unit) if it fits."""
@@ -374,6 +397,8 @@ class SkillType:
             with _at(f"params.{name}"):
                 if name in params:
                     checked[name] = spec.check(params[name])
+                elif spec.optional:
+                    continue
                 elif spec.default is None:
                     raise ProgramError("", f"missing parameter of {self.name} ({spec.describe()}, no default)")
                 else:
@@ -411,7 +436,9 @@ def _force(default: float, doc: str) -> ParamSpec:
 #: The skill types, by name (the ``nrp:skillName`` of their primitive task class).
 SKILL_TYPES: Mapping[str, SkillType] = MappingProxyType({skill.name: skill for skill in (
     SkillType("move_to_point", NRP + "MoveToPoint", "planned joint-space motion of the TCP to a goal pose",
-              {"goal": _GOAL, "vel": _FREE_VEL, "acc": _FREE_ACC}),
+              {"goal": _GOAL, "vel": _FREE_VEL, "acc": _FREE_ACC,
+               "path": ParamSpec("path", "rad", doc="joint waypoints of a planned path to the goal (optional)",
+                                 optional=True)}),
     SkillType("move_linear", NRP + "MoveLinear", "straight-line Cartesian motion of the TCP",
               {"goal": _GOAL, "vel": _LINEAR_VEL, "acc": _LINEAR_ACC}),
     SkillType("move_linear_relative_contact", NRP + "MoveLinearRelativeContact",
@@ -641,7 +668,8 @@ class Program:
         skill = next((skill for sub, skill in self.skills() if (sub.name, skill.name) == (sub_name, skill_name)), None)
         if skill is None:
             raise ProgramError(path, f"no skill {sub_name}/{skill_name}")
-        if name not in skill.params:
+        if name not in skill.params and not (name in SKILL_TYPES[skill.type].params
+                                             and SKILL_TYPES[skill.type].params[name].optional):
             raise ProgramError(path, f"no parameter {name!r} in {skill.type} (expected: {', '.join(skill.params)})")
         return sub_name, skill, name
 
@@ -873,9 +901,9 @@ class _Literal(NamedTuple):
 
 
 _LITERAL_NAMES = {"number": "a number", "pose": "a pose", "vec": "a vector", "str": "a string",
-                  "iri": "an IRI", "bool": "True or False", "list": "a list"}
+                  "iri": "an IRI", "bool": "True or False", "list": "a list", "path": "a path"}
 _LITERAL_OF_KIND = {"pose": "pose", "vector3": "vec", "scalar": "number", "int": "number", "bool": "bool",
-                    "str": "str"}
+                    "str": "str", "path": "path"}
 _PROGRAM_KEYS = {"scene": "str", "robot": "str"}
 _SUBPROGRAM_KEYS = {"task_type": "iri", "task": "iri"}
 _PROVENANCE_KEYS = {"task_type": "iri", "actions": "list", "trace_states": "list", "kb_facts": "list",
@@ -891,7 +919,7 @@ def _param_of(literal: _Literal, spec: ParamSpec) -> Param:
         raise ProgramError("", f"expected an integer, got {value}")
     if spec.kind in ("int", "scalar"):
         value = int(value) if spec.kind == "int" else float(value)
-    unit = literal.unit or ("m" if spec.kind == "pose" else "")
+    unit = literal.unit or {"pose": "m", "path": "rad"}.get(spec.kind, "")
     return spec.check(Param(value, unit, spec.kind))
 
 
@@ -950,6 +978,15 @@ class _Parser:
             return _Literal("bool", self.next().text == "True", "", token)
         if token.kind == "word" and token.text in ("pose", "vec") and self.peek(1).text == "(":
             return _Literal(self.next().text, self.numbers(), self.unit(), token)
+        if token.kind == "word" and token.text == "path" and self.peek(1).text == "(":
+            self.next()
+            self.expect("op", "(")
+            waypoints = [self.numbers()]
+            while self.peek().text == ",":
+                self.next()
+                waypoints.append(self.numbers())
+            self.expect("op", ")")
+            return _Literal("path", tuple(waypoints), "", token)
         if token.text == "[":
             return _Literal("list", self.strings(), "", token)
         raise self.error(token, f"expected a value, got {self.describe(token)}")
@@ -1155,6 +1192,8 @@ def diff(before: Program, after: Program) -> list[str]:
         elif old[path].type != new[path].type:
             lines.append(f"{path}: {old[path].type} -> {new[path].type}")
         else:
-            lines += [f"{path}.{name}: {param.text()} -> {new[path].params[name].text()}"
-                      for name, param in old[path].params.items() if param != new[path].params[name]]
+            a, b = old[path].params, new[path].params
+            text = lambda params, name: params[name].text() if name in params else "(none)"  # noqa: E731
+            lines += [f"{path}.{name}: {text(a, name)} -> {text(b, name)}"
+                      for name in [*a, *(n for n in b if n not in a)] if a.get(name) != b.get(name)]
     return lines

@@ -154,7 +154,7 @@ def test_schema_rejections(hang, mutate, message):
     (lambda d: _skill(d, 0, 1)["params"]["goal"].update(value=[0, 0, 0, 0, 0, 0, 3]),
      "subprograms[0].skills[1].params.goal: quaternion (0.0, 0.0, 0.0, 3.0) has norm 3, expected 1"),
     (lambda d: _skill(d, 0, 1)["params"].update(speed={"kind": "scalar", "value": 1, "unit": "m/s"}),
-     "subprograms[0].skills[1].params.speed: unknown parameter of move_to_point (expected: goal, vel, acc)"),
+     "subprograms[0].skills[1].params.speed: unknown parameter of move_to_point (expected: goal, vel, acc, path)"),
     (lambda d: _skill(d, 0, 1).update(type="teleport"),
      "subprograms[0].skills[1].type: unknown skill type 'teleport' (known: move_to_point, "),
     (lambda d: _skill(d, 0, 1)["params"]["vel"].update(value=float("nan")),
@@ -190,11 +190,15 @@ def test_registry_matches_the_ontology_skill_names():
 
 @pytest.mark.parametrize("skill_type", SKILL_TYPES.values(), ids=lambda skill_type: skill_type.name)
 def test_defaults_fit_their_specs(skill_type):
-    required = {name: (0.4, 0.1, 0.9, 0, 0, 0, 1) for name, spec in skill_type.params.items() if spec.default is None}
+    required = {name: (0.4, 0.1, 0.9, 0, 0, 0, 1) for name, spec in skill_type.params.items()
+                if spec.default is None and not spec.optional}
     assert all(skill_type.params[name].kind == "pose" for name in required)
     skill = Skill(skill_type.name, "s", required)
-    assert list(skill.params) == list(skill_type.params)
+    assert list(skill.params) == [name for name, spec in skill_type.params.items() if not spec.optional]
     for name, spec in skill_type.params.items():
+        if spec.optional:                       # e.g. move_to_point's planned path: absent unless given
+            assert spec.default is None and name not in skill.params
+            continue
         assert spec.domain is not None or spec.kind == "pose", name
         assert skill.params[name].unit == spec.unit
 
@@ -427,6 +431,8 @@ def _random_value(spec, rng: random.Random):
         q = [rng.gauss(0, 1) for _ in range(4)]
         norm = sum(c * c for c in q) ** 0.5
         return (rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0, 2), *(c / norm for c in q))
+    if spec.kind == "path":
+        return tuple(tuple(rng.uniform(-6.28, 6.28) for _ in range(6)) for _ in range(rng.randint(2, 5)))
     lo, hi = spec.domain
     if spec.kind == "int":
         return rng.randint(int(lo), int(hi))
