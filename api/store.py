@@ -1,0 +1,262 @@
+"""What the server keeps: traces, programs and jobs, in one SQLite file.
+
+Usage::
+
+    from api.store import Store
+
+    store = Store("data/nrp.sqlite3")               # creates the file and tables
+    tid, created = store.add_trace(data, trace_id="hang_healingsalve_s0100")   # a validated document
+    pid = store.add_program(trace=tid, scene="lab", options={"max_candidates": 200},
+                            program=program.to_json(), text=to_text(program), report=report.to_json())
+    store.program(pid)["program"]                   # the nrp-program/1 document
+    jid = store.add_job("synthesize", {"trace": tid, "scene": "lab"})
+    store.update_job(jid, state="running", progress=0.5, message="grounding")
+
+Design:
+
+- **Ids** are made here, never taken from a client: a trace's id is ``t-`` and the first
+  32 hex digits of the SHA-256 of its canonical JSON text (so the same trace submitted
+  twice is one trace), programs and jobs get ``p-``/``j-`` and a random UUID. Every id a
+  client sends is checked against :data:`ID_PATTERN` first (:func:`check_id`); ids are
+  only ever SQL parameters, never file names.
+- **Durability**: WAL journal, one connection shared by the server's threads behind a lock
+  (SQLite serialises writers anyway); every method is one transaction.
+- **Restart**: :meth:`Store.interrupt_unfinished` (called when a server starts) marks the
+  jobs that were ``queued`` or ``running`` when the previous server stopped as
+  ``interrupted``; nothing else changes, so stored traces and programs survive.
+
+Job states: ``queued`` -> ``running`` -> ``done`` | ``failed`` | ``cancelled``, or
+``interrupted`` (the server stopped first). JSON columns hold JSON text; the accessors
+return parsed values.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import sqlite3
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+__all__ = ["ID_PATTERN", "FINAL_STATES", "Store", "check_id", "trace_key"]
+
+#: The shape of every id the store hands out: a kind letter, a dash, 32 hex digits.
+ID_PATTERN = re.compile(r"[tpj]-[0-9a-f]{32}")
+#: Job states after which nothing changes any more.
+FINAL_STATES = frozenset({"done", "failed", "cancelled", "interrupted"})
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS traces (
+    id TEXT PRIMARY KEY, trace_id TEXT NOT NULL, created REAL NOT NULL,
+    size INTEGER NOT NULL, body TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS programs (
+    id TEXT PRIMARY KEY, trace TEXT, scene TEXT NOT NULL, options TEXT NOT NULL,
+    source TEXT NOT NULL, parent TEXT, created REAL NOT NULL, name TEXT NOT NULL,
+    program TEXT NOT NULL, text TEXT NOT NULL, report TEXT NOT NULL);
+CREATE INDEX IF NOT EXISTS programs_by_request ON programs (trace, scene, options, source);
+CREATE TABLE IF NOT EXISTS jobs (
+    id TEXT PRIMARY KEY, kind TEXT NOT NULL, state TEXT NOT NULL, params TEXT NOT NULL,
+    progress REAL NOT NULL DEFAULT 0, message TEXT NOT NULL DEFAULT '',
+    result TEXT, error TEXT, created REAL NOT NULL, started REAL, finished REAL);
+"""
+
+
+def check_id(value: str, kind: str) -> str:
+    """``value`` if it is an id of ``kind`` (``"t"``, ``"p"``, ``"j"``), else ``ValueError``.
+
+    >>> check_id("p-" + "0" * 32, "p")
+    'p-00000000000000000000000000000000'
+    """
+    if not isinstance(value, str) or not ID_PATTERN.fullmatch(value) or value[0] != kind:
+        raise ValueError(f"{value!r} is not a {_KIND_NAMES[kind]} id ({kind}- and 32 hex digits)")
+    return value
+
+
+_KIND_NAMES = {"t": "trace", "p": "program", "j": "job"}
+
+
+def trace_key(data: Any) -> str:
+    """The id of a trace document: ``t-`` + SHA-256 (32 hex digits) of its canonical JSON."""
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    return "t-" + hashlib.sha256(text.encode("utf-8")).hexdigest()[:32]
+
+
+def _dumps(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, separators=(",", ":"))
+
+
+def _loads(text: str | None) -> Any:
+    return None if text is None else json.loads(text)
+
+
+class Store:
+    """The SQLite store at ``path`` (created with its tables if missing); thread-safe."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=30)
+        self._db.row_factory = sqlite3.Row
+        with self._lock:
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=NORMAL")
+            self._db.executescript(_SCHEMA)
+
+    def _run(self, sql: str, params: tuple = ()) -> list[sqlite3.Row]:
+        with self._lock:
+            return self._db.execute(sql, params).fetchall()
+
+    def _write(self, sql: str, params: tuple = ()) -> int:
+        """Run one statement in its own transaction; the number of rows changed."""
+        with self._lock:
+            with self._db:
+                self._db.execute("BEGIN IMMEDIATE")
+                return self._db.execute(sql, params).rowcount
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    # ----------------------------------------------------------------- traces
+    def add_trace(self, data: Any, *, trace_id: str) -> tuple[str, bool]:
+        """Store a validated trace document; its id and whether it is new (not stored before)."""
+        key = trace_key(data)
+        body = json.dumps(data, separators=(",", ":"), ensure_ascii=False)
+        changed = self._write("INSERT OR IGNORE INTO traces (id, trace_id, created, size, body) VALUES (?,?,?,?,?)",
+                              (key, trace_id, time.time(), len(body.encode("utf-8")), body))
+        return key, changed == 1
+
+    def trace(self, key: str, *, body: bool = False) -> dict[str, Any] | None:
+        """A trace's metadata (``id``, ``trace_id``, ``created``, ``size``; ``body`` text if asked)."""
+        rows = self._run("SELECT * FROM traces WHERE id = ?", (key,))
+        if not rows:
+            return None
+        row = dict(rows[0])
+        if not body:
+            del row["body"]
+        return row
+
+    def traces(self, limit: int = 100) -> list[dict[str, Any]]:
+        """The newest traces' metadata, newest first."""
+        rows = self._run("SELECT id, trace_id, created, size FROM traces ORDER BY created DESC LIMIT ?", (limit,))
+        return [dict(r) for r in rows]
+
+    # --------------------------------------------------------------- programs
+    def add_program(self, *, trace: str | None, scene: str, options: dict[str, Any], program: dict[str, Any],
+                    text: str, report: dict[str, Any], source: str = "synthesis", parent: str | None = None) -> str:
+        """Store a program (``source`` ``synthesis`` or ``optimization``); its new id."""
+        key = "p-" + uuid.uuid4().hex
+        self._write("INSERT INTO programs (id, trace, scene, options, source, parent, created, name, program, text,"
+                    " report) VALUES (?,?,?,?,?,?,?,?,?,?,?)",
+                    (key, trace, scene, _dumps(options), source, parent, time.time(), program.get("name", ""),
+                     _dumps(program), text, _dumps(report)))
+        return key
+
+    def program(self, key: str) -> dict[str, Any] | None:
+        """Everything stored about a program, JSON columns parsed."""
+        rows = self._run("SELECT * FROM programs WHERE id = ?", (key,))
+        return self._program_row(rows[0]) if rows else None
+
+    def add_synthesis(self, *, trace: str, scene: str, options: dict[str, Any], output: dict[str, Any]) -> list[str]:
+        """Store the programs of a synthesis (``api.tasks.synthesize_trace`` output), each with the
+        report; their ids in order (empty if nothing grounded: then nothing is stored)."""
+        return [self.add_program(trace=trace, scene=scene, options=options, program=p["program"], text=p["text"],
+                                 report=output["report"]) for p in output["programs"]]
+
+    def find_programs(self, *, trace: str, scene: str, options: dict[str, Any]) -> list[dict[str, Any]]:
+        """The synthesized programs of exactly this request, in the order synthesis found them
+        (the synthesis cache); ``[]`` if it was not made yet."""
+        rows = self._run("SELECT * FROM programs WHERE trace = ? AND scene = ? AND options = ? AND source = "
+                         "'synthesis' ORDER BY rowid", (trace, scene, _dumps(options)))
+        return [self._program_row(r) for r in rows]
+
+    def programs(self, *, trace: str | None = None, scene: str | None = None, limit: int = 100) -> list[dict]:
+        """Program summaries (no documents), newest first, optionally of one trace and/or scene."""
+        where, params = [], []
+        for column, value in (("trace", trace), ("scene", scene)):
+            if value is not None:
+                where.append(f"{column} = ?")
+                params.append(value)
+        sql = ("SELECT id, trace, scene, source, parent, created, name FROM programs"
+               + (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY created DESC LIMIT ?")
+        return [dict(r) for r in self._run(sql, (*params, limit))]
+
+    @staticmethod
+    def _program_row(row: sqlite3.Row) -> dict[str, Any]:
+        out = dict(row)
+        for column in ("options", "program", "report"):
+            out[column] = _loads(out[column])
+        return out
+
+    # ------------------------------------------------------------------- jobs
+    def add_job(self, kind: str, params: dict[str, Any]) -> str:
+        """A new ``queued`` job; its id."""
+        key = "j-" + uuid.uuid4().hex
+        self._write("INSERT INTO jobs (id, kind, state, params, created) VALUES (?,?,?,?,?)",
+                    (key, kind, "queued", _dumps(params), time.time()))
+        return key
+
+    def update_job(self, key: str, *, state: str | None = None, progress: float | None = None,
+                   message: str | None = None, result: Any = None, error: dict[str, Any] | None = None) -> bool:
+        """Change a job that is not final yet; whether it changed. ``running`` sets ``started``,
+        a final state sets ``finished``."""
+        sets, params = [], []
+        now = time.time()
+        if state is not None:
+            sets.append("state = ?")
+            params.append(state)
+            if state == "running":
+                sets.append("started = ?")
+                params.append(now)
+            elif state in FINAL_STATES:
+                sets.append("finished = ?")
+                params.append(now)
+        for column, value in (("progress", progress), ("message", message)):
+            if value is not None:
+                sets.append(f"{column} = ?")
+                params.append(value)
+        for column, value in (("result", result), ("error", error)):
+            if value is not None:
+                sets.append(f"{column} = ?")
+                params.append(_dumps(value))
+        if not sets:
+            return False
+        final = ",".join(f"'{s}'" for s in sorted(FINAL_STATES))
+        return self._write(f"UPDATE jobs SET {', '.join(sets)} WHERE id = ? AND state NOT IN ({final})",
+                           (*params, key)) == 1
+
+    def job(self, key: str) -> dict[str, Any] | None:
+        """A job: ``id kind state params progress message result error created started finished``."""
+        rows = self._run("SELECT * FROM jobs WHERE id = ?", (key,))
+        return self._job_row(rows[0]) if rows else None
+
+    def jobs(self, *, state: str | None = None, limit: int = 100) -> list[dict[str, Any]]:
+        """Jobs, newest first, optionally only those in ``state``."""
+        if state is None:
+            rows = self._run("SELECT * FROM jobs ORDER BY created DESC LIMIT ?", (limit,))
+        else:
+            rows = self._run("SELECT * FROM jobs WHERE state = ? ORDER BY created DESC LIMIT ?", (state, limit))
+        return [self._job_row(r) for r in rows]
+
+    def interrupt_unfinished(self, message: str = "the server stopped before the job finished") -> list[str]:
+        """Mark every ``queued`` or ``running`` job ``interrupted``; their ids."""
+        keys = [r["id"] for r in self._run("SELECT id FROM jobs WHERE state IN ('queued', 'running')")]
+        for key in keys:
+            self.update_job(key, state="interrupted", message=message)
+        return keys
+
+    @staticmethod
+    def _job_row(row: sqlite3.Row) -> dict[str, Any]:
+        out = dict(row)
+        for column in ("params", "result", "error"):
+            out[column] = _loads(out[column])
+        return out
+
+    def counts(self) -> dict[str, int]:
+        """How many traces, programs and jobs are stored."""
+        return {table: self._run(f"SELECT count(*) FROM {table}")[0][0] for table in ("traces", "programs", "jobs")}

@@ -1,0 +1,204 @@
+"""The work that runs in worker processes (:mod:`api.workers`): synthesis, optimisation and
+the conversion of one trace file for ``nrp batch``.
+
+Each function takes the worker's :class:`~api.workers.TaskContext` first and returns plain
+JSON-able data, so results cross the process boundary and go into SQLite unchanged::
+
+    from api.workers import WorkerPool
+    from api import tasks
+
+    with WorkerPool(1) as pool:
+        out = pool.submit(tasks.synthesize_trace, trace=data, scene="lab").future.result()
+        out["programs"][0]["program"]      # nrp-program/1 document (out["programs"] == [] if none)
+        out["report"]                      # SynthesisReport.to_json()
+
+A worker keeps the scenes it loaded (``ctx.cache``); after every task it drops the
+demonstrations' graphs and TF tracks from its knowledge base, so a long-running worker does
+not grow and one task's NEEM never influences the next.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from api.workers import TaskContext
+
+__all__ = ["convert_trace", "optimize_program", "synthesize_trace"]
+
+
+def _scene(ctx: TaskContext, name: str):
+    """Scene ``name`` loaded into this worker's KB (once per worker), reset to its initial state."""
+    from sim.scene import load_scene
+
+    scenes = ctx.cache.setdefault("scenes", {})
+    if name not in scenes:
+        scenes[name] = load_scene(ctx.kb, name)
+    scene = scenes[name]
+    scene.reset()
+    return scene
+
+
+def _forget_demonstrations(kb) -> None:
+    """Drop every graph but the ontologies and scenes, and every TF track."""
+    for graph in kb.graphs():
+        if not graph.startswith(("ontology/", "scene/")):
+            kb.unload(graph)
+    kb.query("tf_unload(_)")
+
+
+def _programs_json(programs) -> list[dict[str, Any]]:
+    from synth.program import to_text
+
+    return [{"program": p.to_json(), "text": to_text(p)} for p in programs]
+
+
+# ------------------------------------------------------------------- synthesis
+def synthesize_trace(ctx: TaskContext, *, trace: dict[str, Any], scene: str, max_candidates: int = 200,
+                     all_programs: bool = False, source: str = "trace") -> dict[str, Any]:
+    """Synthesize from a trace document (already parsed JSON) for ``scene``.
+
+    Returns ``{"programs": [{"program": doc, "text": str}, ...], "report": {...}}``; the list
+    is empty when nothing grounds (the report says why). Raises ``TraceError`` for an
+    invalid trace (``source`` names it) and ``SceneError`` for an unknown scene.
+    """
+    from synth import neem
+    from synth.synthesis import synthesize
+    from synth.trace import load_trace
+
+    kb = ctx.kb
+    ctx.progress(0, 3, f"loading scene {scene}")
+    loaded = _scene(ctx, scene)
+    ctx.progress(1, 3, "reading the trace")
+    parsed = load_trace(trace, source=source, known_class=neem.known_class_checker(kb))
+    ctx.progress(2, 3, "abstraction and grounding")
+    try:
+        result = synthesize(kb, parsed, loaded, max_candidates=max_candidates, all_programs=all_programs)
+    finally:
+        _forget_demonstrations(kb)
+    ctx.progress(3, 3, f"{len(result.programs)} program(s)")
+    return {"programs": _programs_json(result.programs), "report": result.report.to_json()}
+
+
+# ---------------------------------------------------------------- optimisation
+def optimize_program(ctx: TaskContext, *, program: dict[str, Any], objective: str = "fail+cycle",
+                     iterations: int = 200, starts: int = 16, freeze: list[str] | None = None,
+                     lr: float = 0.01, seed: int = 0) -> dict[str, Any]:
+    """Shadow Program Inversion of an ``nrp-program/1`` document (``shadow.spi.optimize``).
+
+    The shadow skills are the default models (``$NRP_SHADOW_MODELS`` or ``~/.cache/nrp/shadow``;
+    priors only without them). Progress is the iteration count; ``ctx.should_stop()`` ends the
+    optimisation early with what it has. Returns ``{"program": doc, "text": str, "spi":
+    SPIResult.to_json() without the program}``.
+    """
+    from shadow.spi import optimize
+    from synth.program import Program, to_text
+
+    source = Program.from_json(program, source="program")
+
+    def progress(i: int, n: int, loss: float) -> None:
+        ctx.progress(i, n, f"iteration {i}/{n}, loss {loss:.4g}")
+
+    result = optimize(source, objective, iterations=iterations, starts=starts, freeze=tuple(freeze or ()),
+                      lr=lr, seed=seed, progress=progress, should_stop=ctx.should_stop)
+    spi = {k: v for k, v in result.to_json().items() if k != "program"}
+    return {"program": result.program.to_json(), "text": to_text(result.program), "spi": spi}
+
+
+# ---------------------------------------------------------------------- batch
+RESULT_FILE = "result.json"
+
+
+def file_digest(path: str | Path) -> str:
+    """SHA-256 (hex) of a file's bytes: how ``nrp batch`` knows a finished trace is unchanged."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def convert_trace(ctx: TaskContext, *, path: str, scene: str, out_dir: str, simulate: bool = False,
+                  perturb_seeds: int = 0, max_candidates: int = 4,
+                  settings: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Convert one trace file into the folder ``out_dir`` (written atomically), for ``nrp batch``.
+
+    The folder holds ``result.json`` (``status`` ``ok``, ``no_program`` or ``error``, the
+    input's ``sha256``, the ``error`` message, timings) and, once the trace was read, the
+    synthesis report (``report.json``, ``report.txt``) and for a program ``program.json`` and
+    ``program.txt``, as ``nrp synth`` writes them. With ``simulate`` the demonstration is also
+    evaluated in MuJoCo (:func:`sim.evaluate.evaluate_demo`: all programs of the first
+    ``max_candidates`` candidates, unperturbed and ``perturb_seeds`` perturbed runs each)
+    and ``result.json`` gets its row under ``"evaluation"``. The folder is built beside
+    ``out_dir`` under a temporary name and renamed into place, so it is complete or absent.
+    Any exception becomes an ``error`` entry. ``settings`` are copied into ``result.json`` (how
+    ``nrp batch`` recognises work done with other settings). Returns the ``result.json`` content.
+    """
+    from dataclasses import asdict
+
+    from sim.evaluate import evaluate_demo
+    from synth import neem
+    from synth.program import to_text
+    from synth.synthesis import synthesize
+    from synth.trace import read_trace
+
+    src, out = Path(path), Path(out_dir)
+    t0 = time.perf_counter()
+    result: dict[str, Any] = {"trace": src.name, "sha256": file_digest(src), "scene": scene, "status": "error",
+                              "error": None, "trace_id": None, "program": None, "settings": settings}
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    try:
+        kb = ctx.kb
+        loaded = _scene(ctx, scene)
+        trace = read_trace(src, known_class=neem.known_class_checker(kb))
+        result["trace_id"] = trace.id
+        synthesis = synthesize(kb, trace, loaded)
+        report = synthesis.report
+        _write(tmp / "report.json", json.dumps(report.to_json(), indent=2) + "\n")
+        _write(tmp / "report.txt", report.text() + "\n")
+        result.update(candidates=report.candidates, attempts=len(report.attempts),
+                      synth_time=round(report.timings["total"], 3))
+        if synthesis.program is None:
+            result["status"] = "no_program"
+            result["error"] = report.failure or (report.attempts[-1].reason if report.attempts else "no candidates")
+        else:
+            program = synthesis.program
+            program.save(tmp / "program.json")
+            _write(tmp / "program.txt", to_text(program))
+            result["status"] = "ok"
+            result["program"] = {"name": program.name, "subprograms": [sub.name for sub in program.subprograms]}
+        if simulate:
+            _forget_demonstrations(kb)
+            row = evaluate_demo(kb, src, loaded, perturb_seeds=perturb_seeds, max_candidates=max_candidates)
+            result["evaluation"] = asdict(row)
+    except Exception as exc:  # every failure is an entry of the error report, never the end of the batch
+        result["status"] = "error"
+        result["error"] = str(exc) if type(exc).__name__ in ("TraceError", "SceneError") \
+            else f"{type(exc).__name__}: {exc}"
+    finally:
+        _forget_demonstrations(ctx.kb)
+    result["time"] = round(time.perf_counter() - t0, 3)
+    _write(tmp / RESULT_FILE, json.dumps(result, indent=2) + "\n")
+    _replace_dir(tmp, out)
+    return result
+
+
+def _write(path: Path, text: str) -> None:
+    path.write_text(text, encoding="utf-8")
+
+
+def _replace_dir(tmp: Path, out: Path) -> None:
+    """Put the finished folder ``tmp`` in the place of ``out`` (renames; an old ``out`` goes)."""
+    old = None
+    if out.exists():
+        old = out.with_name(f".{out.name}.{os.getpid()}.old")
+        os.replace(out, old)
+    os.replace(tmp, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
