@@ -14,6 +14,12 @@ Usage::
     nrp synth demo.json --scene lab -o out/              # a program for the lab workcell
     nrp run program.json --scene lab [--perturb 3] [--render out.png]   # execute it in MuJoCo
     nrp eval examples/demos --scene lab -o out/          # synthesize + execute every demo: table, CSV, plot
+    nrp batch examples/demos --scene lab -o out/ --workers 2   # convert every trace, resumable
+    nrp serve [--port 8000] [--data DIR] [--token T]     # the HTTP API (docs at /docs)
+    nrp shadow collect -n 500 -o out/spiral.npz          # executions in the MuJoCo peg cell (sampled parameters)
+    nrp shadow train out/spiral.npz -o out/models        # a shadow skill per skill of the data
+    nrp shadow eval out/models out/held_out.npz --plot out/eval.png
+    nrp optimize program.json --objective fail+cycle -o optimized.json --models out/models   # SPI
 
 Each subcommand is a small function ``cmd_<name>(args) -> int`` (the exit
 code); errors that users can fix print one line to stderr and exit 2.
@@ -195,17 +201,24 @@ def cmd_abstract(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------- synth
 def cmd_synth(args: argparse.Namespace) -> int:
     from kb.bridge import KnowledgeBase
-    from sim.scene import SceneError
+    from sim.scene import SceneError, load_scene
     from synth.program import to_text
     from synth.synthesis import synthesize
     from synth.trace import TraceError
 
     out = Path(args.output)
+    plans = None
     with KnowledgeBase() as kb:
         try:
-            result = synthesize(kb, args.trace, args.scene, all_programs=args.all)
+            scene = load_scene(kb, args.scene)
+            result = synthesize(kb, args.trace, scene, all_programs=args.all)
         except (TraceError, SceneError) as exc:
             raise UsageError(str(exc)) from None
+        if getattr(args, "plan", "straight") == "dgpmp2" and result.program is not None:
+            from shadow.planned_motion import plan_program
+
+            planned, plans = plan_program(result.program, scene)       # runs the program in the physics
+            result.programs[0] = planned
     out.mkdir(parents=True, exist_ok=True)
     report = result.report
     _write(out / "report.json", json.dumps(report.to_json(), indent=2) + "\n")
@@ -221,6 +234,10 @@ def cmd_synth(args: argparse.Namespace) -> int:
     subs = ", ".join(sp.name for sp in result.program.subprograms)
     print(f"wrote {out / 'program.json'} and program.txt ({subs}); {len(report.attempts)} attempts, "
           f"{report.timings['total']:.2f} s; report in {out / 'report.txt'}")
+    for plan in plans or []:
+        state = "planned" if plan.feasible else "NOT planned (straight-line fallback)"
+        print(f"  {plan.path}: {state}, {plan.iterations} iterations, clearance {plan.clearance * 1000:.1f} mm; "
+              f"executed: {plan.reason}")
     return 0
 
 
@@ -316,6 +333,215 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------- shadow / optimize
+def _progress_bar(description: str, total: int):
+    """A rich progress bar (a context manager) and its ``advance(done, info)`` callback."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                   TextColumn("{task.fields[info]}"), transient=False)
+    task = bar.add_task(description, total=total, info="")
+
+    def advance(done: int, info: str = "") -> None:
+        bar.update(task, completed=done, info=info)
+
+    return bar, advance
+
+
+def _pair(text: str, what: str) -> tuple[float, float]:
+    try:
+        a, b = (float(v) for v in text.split(","))
+    except ValueError:
+        raise UsageError(f"{what}: expected two numbers 'X,Y' (metres), got {text!r}") from None
+    return a, b
+
+
+def _boxes(items: Sequence[str]) -> dict[str, tuple[float, float]]:
+    boxes = {}
+    for item in items:
+        path, _, bounds = item.partition("=")
+        try:
+            lo, hi = (float(v) for v in bounds.split(":"))
+        except ValueError:
+            raise UsageError(f"--box {item!r}: expected PATH=LO:HI, e.g. peg/search.vel=0.005:0.05") from None
+        boxes[path] = (lo, hi)
+    return boxes
+
+
+def cmd_shadow_collect(args: argparse.Namespace) -> int:
+    from shadow.data import HoleDistribution, collect, peg_search_program, save_executions
+    from synth.program import Program, ProgramError
+
+    try:
+        program = Program.load(args.program) if args.program else peg_search_program()
+    except (OSError, ProgramError) as exc:
+        raise UsageError(f"{args.program}: {exc}") from None
+    holes = HoleDistribution(_pair(args.hole_mean, "--hole-mean"), _pair(args.hole_sigma, "--hole-sigma"))
+    vary = args.vary or None
+    bar, advance = _progress_bar("executions", args.n)
+    try:
+        with bar:
+            kwargs = {"vary": vary} if vary else {}
+            runs = collect(program, args.n, box=_boxes(args.box), holes=holes, seed=args.seed, workers=args.workers,
+                           progress=lambda done, n: advance(done), **kwargs)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    out = save_executions(args.output, runs, program=program.to_json(), cell="peg", seed=args.seed,
+                          hole_mean=list(holes.mean), hole_sigma=list(holes.sigma), box=_boxes(args.box))
+    ok = sum(r.success for r in runs)
+    print(f"wrote {out}: {len(runs)} executions of {program.name} ({ok} succeeded), "
+          f"{sum(len(r.results) for r in runs)} skill trajectories")
+    return 0
+
+
+def cmd_shadow_train(args: argparse.Namespace) -> int:
+    import math
+
+    import numpy as np
+
+    from shadow.data import SkillDataset, data_hash
+    from shadow.train import TrainConfig, evaluate, train_skill
+    from sim.skills import load_trajectories
+
+    try:
+        batch = load_trajectories(args.data)
+    except (OSError, ValueError, KeyError) as exc:
+        raise UsageError(f"{args.data}: {exc}") from None
+    names = args.skill or list(dict.fromkeys(batch.skill_names))
+    out = Path(args.output)
+    config = TrainConfig(hidden=args.hidden, layers=args.layers, epochs=args.epochs, lr=args.lr, seed=args.seed)
+    for name in names:
+        rows = [i for i, n in enumerate(batch.skill_names) if name in (n, batch.skill_types[i])]
+        if not rows:
+            raise UsageError(f"{args.data}: no executions of skill {name!r} (skills: {', '.join(sorted(set(batch.skill_names)))})")
+        steps = args.steps or min(args.max_steps, math.ceil(float(np.percentile(batch.lengths[rows], 99)) / args.stride) + 2)
+        try:
+            data = SkillDataset.from_batch(batch, name, steps, args.stride, data_hash(batch))
+        except ValueError as exc:
+            raise UsageError(f"{args.data}: {exc}") from None
+        train, test = data.split(args.held_out, seed=args.seed)
+        bar, advance = _progress_bar(f"{name} ({data.skill_type})", config.epochs)
+        with bar:
+            skill, losses = train_skill(train, config, lambda e, n, loss: advance(e, f"loss {loss:.4f}"))
+        report = evaluate(skill, test) if len(test) else {}
+        path = skill.save(out / f"{data.skill_type}.pt", skill_name=name, evaluation=report, source=str(args.data))
+        shown = ", ".join(f"{k} {v:.4g}" for k, v in report.items() if k != "executions")
+        print(f"wrote {path}: {len(train)} executions, {steps} steps of {data.dt:g} s; "
+              f"held out {len(test)}: {shown or '-'}")
+    return 0
+
+
+def cmd_shadow_eval(args: argparse.Namespace) -> int:
+    from shadow.data import SkillDataset
+    from shadow.plots import plot_trajectories
+    from shadow.skills import ShadowSkill
+    from shadow.train import evaluate, precompute_priors
+
+    models = Path(args.models)
+    paths = sorted(models.glob("*.pt")) if models.is_dir() else [models]
+    if not paths or not all(p.is_file() for p in paths):
+        raise UsageError(f"{models}: no shadow-skill checkpoints (*.pt)")
+    report = {}
+    for path in paths:
+        try:
+            skill = ShadowSkill.load(path)
+            data = SkillDataset.load(args.data, skill.meta.get("skill_name", skill.skill_type), skill.steps,
+                                     int(skill.meta.get("stride", 5)))
+            metrics = evaluate(skill, data)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        report[path.name] = metrics
+        if not args.json:
+            print(f"{path.name}: " + ", ".join(f"{k} {v:.4g}" for k, v in metrics.items()))
+        if args.plot:
+            import torch
+
+            k = min(8, len(data))
+            with torch.no_grad():
+                prior = precompute_priors(skill, data.x[:k], data.start[:k])
+                predicted = skill(data.x[:k], data.start[:k])
+            plot_path = Path(args.plot)
+            if len(paths) > 1:
+                plot_path = plot_path.with_name(f"{plot_path.stem}_{path.stem}{plot_path.suffix}")
+            titles = [f"{'ok' if s else 'failed'}, predicted {float(p[:, 1].mean()):.2f}"
+                      for s, p in zip(data.success[:k], predicted)]
+            plot_trajectories(plot_path, data.trajectories[:k].numpy(), predicted.numpy(), prior.numpy(), titles)
+            if not args.json:
+                print(f"wrote {plot_path}")
+    if args.json:
+        print(json.dumps(report, indent=2))
+    return 0
+
+
+def cmd_optimize(args: argparse.Namespace) -> int:
+    from shadow.objectives import parse_objective
+    from shadow.plots import plot_optimization
+    from shadow.spi import optimize
+    from synth.program import Program, ProgramError, to_text
+
+    try:
+        program = Program.load(args.program)
+    except (OSError, ProgramError) as exc:
+        raise UsageError(f"{args.program}: {exc}") from None
+    if args.models and not Path(args.models).is_dir():
+        raise UsageError(f"--models {args.models}: not a folder of shadow-skill checkpoints")
+    try:
+        parse_objective(args.objective)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    bar, advance = _progress_bar("SPI", args.iterations)
+    try:
+        with bar:
+            result = optimize(program, args.objective, models=args.models, iterations=args.iterations,
+                              starts=args.starts, freeze=args.freeze, lr=args.lr, seed=args.seed,
+                              progress=lambda i, n, best: advance(i, f"objective {best:.5g}"))
+    except (ValueError, ProgramError) as exc:
+        raise UsageError(str(exc)) from None
+    out = Path(args.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    result.program.save(out)
+    _write(out.with_suffix(".txt"), to_text(result.program))
+    if args.plot:
+        plot_optimization(result, args.plot)
+    if args.json:
+        print(json.dumps(result.to_json(), indent=2))
+        return 0
+    print(result.diff or "no parameter changed")
+    parts = ", ".join(f"{k} {a:.4g} -> {b:.4g}" for k, (a, b) in result.parts.items())
+    print(f"objective {args.objective}: {result.initial:.5g} -> {result.final:.5g} ({parts}); "
+          f"wrote {out} and {out.with_suffix('.txt')}" + (f" and {args.plot}" if args.plot else ""))
+    return 0
+
+
+# -------------------------------------------------------------- batch / serve
+def cmd_batch(args: argparse.Namespace) -> int:
+    from api.batch import run_batch, summary_table
+
+    if args.workers < 1:
+        raise UsageError(f"--workers {args.workers}: at least 1")
+    try:
+        summary = run_batch(args.folder, args.scene, args.output, workers=args.workers, simulate=args.simulate,
+                            perturb_seeds=args.perturb_seeds, max_candidates=args.max_candidates,
+                            retry_failed=args.retry_failed)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    for error in summary.errors:
+        print(f"{error['status']}: {error['error']}", file=sys.stderr)
+    print(summary_table(summary))
+    print(f"wrote {Path(args.output) / 'summary.csv'} and {Path(args.output) / 'errors.json'}")
+    return 0 if not summary.errors else 1
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    from api.server import default_data_dir, serve
+
+    if args.workers < 1:
+        raise UsageError(f"--workers {args.workers}: at least 1")
+    serve(args.host, args.port, data_dir=args.data or default_data_dir(), workers=args.workers,
+          token=args.token, max_body=args.max_body, access_log=args.access_log)
+    return 0
+
+
 # ----------------------------------------------------------------------- main
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="nrp", description="Knowledge-driven robot program synthesis.")
@@ -355,6 +581,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene", required=True, help="a scene name (lab, supermarket) or a path to its .xml/.ttl")
     p.add_argument("-o", "--output", required=True, help="folder for program.json, program.txt and the report")
     p.add_argument("--all", action="store_true", help="ground every candidate task sequence, not just the first")
+    p.add_argument("--plan", choices=["straight", "dgpmp2"], default="straight",
+                   help="dgpmp2: plan the move_to_point motions with DGPMP2-ND (in the physics) and write their "
+                        "paths into the program (default: straight, the skill plans at run time)")
     p.set_defaults(func=cmd_synth)
 
     p = sub.add_parser("run", help="execute a program (JSON) in a scene's MuJoCo physics")
@@ -394,6 +623,80 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("traces", nargs="+", help="nrp-trace/1 files")
     p.add_argument("--save", help="save a snapshot of the resulting knowledge base to this file")
     p.set_defaults(func=cmd_neem_ingest)
+
+    shadow = sub.add_parser("shadow", help="shadow skills: collect executions, train, evaluate").add_subparsers(
+        dest="shadow_command", required=True, metavar="ACTION")
+    p = shadow.add_parser("collect", help="execute a program in the MuJoCo peg cell with sampled parameters")
+    p.add_argument("-n", type=int, default=200, help="executions (default 200)")
+    p.add_argument("--program", help="an nrp-program/1 file (default: the touch-and-spiral-search program)")
+    p.add_argument("--vary", nargs="+", metavar="PATH",
+                   help="parameters sampled uniformly over their domains (default: the spiral's shape and speed)")
+    p.add_argument("--box", nargs="+", default=[], metavar="PATH=LO:HI", help="sample PATH in [LO, HI] instead")
+    p.add_argument("--hole-mean", default="0.004,0.003", help="mean hole offset X,Y in m (default 0.004,0.003)")
+    p.add_argument("--hole-sigma", default="0.0015,0.0015", help="hole offset scatter X,Y in m (default 0.0015,0.0015)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=1, help="processes executing in parallel (default 1)")
+    p.add_argument("-o", "--output", required=True, help="the trajectories file (.npz)")
+    p.set_defaults(func=cmd_shadow_collect)
+    p = shadow.add_parser("train", help="train a shadow skill per skill of a trajectories file")
+    p.add_argument("data", help="an nrp-trajectories/1 file (nrp shadow collect)")
+    p.add_argument("-o", "--output", required=True, help="folder for the checkpoints <skill_type>.pt")
+    p.add_argument("--skill", nargs="+", help="skill names or types to train (default: every skill in the data)")
+    p.add_argument("--steps", type=int, help="trajectory length L (default: the 99th percentile of the data)")
+    p.add_argument("--max-steps", type=int, default=300, help="upper limit of the default L (default 300)")
+    p.add_argument("--stride", type=int, default=5, help="recorded 50 Hz rows per step (default 5: 10 Hz)")
+    p.add_argument("--hidden", type=int, default=128, help="GRU hidden size (default 128)")
+    p.add_argument("--layers", type=int, default=4, help="stacked GRUs (default 4)")
+    p.add_argument("--epochs", type=int, default=100)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--held-out", type=float, default=0.2, help="share of executions kept for evaluation (default 0.2)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_shadow_train)
+    p = shadow.add_parser("eval", help="accuracy of shadow skills on executions (trajectory MSE, success accuracy)")
+    p.add_argument("models", help="a checkpoint (.pt) or a folder of them")
+    p.add_argument("data", help="an nrp-trajectories/1 file")
+    p.add_argument("--plot", metavar="PNG", help="plot prior / predicted / executed paths of the first executions")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_shadow_eval)
+
+    p = sub.add_parser("optimize", help="optimise a program's parameters by Shadow Program Inversion")
+    p.add_argument("program", help="an nrp-program/1 file")
+    p.add_argument("--objective", default="fail+cycle",
+                   help="weighted sum of fail, cycle, path, wrench, contact, e.g. 'fail+0.02*cycle' (default fail+cycle)")
+    p.add_argument("-o", "--output", required=True, help="the optimised program (.json; a .txt is written beside it)")
+    p.add_argument("--models", help="folder of shadow-skill checkpoints (default $NRP_SHADOW_MODELS or "
+                                    "~/.cache/nrp/shadow if it exists)")
+    p.add_argument("--iterations", type=int, default=200)
+    p.add_argument("--starts", type=int, default=16, help="starting points optimised in one batch (default 16)")
+    p.add_argument("--freeze", nargs="+", default=[], metavar="PATH", help="parameters, skills or subprograms kept fixed")
+    p.add_argument("--lr", type=float, default=0.01, help="Adam step in domain-scaled units (default 0.01)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--plot", metavar="PNG", help="plot the objective per iteration and the prior / predicted paths")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=cmd_optimize)
+
+    p = sub.add_parser("batch", help="convert every trace of a folder into a program (parallel, resumable)")
+    p.add_argument("folder", help="a folder of nrp-trace/1 files (*.json, *.json.gz)")
+    p.add_argument("--scene", required=True, help="scene name (see sim/scenes/)")
+    p.add_argument("-o", "--output", required=True, help="result folder: one subfolder per trace, errors.json")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--simulate", action="store_true", help="also execute the programs in MuJoCo (Table 4.1/4.2)")
+    p.add_argument("--perturb-seeds", type=int, default=0, help="with --simulate: perturbed runs per program")
+    p.add_argument("--max-candidates", type=int, default=4,
+                   help="with --simulate: candidate task sequences evaluated per trace (default 4)")
+    p.add_argument("--retry-failed", action="store_true", help="convert failed traces again")
+    p.set_defaults(func=cmd_batch)
+
+    p = sub.add_parser("serve", help="run the HTTP API (FastAPI under uvicorn; OpenAPI docs at /docs)")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    p.add_argument("--data", help="folder of the SQLite store (default $NRP_DATA_DIR or ~/.local/share/nrp)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes for synthesis and jobs (default 2)")
+    p.add_argument("--token", default=os.environ.get("NRP_API_TOKEN") or None,
+                   help="require 'Authorization: Bearer TOKEN' (default $NRP_API_TOKEN; none: open)")
+    p.add_argument("--max-body", type=int, default=16 * 1024 * 1024, help="request body limit in bytes (16 MiB)")
+    p.add_argument("--access-log", action="store_true", help="log every request")
+    p.set_defaults(func=cmd_serve)
     return parser
 
 

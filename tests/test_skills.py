@@ -1,106 +1,28 @@
 """The skills of sim.skills in the MuJoCo physics, on a small test cell built with our robot.
 
-The cell (:func:`peg_cell`): the UR5e + 2F-85 at the world origin, a 16 mm square peg
+The cell (:func:`sim.cells.peg_cell`): the UR5e + 2F-85 at the world origin, a 16 mm square peg
 standing on a stand in front of it, a plate with a 20 mm square hole, a solid plate, and two
 tall walls across the arcs the arm sweeps to reach the side at -90 deg. The module fixture
 picks the peg up once; each test starts from that snapshot with the peg in the gripper.
 """
 from __future__ import annotations
 
-import copy
 import inspect
-import math
-from types import SimpleNamespace
 
-import mujoco
 import numpy as np
 import pytest
 
 from sim import robot as R
 from sim import skills as S
+from sim.cells import HOLE_HALF, HOLE_PLATE, PEG_HALF, PLATE_TOP, SOLID_PLATE, STAND_TOP, PegCell, above, down, peg_cell
 from sim.control import COLUMNS, Controller, trapezoid
 from synth.program import SKILL_TYPES, Skill
 
-PEG_HALF = (0.008, 0.008, 0.025)
-STAND = (0.45, 0.0)
-STAND_TOP = 0.10
-HOLE_PLATE = (0.45, -0.20)
-SOLID_PLATE = (0.45, 0.20)
-PLATE_TOP = 0.08
-HOLE_HALF = 0.010             # 20 mm hole, 2 mm clearance around the peg
-GRASP_BELOW_TOP = 0.015       # the TCP 15 mm below the peg's top
-TCP_ABOVE_PEG_BOTTOM = 2 * PEG_HALF[2] - GRASP_BELOW_TOP
-
-
-def peg_cell() -> SimpleNamespace:
-    """The test cell (module docs) as an object with ``model`` and ``data``."""
-    spec = mujoco.MjSpec()
-    spec.modelname = "peg_cell"
-    R.set_recommended_options(spec)
-    wb = spec.worldbody
-    box = mujoco.mjtGeom.mjGEOM_BOX
-    contact = dict(solref=[0.004, 1.0], solimp=[0.95, 0.99, 0.001, 0.5, 2.0], friction=[0.8, 0.005, 0.0001])
-    wb.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 0.1], **contact)
-    wb.add_geom(name="stand", type=box, size=[0.03, 0.03, STAND_TOP / 2], pos=[*STAND, STAND_TOP / 2], **contact)
-    t, w, h = 0.01, 0.06, HOLE_HALF
-    cx, cy = HOLE_PLATE
-    z = PLATE_TOP - t
-    side = (w - h) / 2
-    for name, pos, size in [("hole_plate_px", (cx + h + side, cy, z), (side, w, t)),
-                            ("hole_plate_nx", (cx - h - side, cy, z), (side, w, t)),
-                            ("hole_plate_py", (cx, cy + h + side, z), (h, side, t)),
-                            ("hole_plate_ny", (cx, cy - h - side, z), (h, side, t))]:
-        wb.add_geom(name=name, type=box, size=list(size), pos=list(pos), **contact)
-    wb.add_geom(name="solid_plate", type=box, size=[w, w, t], pos=[*SOLID_PLATE, z], **contact)
-    for k, deg in enumerate((-60, 70)):
-        a = math.radians(deg)
-        wb.add_geom(name=f"wall_{k}", type=box, size=[0.3, 0.01, 0.5], pos=[0.5 * math.cos(a), 0.5 * math.sin(a), 0.5],
-                    quat=[math.cos(a / 2), 0, 0, math.sin(a / 2)], **contact)
-    peg = wb.add_body(name="peg", pos=[*STAND, STAND_TOP + PEG_HALF[2]])
-    peg.add_freejoint(name="peg_free")
-    peg.add_geom(name="peg_geom", type=box, size=list(PEG_HALF), mass=0.05, **contact)
-    R.attach_robot(spec)
-    model = spec.compile()
-    data = mujoco.MjData(model)
-    mujoco.mj_resetDataKeyframe(model, data, model.key(R.HOME_KEY).id)
-    mujoco.mj_forward(model, data)
-    return SimpleNamespace(model=model, data=data)
-
-
-def down(x: float, y: float, z: float) -> np.ndarray:
-    """A TCP pose pointing down (TCP z = world -z, TCP x = world x, TCP y = world -y)."""
-    return np.array([x, y, z, 1.0, 0.0, 0.0, 0.0])
-
-
-def above(xy, gap: float) -> np.ndarray:
-    """The TCP pose holding the peg's bottom ``gap`` above a plate at ``xy``."""
-    return down(xy[0], xy[1], PLATE_TOP + TCP_ABOVE_PEG_BOTTOM + gap)
-
 
 @pytest.fixture(scope="module")
-def cell():
+def cell() -> PegCell:
     """The cell with the peg picked up: ``cell.fresh()`` gives a controller on that state."""
-    c = peg_cell()
-    ctl = Controller(c)
-    top = STAND_TOP + 2 * PEG_HALF[2]
-    c.pick = [S.open_gripper(ctl),
-              S.move_to_point(ctl, down(*STAND, top - GRASP_BELOW_TOP + 0.08)),
-              S.move_linear(ctl, down(*STAND, top - GRASP_BELOW_TOP), vel=0.05, acc=0.2),
-              S.grasp(ctl, width=0.016, force=20)]
-    T_tcp, T_peg = ctl.tcp_matrix(), _body_matrix(c, "peg")
-    c.peg_in_hand = np.linalg.inv(T_tcp) @ T_peg
-    c.pick.append(S.move_linear(ctl, down(*STAND, top + 0.05), vel=0.1, acc=0.25))
-    c.snapshot = copy.copy(c.data)
-    c.lifted_ctl = ctl
-
-    def fresh() -> Controller:
-        mujoco.mj_copyData(c.data, c.model, c.snapshot)
-        new = Controller(c)
-        new.held = new.between_pads()
-        return new
-
-    c.fresh = fresh
-    return c
+    return PegCell()
 
 
 def _body_matrix(c, name: str) -> np.ndarray:
@@ -125,7 +47,9 @@ def test_every_skill_type_has_a_simulation_with_its_parameters():
         sig = inspect.signature(S.SKILLS[name])
         for param, pspec in spec.params.items():       # the defaults agree with the registry
             default = sig.parameters[param].default
-            if pspec.default is None:                   # required
+            if pspec.optional:                          # optional: absent unless given
+                assert default is None, (name, param)
+            elif pspec.default is None:                 # required
                 assert default is inspect.Parameter.empty, (name, param)
             else:
                 assert default == pytest.approx(pspec.default), (name, param)

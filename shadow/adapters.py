@@ -1,0 +1,175 @@
+"""Neural adapters: stacked GRUs that turn a prior trajectory into the posterior (seed 2.4.1.4).
+
+:class:`NeuralAdapter` reads the *augmented prior* -- each normalised prior state (B, L, 22)
+concatenated with the normalised skill inputs (B, P) -- through a linear input layer, a stack
+of GRUs with residual connections, SELU activations and dropout after each GRU, and a linear
+output layer. It outputs, per step, logits of the EOS and success tokens and a correction of
+the normalised prior state (the posterior state is ``prior + correction``). The seed's
+defaults: 4 GRUs, hidden size 128, dropout 0.2.
+
+:class:`MinMax` normalises to [-1, 1] over the training data's range (a constant column maps
+to 0) and back; for trajectories its token columns span [0, 1] (:meth:`MinMax.for_trajectories`),
+so a normalised token is -1 or 1. :func:`trajectory_loss` is the seed's Eq. 2.1: BCE on the EOS and success
+tokens plus the MSE of the (normalised) states::
+
+    adapter = NeuralAdapter(params=9)
+    out = adapter(prior_n, x_n)                    # (B, L, 22): 2 logits, 20 normalised states
+    loss = trajectory_loss(out, target_n)          # target_n: tokens in {0, 1}, normalised states
+"""
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from shadow.tensors import EOS, POS, QUAT, STATE, SUCCESS, WIDTH
+
+__all__ = ["Adaptation", "MinMax", "NeuralAdapter", "trajectory_loss"]
+
+
+class MinMax(nn.Module):
+    """Min-max normalisation of the last dimension to [-1, 1] (``lo``, ``hi``: (D,) buffers).
+
+    >>> n = MinMax(torch.tensor([0.0, 5.0]), torch.tensor([2.0, 5.0]))
+    >>> n(torch.tensor([[1.0, 5.0]])).tolist(), n.inverse(torch.tensor([[1.0, 0.0]])).tolist()
+    ([[0.0, 0.0]], [[2.0, 5.0]])
+    """
+
+    def __init__(self, lo: Tensor, hi: Tensor) -> None:
+        super().__init__()
+        lo, hi = torch.as_tensor(lo, dtype=torch.float32), torch.as_tensor(hi, dtype=torch.float32)
+        if lo.shape != hi.shape or lo.ndim != 1:
+            raise ValueError(f"lo and hi must be (D,) of one shape, got {tuple(lo.shape)} and {tuple(hi.shape)}")
+        self.register_buffer("lo", lo)
+        self.register_buffer("hi", hi)
+
+    @classmethod
+    def fit(cls, data: Tensor) -> MinMax:
+        """The normalisation over the range of ``data`` (..., D)."""
+        flat = data.reshape(-1, data.shape[-1]).float()
+        return cls(flat.min(dim=0).values, flat.max(dim=0).values)
+
+    @classmethod
+    def for_trajectories(cls, data: Tensor) -> MinMax:
+        """The normalisation of trajectories (..., 22) over the states' range, tokens over [0, 1]."""
+        fitted = cls.fit(data)
+        lo, hi = fitted.lo.clone(), fitted.hi.clone()
+        lo[[EOS, SUCCESS]], hi[[EOS, SUCCESS]] = 0.0, 1.0
+        return cls(lo, hi)
+
+    def _scale(self) -> tuple[Tensor, Tensor]:
+        span = self.hi - self.lo
+        constant = span < 1e-9
+        return torch.where(constant, self.lo, (self.hi + self.lo) / 2), torch.where(constant, torch.ones_like(span),
+                                                                                     span / 2)
+
+    def forward(self, v: Tensor) -> Tensor:
+        centre, half = self._scale()
+        return (v - centre.to(v.dtype)) / half.to(v.dtype)
+
+    def inverse(self, v: Tensor) -> Tensor:
+        centre, half = self._scale()
+        return v * half.to(v.dtype) + centre.to(v.dtype)
+
+
+class NeuralAdapter(nn.Module):
+    """Stacked residual GRUs mapping an augmented prior to the posterior (module docs).
+
+    Args:
+        params: P, the number of skill inputs appended to every prior state.
+        hidden: GRU hidden size (seed: 128).
+        layers: number of stacked GRUs (seed: 4).
+        dropout: dropout after each GRU (seed: 0.2), active in training mode only.
+        width: D, the trajectory width (22).
+    """
+
+    def __init__(self, params: int, hidden: int = 128, layers: int = 4, dropout: float = 0.2,
+                 width: int = WIDTH) -> None:
+        super().__init__()
+        if layers < 1 or hidden < 1:
+            raise ValueError(f"an adapter needs layers >= 1 and hidden >= 1, got {layers} and {hidden}")
+        self.params, self.hidden, self.layers, self.dropout_rate, self.width = params, hidden, layers, dropout, width
+        self.inp = nn.Linear(width + params, hidden)
+        self.grus = nn.ModuleList(nn.GRU(hidden, hidden, batch_first=True) for _ in range(layers))
+        self.drop = nn.Dropout(dropout)
+        self.out = nn.Linear(hidden, width)
+        nn.init.zeros_(self.out.weight)         # start as the prior itself (zero correction)
+        nn.init.zeros_(self.out.bias)
+
+    def config(self) -> dict[str, float]:
+        """The constructor arguments (for checkpoints)."""
+        return {"params": self.params, "hidden": self.hidden, "layers": self.layers, "dropout": self.dropout_rate,
+                "width": self.width}
+
+    def forward(self, prior: Tensor, x: Tensor) -> Tensor:
+        """``prior`` (B, L, D) and ``x`` (B, P), both normalised -> (B, L, D): token logits in
+        columns EOS and SUCCESS, normalised posterior states in the rest."""
+        B, L, _ = prior.shape
+        h = F.selu(self.inp(torch.cat([prior, x[:, None, :].expand(B, L, x.shape[-1])], dim=-1)))
+        for gru in self.grus:
+            h = h + self.drop(F.selu(gru(h)[0]))
+        delta = self.out(h)
+        tokens = delta[..., :2] + 3.0 * prior[..., :2]     # logits around the prior's tokens (in [-1, 1])
+        return torch.cat([tokens, prior[..., 2:] + delta[..., 2:]], dim=-1)
+
+
+def trajectory_loss(prediction: Tensor, target: Tensor) -> Tensor:
+    """Eq. 2.1: ``BCE(eos) + BCE(success) + MSE(states)`` of (B, L, D) tensors.
+
+    ``prediction`` holds token logits and normalised states (:class:`NeuralAdapter`), ``target``
+    tokens in [0, 1] and normalised states.
+    """
+    bce_eos = F.binary_cross_entropy_with_logits(prediction[..., EOS], target[..., EOS])
+    bce_success = F.binary_cross_entropy_with_logits(prediction[..., SUCCESS], target[..., SUCCESS])
+    return bce_eos + bce_success + F.mse_loss(prediction[..., STATE], target[..., STATE])
+
+
+class Adaptation(nn.Module):
+    """A neural adapter with its normalisations: prior (B, L, 22) and inputs (B, P) -> posterior.
+
+    Used by shadow skills and, over the concatenated posteriors of their parts, by shadow
+    (sub)programs (the seed's task-level adapters, 2.4.4.4)::
+
+        adaptation = Adaptation(NeuralAdapter(params=9), MinMax.fit(x), MinMax.for_trajectories(trajectories))
+        theta = adaptation(x, prior)               # (B, L, 22), tokens in [0, 1]
+    """
+
+    def __init__(self, adapter: NeuralAdapter, x_norm: MinMax, state_norm: MinMax) -> None:
+        super().__init__()
+        if x_norm.lo.shape[0] != adapter.params or state_norm.lo.shape[0] != adapter.width:
+            raise ValueError(f"normalisations of {x_norm.lo.shape[0]} inputs and {state_norm.lo.shape[0]} columns "
+                             f"do not fit an adapter of {adapter.params} inputs and {adapter.width} columns")
+        self.adapter, self.x_norm, self.state_norm = adapter, x_norm, state_norm
+
+    def raw(self, x: Tensor, prior: Tensor) -> Tensor:
+        """The adapter's output (B, L, 22): token logits and normalised states."""
+        return self.adapter(self.state_norm(prior), self.x_norm(x))
+
+    def posterior(self, raw: Tensor) -> Tensor:
+        """(B, L, 22) from :meth:`raw`'s output: tokens in [0, 1], states denormalised, unit quaternions."""
+        states = self.state_norm.inverse(raw)
+        quat = states[..., QUAT]
+        quat = quat / quat.norm(dim=-1, keepdim=True).clamp(min=1e-9)
+        return torch.cat([torch.sigmoid(raw[..., :2]), states[..., POS], quat, states[..., QUAT.stop:]], dim=-1)
+
+    def forward(self, x: Tensor, prior: Tensor) -> Tensor:
+        return self.posterior(self.raw(x, prior))
+
+    def loss_target(self, trajectory: Tensor) -> Tensor:
+        """A recorded trajectory (B, L, 22) as :func:`trajectory_loss` compares it with :meth:`raw`:
+        tokens as they are, states normalised."""
+        normal = self.state_norm(trajectory)
+        return torch.cat([trajectory[..., [EOS, SUCCESS]], normal[..., STATE]], dim=-1)
+
+    def to_checkpoint(self) -> dict[str, Any]:
+        """A dict of tensors and plain values for ``torch.save``; :meth:`from_checkpoint` reads it."""
+        return {"config": self.adapter.config(), "state_dict": self.adapter.state_dict(),
+                "x_norm": [self.x_norm.lo, self.x_norm.hi], "state_norm": [self.state_norm.lo, self.state_norm.hi]}
+
+    @classmethod
+    def from_checkpoint(cls, data: Mapping[str, Any]) -> Adaptation:
+        adapter = NeuralAdapter(**data["config"])
+        adapter.load_state_dict(data["state_dict"])
+        return cls(adapter, MinMax(*data["x_norm"]), MinMax(*data["state_norm"]))

@@ -1,0 +1,325 @@
+"""Training data for shadow skills: executions in the MuJoCo peg cell, and datasets of one skill.
+
+:func:`peg_search_program` is the source program of the spiral-search experiment (seed
+3.1.3.2): from 5 mm above the hole plate, a contact move down (``touch``), then a spiral search
+(``search``). :func:`collect` executes a program in :class:`sim.cells.PegCell` ``n`` times, each
+with the parameters in ``vary`` sampled uniformly over their declared domains (or a narrower
+box) and the hole moved by an offset drawn from :class:`HoleDistribution` (the world
+perturbation: it is not an input of the program), optionally in worker processes::
+
+    from shadow.data import HoleDistribution, collect, peg_search_program, save_executions
+    program = peg_search_program()
+    runs = collect(program, 200, vary=["peg/search.extents_x", "peg/search.vel"], seed=0)
+    save_executions("out/spiral.npz", runs)            # the nrp-trajectories/1 file of sim.skills
+
+:class:`SkillDataset` reads the executions of one skill from such a file as tensors: inputs
+``x`` (N, P), start states (N, 22) and trajectories (N, L, 22) (:mod:`shadow.tensors`).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+import torch
+
+from shadow.params import ParamLayout, skill_params
+from shadow.tensors import pad
+from sim.skills import SkillResult, TrajectoryBatch, load_trajectories, save_trajectories
+from synth.program import NRP, SKILL_TYPES, Program, Skill, Subprogram
+
+__all__ = ["Execution", "HoleDistribution", "SkillDataset", "collect", "data_hash", "execute", "peg_search_program",
+           "sample_values", "save_executions", "summarize"]
+
+#: The parameters the experiment varies by default (the spiral's shape and speed).
+SEARCH_PARAMS = ("peg/search.extents_x", "peg/search.extents_y", "peg/search.path_increment",
+                 "peg/search.vel", "peg/search.acc")
+
+
+def peg_search_program(**search: float) -> Program:
+    """The touch-and-search program of the peg cell; ``search`` overrides spiral parameters.
+
+    >>> [s.name for _, s in peg_search_program().skills()]
+    ['touch', 'search']
+    """
+    return Program("peg_search", "Find the hole with the grasped peg: touch the plate, then a spiral search.",
+                   subprograms=[Subprogram("peg", NRP + "Insert", skills=[
+                       Skill("move_linear_relative_contact", "touch",
+                             {"direction": (0.0, 0.0, 1.0), "max_distance": 0.02, "force_threshold": 5.0,
+                              "vel": 0.01, "acc": 0.1}),
+                       Skill("spiral_search_relative", "search", dict(search))])])
+
+
+@dataclass(frozen=True)
+class HoleDistribution:
+    """Gaussian hole offsets (world x, y, metres): ``mean`` (2,) and ``sigma`` (2,).
+
+    The default is a fixture placed 4, 3 mm off the nominal hole with 1.5 mm of scatter: the
+    peg rarely drops in straight away (2 mm clearance) and the default 5 mm spiral is too small.
+    """
+
+    mean: tuple[float, float] = (0.004, 0.003)
+    sigma: tuple[float, float] = (0.0015, 0.0015)
+
+    def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """(n, 2) offsets."""
+        return rng.normal(self.mean, self.sigma, size=(n, 2))
+
+
+def sample_values(program: Program, vary: Sequence[str], rng: np.random.Generator,
+                  box: Mapping[str, tuple[float, float]] | None = None) -> dict[str, Any]:
+    """One uniform sample of the parameters ``vary`` (paths) over their declared domains, or over
+    the narrower ``box[path]``; a sample breaking an ordering constraint (``min_force <= max_force``)
+    is drawn again, so the values are uniform over the admissible part of the box."""
+    layout = ParamLayout.of(program)
+    params = program.parameters()
+    ranges = {}
+    for path in vary:
+        if path not in layout.slices:
+            raise ValueError(f"vary: no numeric parameter {path!r} (parameters: {', '.join(layout.paths)})")
+        cols = layout.slices[path]
+        lo, hi = layout.lower[cols], layout.upper[cols]
+        if not np.all(np.isfinite(lo) & np.isfinite(hi)):
+            raise ValueError(f"vary: {path} has no domain to sample from (a {layout.kinds[path]})")
+        if box and path in box:
+            blo, bhi = box[path]
+            if not (lo[0] <= blo <= bhi <= hi[0]):
+                raise ValueError(f"box of {path}: [{blo}, {bhi}] is not inside its domain [{lo[0]}, {hi[0]}]")
+            lo, hi = np.full_like(lo, blo), np.full_like(hi, bhi)
+        ranges[path] = (lo, hi)
+
+    def draw(path: str) -> Any:
+        v = rng.uniform(*ranges[path])
+        kind = layout.kinds[path]
+        return int(round(v[0])) if kind == "int" else float(v[0]) if kind == "scalar" else tuple(map(float, v))
+
+    values = {path: draw(path) for path in vary}
+    for low, high in layout.ordered:
+        if low not in values and high not in values:
+            continue
+        for _ in range(1000):
+            if values.get(low, params[low].value) <= values.get(high, params[high].value):
+                break
+            for path in (low, high):
+                if path in values:
+                    values[path] = draw(path)
+        else:
+            raise ValueError(f"vary: no sample of {low} <= {high} in their boxes")
+    return values
+
+
+@dataclass
+class Execution:
+    """One execution: the parameter values it varied, the hole offset, the skills' results."""
+
+    values: dict[str, Any]
+    offset: np.ndarray
+    results: list[SkillResult]
+
+    @property
+    def success(self) -> bool:
+        """Whether every skill of the program ran and succeeded."""
+        return bool(self.results) and all(r.success for r in self.results) and self.complete
+
+    complete: bool = True
+
+    @property
+    def duration(self) -> float:
+        """Simulated seconds of the executed skills."""
+        return float(sum(r.duration for r in self.results))
+
+    @property
+    def path_length(self) -> float:
+        """TCP path length (m) of the executed skills."""
+        return float(sum(np.linalg.norm(np.diff(r.trajectory[:, 2:5], axis=0), axis=1).sum()
+                         for r in self.results if len(r.trajectory) > 1))
+
+
+def execute(cell, program: Program, offset: Sequence[float]) -> list[SkillResult]:
+    """Run ``program``'s skills in order from :meth:`sim.cells.PegCell.at_hole` with the hole
+    moved by ``offset``; stops after the first failing skill."""
+    from sim.skills import execute_skill
+
+    ctl = cell.at_hole(offset)
+    results = []
+    for _, skill in program.skills():
+        results.append(execute_skill(ctl, skill))
+        if not results[-1].success:
+            break
+    return results
+
+
+def _run_chunk(job: tuple[dict, list[dict], list[list[float]]]) -> list[tuple[dict, list[float], list[dict]]]:
+    """Worker: execute a program for each (values, offset); results as plain dicts."""
+    from sim.cells import PegCell
+
+    program_json, values_list, offsets = job
+    program = Program.from_json(program_json)
+    cell = PegCell()
+    out = []
+    for values, offset in zip(values_list, offsets):
+        results = execute(cell, program.with_values(values), offset)
+        out.append((values, offset, [r.__dict__ for r in results]))
+    return out
+
+
+def collect(program: Program, n: int, *, vary: Sequence[str] = SEARCH_PARAMS,
+            box: Mapping[str, tuple[float, float]] | None = None, holes: HoleDistribution = HoleDistribution(),
+            seed: int = 0, workers: int = 1, values: Sequence[Mapping[str, Any]] | None = None,
+            progress: Callable[[int, int], None] | None = None, cell=None) -> list[Execution]:
+    """``n`` executions of ``program`` in the peg cell (module docs).
+
+    ``values`` gives the varied parameters of each execution explicitly (then ``vary`` and
+    ``box`` are unused); ``workers`` > 1 runs chunks in that many processes (each builds its
+    own cell); ``progress(done, n)`` is called as executions finish; ``cell`` reuses a
+    :class:`sim.cells.PegCell` in this process (with one worker).
+    """
+    if n < 1:
+        raise ValueError(f"collect: n must be >= 1, got {n}")
+    rng = np.random.default_rng(seed)
+    offsets = holes.sample(rng, n)
+    if values is None:
+        values = [sample_values(program, vary, rng, box) for _ in range(n)]
+    elif len(values) != n:
+        raise ValueError(f"collect: {len(values)} value sets for {n} executions")
+    jobs_values = [dict(v) for v in values]
+    chunk = max(1, min(50, math.ceil(n / max(workers, 1) / 4)))
+    jobs = [(program.to_json(), jobs_values[i:i + chunk], offsets[i:i + chunk].tolist()) for i in range(0, n, chunk)]
+    runs: list[Execution] = []
+
+    def take(part):
+        for vals, offset, results in part:
+            runs.append(Execution(vals, np.asarray(offset), [SkillResult(**r) for r in results],
+                                  complete=len(results) == len(list(program.skills()))))
+        if progress is not None:
+            progress(len(runs), n)
+
+    if workers <= 1:
+        from sim.cells import PegCell
+
+        cell = cell or PegCell()
+        for vals, offset in zip(jobs_values, offsets):
+            results = execute(cell, program.with_values(vals), offset)
+            runs.append(Execution(vals, offset, results, complete=len(results) == len(list(program.skills()))))
+            if progress is not None:
+                progress(len(runs), n)
+        return runs
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(workers) as pool:
+        for part in pool.imap(_run_chunk, jobs):
+            take(part)
+    return runs
+
+
+def save_executions(path: str | Path, runs: Sequence[Execution], **meta: Any) -> Path:
+    """Write executions as an ``nrp-trajectories/1`` file; the meta holds, per skill result, its
+    execution index and hole offset."""
+    results, execution, offsets = [], [], []
+    for i, run in enumerate(runs):
+        for r in run.results:
+            results.append(r)
+            execution.append(i)
+            offsets.append([float(v) for v in run.offset])
+    return save_trajectories(path, results, meta={"execution": execution, "hole_offset": offsets, **meta})
+
+
+def data_hash(batch: TrajectoryBatch) -> str:
+    """sha256 (hex, 16 digits) of a trajectory file's arrays and parameters."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(batch.trajectories).tobytes())
+    h.update(np.ascontiguousarray(batch.lengths).tobytes())
+    h.update(json.dumps(batch.params, sort_keys=True).encode())
+    return h.hexdigest()[:16]
+
+
+def _vector(skill_type: str, params: Mapping[str, Any]) -> list[float]:
+    spec = SKILL_TYPES[skill_type].params
+    out: list[float] = []
+    for name, size in skill_params(skill_type):
+        value = params[name] if name in params else spec[name].default
+        out += [float(v) for v in value] if size > 1 else [float(value)]
+    return out
+
+
+@dataclass
+class SkillDataset:
+    """The executions of one skill: ``x`` (N, P), ``start`` (N, 22), ``trajectories`` (N, L, 22).
+
+    ``success`` (N,) bool, ``durations`` (N,) s; ``dt`` seconds per step (``stride`` rows of the
+    recording at ``rate`` Hz); ``source`` the data hash of the file it came from.
+    """
+
+    skill_type: str
+    x: torch.Tensor
+    start: torch.Tensor
+    trajectories: torch.Tensor
+    success: np.ndarray
+    durations: np.ndarray
+    dt: float
+    stride: int
+    source: str = ""
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    @property
+    def steps(self) -> int:
+        """L."""
+        return self.trajectories.shape[1]
+
+    @classmethod
+    def from_batch(cls, batch: TrajectoryBatch, skill: str, steps: int, stride: int = 5,
+                   source: str = "") -> SkillDataset:
+        """The results of ``skill`` (a skill type, or a skill name) in ``batch``, padded or cut to
+        ``steps`` steps of ``stride`` recorded rows."""
+        picked = [i for i in range(len(batch)) if skill in (batch.skill_types[i], batch.skill_names[i])]
+        if not picked:
+            raise ValueError(f"no executions of {skill!r} in the data (skills: "
+                             f"{', '.join(sorted(set(batch.skill_types) | set(batch.skill_names)))})")
+        types = {batch.skill_types[i] for i in picked}
+        if len(types) > 1:
+            raise ValueError(f"{skill!r} names several skill types in the data: {', '.join(sorted(types))}")
+        skill_type = types.pop()
+        trajectories = [batch.trajectory(i) for i in picked]
+        x = torch.tensor([_vector(skill_type, batch.params[i]) for i in picked], dtype=torch.float32)
+        start = torch.tensor(np.array([t[0] for t in trajectories]), dtype=torch.float32)
+        return cls(skill_type, x, start, pad(trajectories, steps, stride), np.asarray(batch.success)[picked],
+                   np.asarray(batch.durations)[picked], stride / batch.rate, stride, source,
+                   {"indices": picked, "rate": batch.rate})
+
+    @classmethod
+    def load(cls, path: str | Path, skill: str, steps: int, stride: int = 5) -> SkillDataset:
+        """:meth:`from_batch` of the file ``path`` (:func:`save_executions`)."""
+        batch = load_trajectories(path)
+        return cls.from_batch(batch, skill, steps, stride, data_hash(batch))
+
+    def subset(self, index: np.ndarray | Sequence[int]) -> SkillDataset:
+        """The executions at ``index``."""
+        i = torch.as_tensor(np.asarray(index), dtype=torch.long)
+        n = np.asarray(index)
+        return SkillDataset(self.skill_type, self.x[i], self.start[i], self.trajectories[i], self.success[n],
+                            self.durations[n], self.dt, self.stride, self.source, dict(self.meta))
+
+    def split(self, held_out: float = 0.2, seed: int = 0) -> tuple[SkillDataset, SkillDataset]:
+        """``(train, held-out)``, a random split with ``held_out`` of the executions in the second."""
+        order = np.random.default_rng(seed).permutation(len(self))
+        k = int(round(len(self) * held_out))
+        return self.subset(np.sort(order[k:])), self.subset(np.sort(order[:k]))
+
+
+def summarize(runs: Sequence[Execution]) -> dict[str, float]:
+    """Measured metrics of executions: ``failure_rate``, mean ``cycle_time`` (s) and mean
+    ``path_length`` (mm), with the standard error of the failure rate."""
+    if not runs:
+        raise ValueError("summarize: no executions")
+    fail = np.array([not r.success for r in runs], float)
+    return {"executions": len(runs), "failure_rate": float(fail.mean()),
+            "failure_se": float(fail.std(ddof=1) / np.sqrt(len(runs))) if len(runs) > 1 else 0.0,
+            "cycle_time": float(np.mean([r.duration for r in runs])),
+            "path_length": float(np.mean([r.path_length for r in runs]) * 1000)}

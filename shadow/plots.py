@@ -1,0 +1,86 @@
+"""Plots of SPI runs and shadow-skill predictions (matplotlib, written to PNG files).
+
+::
+
+    from shadow.plots import plot_optimization, plot_trajectories
+    plot_optimization(result, "out/spi.png")            # objective per iteration; prior / predicted x-y paths
+    plot_trajectories("out/eval.png", executed=[...], predicted=[...], prior=[...], titles=[...])
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["plot_optimization", "plot_trajectories"]
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _xy(trajectory: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """TCP x, y (mm) of a (L, 22) trajectory (padding repeats the last state: it adds no line)."""
+    t = np.asarray(trajectory)
+    return t[:, 2] * 1000, t[:, 3] * 1000
+
+
+def plot_optimization(result, path: str | Path) -> Path:
+    """Objective over the iterations of an :class:`shadow.spi.SPIResult`, and the x-y TCP paths of
+    the optimised program's prior and of the predicted trajectories before and after."""
+    plt = _pyplot()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
+    a.plot(result.history, color="tab:blue")
+    a.set_xlabel("iteration")
+    a.set_ylabel(f"objective ({result.objective})")
+    a.set_title(f"SPI: {result.initial:.4g} -> {result.final:.4g}")
+    a.grid(alpha=0.3)
+    for key, style, label in (("prior", "--", "prior (optimised)"), ("initial", ":", "predicted (initial)"),
+                              ("optimised", "-", "predicted (optimised)")):
+        if key in result.trajectories:
+            b.plot(*_xy(result.trajectories[key]), style, label=label)
+    b.set_xlabel("x (mm)")
+    b.set_ylabel("y (mm)")
+    b.set_aspect("equal", adjustable="datalim")
+    b.legend(fontsize=8)
+    b.set_title("TCP path")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_trajectories(path: str | Path, executed: Sequence[np.ndarray], predicted: Sequence[np.ndarray],
+                      prior: Sequence[np.ndarray], titles: Sequence[str] = ()) -> Path:
+    """One panel per execution: the x-y TCP path executed (solid), predicted (dotted) and planned (dashed)."""
+    plt = _pyplot()
+    n = len(executed)
+    cols = min(n, 4)
+    rows = int(np.ceil(n / cols)) if n else 1
+    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 3.3 * rows), squeeze=False)
+    for i, ax in enumerate(axes.flat):
+        if i >= n:
+            ax.axis("off")
+            continue
+        ax.plot(*_xy(prior[i]), "--", color="tab:red", label="prior")
+        ax.plot(*_xy(predicted[i]), ":", color="tab:blue", lw=2, label="predicted")
+        ax.plot(*_xy(executed[i]), "-", color="k", lw=1, label="executed")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(titles[i] if i < len(titles) else f"execution {i}", fontsize=8)
+        ax.tick_params(labelsize=7)
+        if i == 0:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
