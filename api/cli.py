@@ -20,6 +20,7 @@ Usage::
     nrp shadow train out/spiral.npz -o out/models        # a shadow skill per skill of the data
     nrp shadow eval out/models out/held_out.npz --plot out/eval.png
     nrp optimize program.json --objective fail+cycle -o optimized.json --models out/models   # SPI
+    nrp optimize program.json --trajectories --scene lab -o optimized.json   # SPI-DP over planned motions
 
 Each subcommand is a small function ``cmd_<name>(args) -> int`` (the exit
 code); errors that users can fix print one line to stderr and exit 2.
@@ -485,6 +486,8 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.program}: {exc}") from None
     if args.models and not Path(args.models).is_dir():
         raise UsageError(f"--models {args.models}: not a folder of shadow-skill checkpoints")
+    if args.trajectories:
+        return _optimize_trajectories(program, args)
     try:
         parse_objective(args.objective)
     except ValueError as exc:
@@ -510,6 +513,34 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     parts = ", ".join(f"{k} {a:.4g} -> {b:.4g}" for k, (a, b) in result.parts.items())
     print(f"objective {args.objective}: {result.initial:.5g} -> {result.final:.5g} ({parts}); "
           f"wrote {out} and {out.with_suffix('.txt')}" + (f" and {args.plot}" if args.plot else ""))
+    return 0
+
+
+def _optimize_trajectories(program, args: argparse.Namespace) -> int:
+    """``nrp optimize --trajectories``: SPI-DP over the program's planned motions in a scene."""
+    from kb.bridge import KnowledgeBase
+    from shadow.spi_dp import optimize_trajectories
+    from sim.scene import SceneError, load_scene
+    from synth.program import diff, to_text
+
+    if not args.scene:
+        raise UsageError("--trajectories needs --scene: the motions are planned in that workcell")
+    with KnowledgeBase() as kb:
+        try:
+            scene = load_scene(kb, args.scene)
+        except SceneError as exc:
+            raise UsageError(str(exc)) from None
+        optimised, results, plans = optimize_trajectories(program, scene, iterations=args.dp_iterations)
+    out = Path(args.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    optimised.save(out)
+    _write(out.with_suffix(".txt"), to_text(optimised))
+    print("\n".join(diff(program, optimised)) or "no parameter changed")
+    for plan in plans:
+        state = "planned" if plan.feasible else "NOT planned"
+        print(f"  {plan.path}: {state}, {plan.iterations} iterations, clearance {plan.clearance * 1000:.1f} mm; "
+              f"executed: {plan.reason}")
+    print(f"SPI-DP over {len(results)} planned motions; wrote {out} and {out.with_suffix('.txt')}")
     return 0
 
 
@@ -673,6 +704,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--plot", metavar="PNG", help="plot the objective per iteration and the prior / predicted paths")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--trajectories", action="store_true",
+                   help="SPI-DP: optimise the goals of the planned motions (move_to_point) together with their "
+                        "collision-free paths (DGPMP2-ND) in --scene, instead of shadow-skill SPI")
+    p.add_argument("--scene", help="with --trajectories: the workcell (lab, supermarket)")
+    p.add_argument("--dp-iterations", type=int, default=10, help="with --trajectories: outer Adam iterations (default 10)")
     p.set_defaults(func=cmd_optimize)
 
     p = sub.add_parser("batch", help="convert every trace of a folder into a program (parallel, resumable)")

@@ -1,4 +1,5 @@
-"""nrp: shadow programs and Shadow Program Inversion (SPI), seed sections 2.4 and 3.1.
+"""nrp: shadow programs and Shadow Program Inversion (SPI), seed sections 2.4 and 3.1; differentiable
+motion planning (DGPMP2-ND) and SPI-DP, sections 2.5 and 3.3.
 
 Modules, from data to optimisation:
 
@@ -14,5 +15,9 @@ Modules, from data to optimisation:
 * :mod:`shadow.objectives` -- task objectives (fail, cycle, path, wrench, contact, demo) and sums;
 * :mod:`shadow.spi` -- SPI: :func:`shadow.spi.optimize`;
 * :mod:`shadow.blackbox` -- CMA-ES and random search on executions (the baselines);
-* :mod:`shadow.plots` -- plots of SPI runs and predictions.
+* :mod:`shadow.plots` -- plots of SPI runs and predictions;
+* :mod:`shadow.sdf` -- signed distance fields of a scene's collision geometry (cached per scene);
+* :mod:`shadow.planner` -- DGPMP2-ND: batched, differentiable Gauss-Newton motion planning;
+* :mod:`shadow.planned_motion` -- the planner as the prior of Move to Point; planning a program's motions;
+* :mod:`shadow.spi_dp` -- SPI-DP: program inputs and trajectories optimised together.
 """

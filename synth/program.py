@@ -1171,6 +1171,16 @@ def from_text(text: str, source: str = "<text>") -> Program:
 # --------------------------------------------------------------------------- diff
 
 
+def _diff_text(params: Mapping[str, Param], name: str) -> str:
+    """A parameter's value in a diff line; a joint path by its waypoint count and end."""
+    if name not in params:
+        return "(none)"
+    param = params[name]
+    if param.kind == "path":
+        return f"path of {len(param.value)} waypoints to ({', '.join(_number(v) for v in param.value[-1])})"
+    return param.text()
+
+
 def diff(before: Program, after: Program) -> list[str]:
     """Readable lines of what changed in the skills and parameter values from ``before`` to ``after``.
 
@@ -1193,7 +1203,6 @@ def diff(before: Program, after: Program) -> list[str]:
             lines.append(f"{path}: {old[path].type} -> {new[path].type}")
         else:
             a, b = old[path].params, new[path].params
-            text = lambda params, name: params[name].text() if name in params else "(none)"  # noqa: E731
-            lines += [f"{path}.{name}: {text(a, name)} -> {text(b, name)}"
+            lines += [f"{path}.{name}: {_diff_text(a, name)} -> {_diff_text(b, name)}"
                       for name in [*a, *(n for n in b if n not in a)] if a.get(name) != b.get(name)]
     return lines

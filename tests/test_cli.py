@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 NRP = [sys.executable, "-m", "api.cli"]
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -49,3 +51,27 @@ def test_console_answers_a_goal_on_stdin():
                           capture_output=True, text=True, timeout=60)
     assert "nrp knowledge base" in proc.stdout
     assert "true." in proc.stdout
+
+
+def test_optimize_trajectories_runs_spi_dp_over_the_planned_motions(tmp_path):
+    out = tmp_path / "synth"
+    assert run("synth", "examples/demos/place_healingsalve_00.json", "--scene", "lab", "-o", str(out)).returncode == 0
+    optimised = tmp_path / "opt.json"
+    proc = run("optimize", str(out / "program.json"), "--trajectories", "--scene", "lab", "--dp-iterations", "1",
+               "-o", str(optimised), env={"MUJOCO_GL": "osmesa"})
+    assert proc.returncode == 0, proc.stderr
+    assert "SPI-DP over" in proc.stdout and "NOT planned" not in proc.stdout
+    from synth.program import Program
+    before, after = Program.load(out / "program.json"), Program.load(optimised)
+    moves = [(sub.name, skill) for sub, skill in after.skills() if skill.type == "move_to_point"]
+    assert moves and all("path" in skill.params for _, skill in moves)
+    old = {f"{s.name}/{k.name}": k for s, k in before.skills()}
+    for sub, skill in moves:
+        shift = np.subtract(skill.params["goal"].value[:3], old[f"{sub}/{skill.name}"].params["goal"].value[:3])
+        assert np.abs(shift).max() <= 0.03 + 1e-9          # inside the +-3 cm box SPI-DP optimises in
+    assert run("optimize", str(out / "program.json"), "--trajectories", "-o", str(optimised)).returncode == 2
+
+
+def test_optimize_names_a_missing_program(tmp_path):
+    proc = run("optimize", "no/such/program.json", "-o", str(tmp_path / "o.json"))
+    assert proc.returncode == 2 and "no/such/program.json" in proc.stderr
