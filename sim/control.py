@@ -65,6 +65,8 @@ __all__ = ["COLUMNS", "Contact", "Controller", "Trapezoid", "pose_from_matrix", 
 #: The columns of a recorded trajectory row.
 #: Contacts shallower than this (m) along a planned path are touching, not colliding.
 PATH_CONTACT_TOLERANCE = 5e-4
+#: Largest joint step (rad) between the samples of a joint path that are checked for contacts.
+PATH_STEP = 0.005
 
 COLUMNS: tuple[str, ...] = ("eos", "success", "x", "y", "z", "qx", "qy", "qz", "qw",
                             *(f"q{i}" for i in range(1, 7)), "gripper",
@@ -658,7 +660,7 @@ class Controller:
                 return found
         return found
 
-    def interpolate(self, q0: np.ndarray, q1: np.ndarray, max_step: float = 0.005) -> np.ndarray:
+    def interpolate(self, q0: np.ndarray, q1: np.ndarray, max_step: float = PATH_STEP) -> np.ndarray:
         """(N, 6) straight joint-space path from ``q0`` to ``q1``, joints moving <= ``max_step`` rad
         between samples (both ends included)."""
         q0, q1 = np.asarray(q0, float), np.asarray(q1, float)

@@ -24,16 +24,17 @@ import numpy as np
 import torch
 
 from sim import robot as R
-from sim.control import PATH_CONTACT_TOLERANCE
+from sim.control import PATH_CONTACT_TOLERANCE, PATH_STEP
 from sim.kinematics import Kinematics
 from sim.scene import Scene
 
 _KINEMATICS: Kinematics | None = None
 
-#: Largest joint step (rad) between the checked samples of a joint-space path: about 1.5 cm
-#: at the gripper. Coarser sampling let grounding accept paths that graze a bar or a shelf
-#: between samples, which the physics' denser check (0.005 rad) then refuses.
-JOINT_PATH_STEP = 0.02
+#: Largest joint step (rad) between the checked samples of a path: the physics' own
+#: (``sim.control.PATH_STEP``), so grounding refuses what move_to_point would refuse.
+JOINT_PATH_STEP = PATH_STEP
+#: TCP travel (m) between the IK waypoints of a straight line.
+LINE_STEP = 0.01
 #: Contacts shallower than this (m) are touching, not colliding: the physics' own threshold.
 CONTACT_TOLERANCE = PATH_CONTACT_TOLERANCE
 #: How much deeper (m) a contact that exists where a path starts may get along it.
@@ -101,6 +102,8 @@ class World:
         self._robot_mask = np.zeros(m.nbody, dtype=bool)
         self._robot_mask[list(self._robot_bodies)] = True
         self._tcp_site = m.site(R.TCP_SITE).id
+        gripper = m.body(R.GRIPPER_BASE_BODY).id
+        self._tool_mask = np.array([_descends(m, b, gripper) for b in range(m.nbody)])
         self._mount = self.scene.robot_mount_matrix()
         self._mount_inv = np.linalg.inv(self._mount)
 
@@ -158,8 +161,9 @@ class World:
         mujoco.mj_collision(m, d)
 
     def _contacts(self, q: np.ndarray, ignore: frozenset[str]) -> dict[tuple[int, int], float]:
-        """``{(body, body): depth}`` of the unexpected contacts at ``q``: robot with world and
-        held object with world (not robot with held object), bodies in ``ignore`` left out,
+        """``{(body, body): depth}`` of the unexpected contacts at ``q``: robot with world, held
+        object with world, robot with itself (not the gripper with itself, nor robot with held
+        object; MuJoCo already leaves out neighbouring links), bodies in ``ignore`` left out,
         deeper than :data:`CONTACT_TOLERANCE`."""
         self._place(q)
         m, d = self.scene.model, self._data
@@ -174,7 +178,8 @@ class World:
         h1, h2 = b1 == held, b2 == held
         robot_world = (r1 != r2) & ~h1 & ~h2
         held_world = (h1 != h2) & ~r1 & ~r2
-        keep = (dist < -CONTACT_TOLERANCE) & (robot_world | held_world) & \
+        robot_self = r1 & r2 & ~(self._tool_mask[b1] & self._tool_mask[b2])
+        keep = (dist < -CONTACT_TOLERANCE) & (robot_world | held_world | robot_self) & \
             ~np.isin(b1, ignored) & ~np.isin(b2, ignored)
         out: dict[tuple[int, int], float] = {}
         for i in np.flatnonzero(keep):
@@ -259,15 +264,17 @@ class World:
         raise Infeasible(f"{first} (every one of {len(solutions)} IK solutions)")
 
     def _linear_path(self, goal: np.ndarray) -> list[np.ndarray]:
-        """Joint configurations along the straight Cartesian line to ``goal`` (4, 4), with a
-        check midway between waypoints; raises :class:`Infeasible` at a joint jump.
+        """Joint configurations along the straight Cartesian line to ``goal`` (4, 4): IK
+        waypoints every :data:`LINE_STEP` of travel, joint-interpolated between them at
+        :data:`JOINT_PATH_STEP`; raises :class:`Infeasible` at a joint jump.
 
         All waypoints are solved in one batched IK call, each seeded with the joint-space
         interpolation to the goal's solution; where that fails (or jumps), the waypoints
         are solved one by one, each warm-started from the previous one.
         """
         start = self.tcp_matrix()
-        us = np.linspace(0.0, 1.0, self.path_steps // 2 + 1)[1:]
+        steps = max(self.path_steps // 2, int(np.ceil(np.linalg.norm(goal[:3, 3] - start[:3, 3]) / LINE_STEP)))
+        us = np.linspace(0.0, 1.0, steps + 1)[1:]
         Ts = np.repeat(start[None], len(us), axis=0)
         Ts[:, :3, 3] = (1 - us)[:, None] * start[:3, 3] + us[:, None] * goal[:3, 3]
         for k, u in enumerate(us):
@@ -285,8 +292,9 @@ class World:
             if not self._continuous(waypoints):
                 raise Infeasible("the straight line passes a singularity (joint jump > 0.5 rad)")
         qs, q = [], self.q
-        for q_next in waypoints:
-            qs.extend([q + 0.5 * (q_next - q), q_next])  # check midway too
+        for q_next in waypoints:   # joint interpolation between the waypoints, densely checked
+            n = max(2, int(np.ceil(np.max(np.abs(q_next - q)) / JOINT_PATH_STEP)))
+            qs.extend(q + u * (q_next - q) for u in np.linspace(0.0, 1.0, n + 1)[1:])
             q = q_next
         return qs
 
