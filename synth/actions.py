@@ -30,6 +30,7 @@ from synth.designators import Knowledge, MotionDesignator, ObjectGrounding
 from synth.world import Infeasible, World, body_aabb
 
 TCP_Z = (0.0, 0.0, 1.0)  # the approach axis in the TCP frame
+DEPART = 0.08            # m backed off along the approach axis after the last release (default clearance)
 FLIP = np.diag([-1.0, -1.0, 1.0, 1.0])  # half a turn about the approach axis (parallel gripper)
 
 
@@ -141,8 +142,13 @@ class Plan:
             where = "what is beneath it" if onto is None else onto.rsplit("#", 1)[-1]
             raise Infeasible(f"it would be let go {gap * 100:.0f} cm above {where}" if np.isfinite(gap)
                              else f"it would not be let go over {where}")
-        self.world.release()
+        released = self.world.release()
         self._add("release", "release", {"width": R.GRIPPER_OPEN}, "let go")
+        if self.ctx.next_task is None:   # the last task: do not leave the fingers around it
+            T = _along_tcp_z(self.world.tcp_matrix(), -self.clearance(DEPART))
+            self.world.move(T, linear=True, ignore=frozenset({_frame(self.ctx, released)}))
+            self._add("move_linear", "depart", {"goal": _pose(T)},
+                      "not demonstrated: back off from what it let go, so that it rests on its own", ("vel", "acc"))
 
     def clearance(self, default: float) -> float:
         return self.ctx.knowledge.value(self.ctx.task_iri, "move_linear", "clearance") or default
@@ -364,8 +370,7 @@ def ground_putting_into(ctx: Context, world: World):
             p.move_to_point("above", above, "above the container's opening")
             lo, _ = body_aabb(ctx.scene, container)
             depth = fraction * max(0.0, above[2, 3] - (lo[2] + 0.02 + p.world.held_bottom_below_tcp()))
-            p.move_linear("lower", _above(above, -depth), "lower it into the container",
-                          ignore=frozenset({_frame(ctx, container)}))
+            p.move_linear("lower", _above(above, -depth), "lower it into the container")
         yield from _attempt(ctx, world, build)
 
 

@@ -94,7 +94,13 @@ def test_place_program(kb, scenes, scene_name):
     program = result.program
     assert program is not None, result.report.text()
     place = next(s for s in program.subprograms if s.task_type.endswith("Placing"))
-    assert [s.type for s in place.skills][-3:] == ["move_to_point", "move_linear_relative_contact", "release"]
+    assert [s.type for s in place.skills][-4:] == ["move_to_point", "move_linear_relative_contact", "release",
+                                                   "move_linear"]
+    depart, release = place.skills[-1], place.skills[-2]
+    assert depart.name == "depart" and "not demonstrated" in depart.provenance.note  # the last task backs off
+    before = R.pose_to_matrix(goal(place.skills[-4]))
+    assert goal(depart)[2] > goal(place.skills[-4])[2] - 0.05 + 0.07  # 8 cm back up along the approach axis
+    assert release.type == "release" and np.dot(before[:3, 2], [0, 0, -1]) > 0.99
     attempt = next(a for a in result.report.attempts if a.ok)
     surface = attempt.assignment["ShelfBoard_0"]
     if scene_name == "lab":  # no shelf board: the knowledge base relaxes it to a placement surface
