@@ -41,7 +41,7 @@ from sim import robot as R
 from sim.control import COLUMNS, Controller
 from sim.kinematics import matrix_to_pose7
 
-__all__ = ["MotionPlan", "PlannedMotion", "PlannedMotionOutput", "held_spheres", "plan_program"]
+__all__ = ["MotionPlan", "PlannedMotion", "PlannedMotionOutput", "held_spheres", "plan_program", "planned_prior"]
 
 
 @dataclass
@@ -93,6 +93,27 @@ class PlannedMotion:
         out = torch.cat([eos, ok, pose, states[..., :6], grip, wrench], dim=-1)
         assert out.shape[-1] == len(COLUMNS)
         return out
+
+
+def planned_prior(planner: Planner):
+    """A shadow-skill prior (:data:`shadow.priors.Prior`) for ``move_to_point``: the planner.
+
+    ``prior(params, start (B, 22), steps, dt) -> (B, steps, 22)`` plans from the start's joints
+    to ``params["goal"]`` (B, 7) and samples the plan every ``dt`` s; a plan shorter than
+    ``steps`` is padded by repeating its last state, a longer one keeps its first ``steps - 1``
+    rows and its last. The gripper column keeps the start's opening::
+
+        shadow = ShadowProgram.build(program, planner=planner)   # every move_to_point planned
+    """
+    def prior(p, start: torch.Tensor, steps: int, dt: float) -> torch.Tensor:
+        motion = PlannedMotion(planner, rate=1.0 / dt)
+        traj = motion(start[:, 9:15].double(), p["goal"].double()).trajectory.to(start.dtype)
+        traj = torch.cat([traj[..., :15], start[:, None, 15:16].expand(-1, traj.shape[1], 1), traj[..., 16:]], dim=-1)
+        T = traj.shape[1]
+        if T >= steps:
+            return torch.cat([traj[:, :steps - 1], traj[:, -1:]], dim=1)
+        return torch.cat([traj, traj[:, -1:].expand(-1, steps - T, -1)], dim=1)
+    return prior
 
 
 # --------------------------------------------------------------------------- programs

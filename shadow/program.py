@@ -95,16 +95,26 @@ class ShadowProgram(nn.Module):
 
     @classmethod
     def build(cls, program: Program, models: str | Path | None = None, *, steps: int = DEFAULT_STEPS,
-              dt: float = DEFAULT_DT) -> ShadowProgram:
+              dt: float = DEFAULT_DT, planner=None) -> ShadowProgram:
         """The shadow of ``program`` with the checkpoints in ``models`` (module docs); skills
-        without one get their prior alone over ``steps`` steps of ``dt`` seconds."""
+        without one get their prior alone over ``steps`` steps of ``dt`` seconds. With a
+        :class:`shadow.planner.Planner`, every ``move_to_point`` has the planner as its prior
+        (:func:`shadow.planned_motion.planned_prior`): collision-free planned motions."""
+        planned = None
+        if planner is not None:
+            from shadow.planned_motion import planned_prior
+
+            planned = planned_prior(planner)
         folder = None if models is None else Path(models).expanduser()
         if folder is not None and not folder.is_dir():
             raise ValueError(f"shadow models: {folder} is not a folder")
         skills = {}
         for sub, skill in program.skills():
             path = _checkpoint(folder, sub.name, skill.name, skill.type)
-            skills[f"{sub.name}/{skill.name}"] = ShadowSkill.load(path) if path else ShadowSkill(skill.type, steps, dt)
+            shadow = ShadowSkill.load(path) if path else ShadowSkill(skill.type, steps, dt)
+            if planned is not None and skill.type == "move_to_point":
+                shadow.prior_fn = planned
+            skills[f"{sub.name}/{skill.name}"] = shadow
         return cls(program, skills)
 
     def skill(self, key: str) -> ShadowSkill:

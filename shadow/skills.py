@@ -27,7 +27,7 @@ from torch import Tensor, nn
 
 from shadow.adapters import Adaptation
 from shadow.params import skill_params
-from shadow.priors import PRIORS
+from shadow.priors import PRIORS, Prior
 from shadow.tensors import WIDTH
 
 __all__ = ["CHECKPOINT_FORMAT", "ShadowSkill"]
@@ -46,11 +46,13 @@ class ShadowSkill(nn.Module):
         domain: ``(lo, hi)`` (P,) the inputs the adapter was trained on (default: unbounded).
         start: (22,) a typical start state (the training data's mean), for programs without one.
         meta: free-form metadata kept in the checkpoint.
+        prior: replaces the skill type's prior of :data:`shadow.priors.PRIORS` (not saved in
+            checkpoints), e.g. :func:`shadow.planned_motion.planned_prior` for Move to Point.
     """
 
     def __init__(self, skill_type: str, steps: int, dt: float, adaptation: Adaptation | None = None,
                  domain: tuple[np.ndarray, np.ndarray] | None = None, start: np.ndarray | None = None,
-                 meta: Mapping[str, Any] | None = None) -> None:
+                 meta: Mapping[str, Any] | None = None, prior: Prior | None = None) -> None:
         super().__init__()
         if skill_type not in PRIORS:
             raise ValueError(f"no prior for skill type {skill_type!r} (known: {', '.join(PRIORS)})")
@@ -66,6 +68,7 @@ class ShadowSkill(nn.Module):
         self.domain = (np.asarray(lo, float), np.asarray(hi, float))
         self.start = None if start is None else np.asarray(start, float)
         self.meta = dict(meta or {})
+        self.prior_fn: Prior = PRIORS[skill_type] if prior is None else prior
 
     def split(self, x: Tensor) -> dict[str, Tensor]:
         """The inputs (B, P) by parameter name: (B,) scalars, (B, k) vectors and poses."""
@@ -81,7 +84,7 @@ class ShadowSkill(nn.Module):
         """The prior trajectory (B, L, 22) of inputs (B, P) from start states (B, 22)."""
         if start.ndim != 2 or start.shape[1] != WIDTH:
             raise ValueError(f"{self.skill_type}: start states must be (B, {WIDTH}), got {tuple(start.shape)}")
-        return PRIORS[self.skill_type](self.split(x), start, self.steps, self.dt)
+        return self.prior_fn(self.split(x), start, self.steps, self.dt)
 
     def forward(self, x: Tensor, start: Tensor) -> Tensor:
         """Inputs (B, P), start states (B, 22) -> the posterior trajectory (B, L, 22)."""

@@ -140,3 +140,38 @@ def test_spi_dp_keeps_the_goal_out_of_the_obstacle(cell):
     assert bool((guarded.goal[0, :3] >= box["lower"][0] - 1e-12).all())
     with pytest.raises(ValueError, match="goal"):
         spi_dp(cell.planner, start, goal[:, :3], objective)
+
+
+def hits_the_post(scene, traj: torch.Tensor) -> bool:
+    """Whether the arm, at the joints of any row of ``traj`` (1, L, 22), touches the post (MuJoCo)."""
+    m, d = scene.model, mujoco.MjData(scene.model)
+    post = m.geom("post").id
+    qpos = R.arm_qpos_indices(m)
+    for q in traj[0, :, 9:15].detach().numpy():
+        d.qpos[qpos] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+        if any(post in (c.geom1, c.geom2) for c in d.contact[:d.ncon]):
+            return True
+    return False
+
+
+def test_a_shadow_program_can_plan_its_move_to_point_with_the_planner(cell):
+    from shadow.params import ParamLayout
+    from shadow.program import ShadowProgram
+
+    program = Program("across", subprograms=[Subprogram("move", NRP + "Transporting", skills=[
+        Skill("move_to_point", "across", {"goal": tuple(cell.goals[1].tolist())})])])
+    start = torch.zeros(1, len(COLUMNS), dtype=torch.float64)
+    start[0, 2:9] = cell.goals[0]
+    start[0, 9:15] = cell.q[0]
+    layout = ParamLayout.of(program)
+    x = torch.tensor(layout.values(program), dtype=torch.float64)[None].requires_grad_(True)
+    straight = ShadowProgram.build(program, steps=200, dt=0.02)(x, start)
+    planned = ShadowProgram.build(program, steps=200, dt=0.02, planner=cell.planner)(x, start)
+    assert planned.shape == straight.shape == (1, 200, len(COLUMNS))
+    assert hits_the_post(cell.scene, straight) and not hits_the_post(cell.scene, planned)
+    assert torch.allclose(planned[0, -1, 2:5], cell.goals[1, :3], atol=1e-3)
+    planned[0, -1, COLUMNS.index("x")].backward()                   # the end follows the goal: d x_end / d goal_x ~ 1
+    goal_x = layout.slices["move/across.goal"].start
+    assert x.grad[0, goal_x] == pytest.approx(1.0, abs=0.05)
