@@ -246,13 +246,18 @@ def _execute_joint_path(ctl: Controller, q_goal: np.ndarray, path: np.ndarray, v
     duration = max(profile.duration, _ticks(ctl))
     ctl.move_joints(q_goal, duration, profile=lambda u: profile.position(u * duration))
     ctl.settle(q_goal, timeout=1.5)
+    _arrived(ctl, T_goal, "arrived")
+
+
+def _arrived(ctl: Controller, T_goal: np.ndarray, how: str) -> None:
+    """End a motion: success if the TCP is within POS_TOL / ROT_TOL of ``T_goal`` (4, 4)."""
     T = ctl.tcp_matrix()
     pe = float(np.linalg.norm(T[:3, 3] - T_goal[:3, 3]))
     re = float(np.linalg.norm(rotation_error(T_goal[:3, :3], T[:3, :3])))
     if pe > POS_TOL or re > ROT_TOL:
         raise _fail(f"did not arrive: {pe * 1000:.1f} mm, {math.degrees(re):.2f} deg from the goal",
                     pos_error=pe, rot_error=re)
-    raise _ok(f"arrived ({pe * 1000:.2f} mm)", pos_error=pe, rot_error=re)
+    raise _ok(f"{how} ({pe * 1000:.2f} mm)", pos_error=pe, rot_error=re)
 
 
 def _plan_to(ctl: Controller, T_goal: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None, str]:
@@ -339,13 +344,7 @@ def _follow_planned_path(ctl: Controller, waypoints: np.ndarray, vel: float, acc
     q_goal = dense[-1]
     ctl.set_arm_target(q_goal)
     ctl.settle(q_goal, timeout=1.5, tol=2e-4, vel_tol=0.005)      # a planned goal: settle to ~0.1 mm
-    T = ctl.tcp_matrix()
-    pe = float(np.linalg.norm(T[:3, 3] - T_goal[:3, 3]))
-    re = float(np.linalg.norm(rotation_error(T_goal[:3, :3], T[:3, :3])))
-    if pe > POS_TOL or re > ROT_TOL:
-        raise _fail(f"did not arrive: {pe * 1000:.1f} mm, {math.degrees(re):.2f} deg from the goal",
-                    pos_error=pe, rot_error=re)
-    raise _ok(f"arrived along the planned path ({pe * 1000:.2f} mm)", pos_error=pe, rot_error=re)
+    _arrived(ctl, T_goal, "arrived along the planned path")
 
 
 def _box_samples(center: np.ndarray, extents: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:

@@ -21,6 +21,16 @@ def require_shared(path: Path) -> Path:
     return path
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _torch_on_one_thread():
+    """Torch on one intra-op thread for the whole run: on the shared 2-core CPU the small
+    batched ops of kinematics, shadow skills and the planner are many times faster so."""
+    from sim.kinematics import one_thread
+
+    with one_thread():
+        yield
+
+
 @pytest.fixture(scope="session")
 def kb() -> KnowledgeBase:
     """The session's knowledge base with the bundled ontologies loaded."""

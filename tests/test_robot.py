@@ -30,15 +30,6 @@ LINKS = ("shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wri
 N_FK = 1000
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _single_torch_thread():
-    # small batched ops: one thread is much faster on the shared 2-core CPU
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def kin() -> Kinematics:
     return Kinematics(dtype=torch.float64)

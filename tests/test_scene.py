@@ -30,14 +30,9 @@ def quat_mat(pose7) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def kin():
-    import torch
-
     from sim.kinematics import Kinematics
 
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield Kinematics()
-    torch.set_num_threads(n)
+    return Kinematics()
 
 
 # ------------------------------------------------------------------ loading and the KB

@@ -16,7 +16,6 @@ from sim.cells import HOLE_PLATE, HOLE_PLATE_GEOMS, PegCell
 from sim.skills import load_trajectories
 from synth.program import NRP, Program, Skill, Subprogram
 
-torch.set_num_threads(1)
 BOX = {"peg/search.path_increment": (0.001, 0.003), "peg/search.vel": (0.01, 0.03), "peg/search.acc": (0.1, 0.3)}
 
 

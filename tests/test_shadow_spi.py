@@ -22,7 +22,6 @@ from shadow.tensors import EOS, POS, QUAT, SUCCESS
 from shadow.train import TrainConfig, evaluate, train_skill
 from synth.program import NRP, Program, Skill, Subprogram, from_text, to_text
 
-torch.set_num_threads(1)
 STEPS, DT = 40, 0.25
 
 

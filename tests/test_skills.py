@@ -25,14 +25,6 @@ def cell() -> PegCell:
     return PegCell()
 
 
-def _body_matrix(c, name: str) -> np.ndarray:
-    T = np.eye(4)
-    b = c.model.body(name).id
-    T[:3, :3] = c.data.xmat[b].reshape(3, 3)
-    T[:3, 3] = c.data.xpos[b]
-    return T
-
-
 def _peg(c) -> np.ndarray:
     return c.data.body("peg").xpos.copy()
 
@@ -81,7 +73,7 @@ def test_grasp_holds_the_peg_while_the_arm_moves_and_release_drops_it(cell):
     assert lifted[2] > STAND_TOP + PEG_HALF[2] + 0.045            # it came up with the lift
     moved = S.move_to_point(ctl, above(SOLID_PLATE, 0.10), vel=0.3, acc=0.6)
     assert moved.success, moved.reason
-    drift = np.linalg.inv(ctl.tcp_matrix()) @ _body_matrix(cell, "peg")
+    drift = np.linalg.inv(ctl.tcp_matrix()) @ cell.body_matrix("peg")
     assert np.linalg.norm(drift[:3, 3] - cell.peg_in_hand[:3, 3]) < 0.002   # no slip in the grip
     before = _peg(cell)
     let_go = S.release(ctl)

@@ -42,15 +42,6 @@ def post_scene() -> SimpleNamespace:
     return SimpleNamespace(model=m, data=d, reset=reset, name="post")
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Backward passes through the unrolled planner are much faster with one torch thread."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 @pytest.fixture(scope="module")
 def cell(tmp_path_factory):
     scene = post_scene()
