@@ -216,9 +216,17 @@ def cmd_synth(args: argparse.Namespace) -> int:
         except (TraceError, SceneError) as exc:
             raise UsageError(str(exc)) from None
         if getattr(args, "plan", "straight") == "dgpmp2" and result.program is not None:
-            from shadow.planned_motion import plan_program
+            import dataclasses
 
-            planned, plans = plan_program(result.program, scene)       # runs the program in the physics
+            from shadow.planned_motion import hand_paths, plan_program
+            from shadow.planner import PlannerConfig
+            from synth.trace import read_trace
+
+            config, demos = PlannerConfig(restarts=2), None
+            if args.demo_weight > 0:      # pull the motions toward the demonstrated hand paths
+                config = dataclasses.replace(config, sigma_demo=config.sigma_demo / args.demo_weight ** 0.5)
+                demos = hand_paths(result.program, read_trace(args.trace))
+            planned, plans = plan_program(result.program, scene, config, demos=demos, fit=True)  # runs it in the physics
             result.programs[0] = planned
     out.mkdir(parents=True, exist_ok=True)
     report = result.report
@@ -615,6 +623,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plan", choices=["straight", "dgpmp2"], default="straight",
                    help="dgpmp2: plan the move_to_point motions with DGPMP2-ND (in the physics) and write their "
                         "paths into the program (default: straight, the skill plans at run time)")
+    p.add_argument("--demo-weight", type=float, default=0.0, metavar="W",
+                   help="with --plan dgpmp2: pull each planned motion toward the demonstrated hand path, bent "
+                        "onto the motion's start and goal (the demonstration factor, sigma 0.1 m / sqrt(W); default 0: off)")
     p.set_defaults(func=cmd_synth)
 
     p = sub.add_parser("run", help="execute a program (JSON) in a scene's MuJoCo physics")

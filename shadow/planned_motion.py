@@ -41,7 +41,8 @@ from sim import robot as R
 from sim.control import COLUMNS, Controller
 from sim.kinematics import matrix_to_pose7
 
-__all__ = ["MotionPlan", "PlannedMotion", "PlannedMotionOutput", "held_spheres", "plan_program", "planned_prior"]
+__all__ = ["MotionPlan", "PlannedMotion", "PlannedMotionOutput", "fit_ends", "hand_paths", "held_spheres",
+           "plan_program", "planned_prior"]
 
 
 @dataclass
@@ -116,6 +117,47 @@ def planned_prior(planner: Planner):
     return prior
 
 
+# --------------------------------------------------------------------------- demonstrations
+def hand_paths(program, trace) -> dict[str, np.ndarray]:
+    """The demonstrated hand positions (K, 3) behind each ``move_to_point`` of ``program``.
+
+    A skill's subprogram names the NEEM actions it was grounded from (its provenance); their
+    time span (:func:`synth.neem.timeline`) cuts the hand's track (the first agent part's tf
+    frame) of the :class:`synth.trace.Trace`. The positions are in the demonstration's frame:
+    :func:`fit_ends` moves them onto a motion's start and goal (``plan_program(fit=True)``).
+    """
+    from synth.neem import timeline
+
+    spans = {seg.local: (seg.start, seg.end) for seg in timeline(trace)}
+    hand = trace.tf[trace.agents[0].parts[0].frame]
+    out: dict[str, np.ndarray] = {}
+    for sub in program.subprograms:
+        windows = [spans[a] for a in sub.provenance.actions if a in spans]
+        if not windows:
+            continue
+        t0, t1 = min(w[0] for w in windows), max(w[1] for w in windows)
+        inside = (hand.t >= t0) & (hand.t <= t1)
+        if inside.sum() < 2:
+            continue
+        for skill in sub.skills:
+            if skill.type == "move_to_point":
+                out[f"{sub.name}/{skill.name}"] = np.array(hand.pose[inside, :3])
+    return out
+
+
+def fit_ends(path: np.ndarray, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """``path`` (K, 3) bent to run from ``start`` (3,) to ``goal`` (3,): each point moved by the
+    blend of the two end offsets, by its fraction of the arc length; its shape is kept.
+
+    >>> fit_ends(np.array([[0.0, 0, 0], [1, 1, 0], [2, 0, 0]]), np.zeros(3), np.array([2.0, 0, 1]))[1]
+    array([1. , 1. , 0.5])
+    """
+    path = np.asarray(path, float)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    u = arc / arc[-1] if arc[-1] > 0 else np.linspace(0.0, 1.0, len(path))
+    return path + (1 - u)[:, None] * (np.asarray(start) - path[0]) + u[:, None] * (np.asarray(goal) - path[-1])
+
+
 # --------------------------------------------------------------------------- programs
 
 
@@ -163,7 +205,8 @@ Refine = Callable[[str, Planner, torch.Tensor, torch.Tensor, PlanResult], tuple[
 
 
 def plan_program(program, scene, config: PlannerConfig | None = None, voxel: float = 0.02,
-                 demos: Mapping[str, np.ndarray] | None = None, reset: bool = True, refine: Refine | None = None):
+                 demos: Mapping[str, np.ndarray] | None = None, reset: bool = True, refine: Refine | None = None,
+                 fit: bool = False):
     """Plan every ``move_to_point`` of ``program`` with DGPMP2-ND (module docs).
 
     Args:
@@ -173,7 +216,9 @@ def plan_program(program, scene, config: PlannerConfig | None = None, voxel: flo
         config: planner configuration (default: 50 states, 4 s, step 0.5, 2 restarts).
         voxel: SDF resolution (m); fields are cached on disk (:func:`shadow.sdf.scene_sdf`).
         demos: optional demonstrations by skill path ``"subprogram/skill"``: (K, 3) world TCP
-            positions, resampled to the support states (the demonstration factor).
+            positions, resampled to the support states (the demonstration factor); with ``fit``
+            each is first bent onto the motion's start and goal (:func:`fit_ends`), for paths
+            demonstrated elsewhere (:func:`hand_paths`).
         refine: ``refine(path, planner, start_q (1, 6), goal (1, 7), plan) -> (goal, plan)`` called
             on each motion before it runs (SPI-DP: :func:`shadow.spi_dp.optimize_trajectories`);
             a changed goal is written into the skill's ``goal`` parameter.
@@ -213,8 +258,11 @@ def plan_program(program, scene, config: PlannerConfig | None = None, voxel: flo
         goal = torch.as_tensor(skill.params["goal"].value, dtype=arm.dtype)[None]
         demo = None
         if demos is not None and where in demos:
-            k = np.linspace(0, len(demos[where]) - 1, cfg.n_states)
-            demo = torch.as_tensor(np.stack([np.interp(k, np.arange(len(demos[where])), demos[where][:, i])
+            shown = demos[where]
+            if fit:
+                shown = fit_ends(shown, ctl.tcp_matrix()[:3, 3], np.asarray(skill.params["goal"].value[:3]))
+            k = np.linspace(0, len(shown) - 1, cfg.n_states)
+            demo = torch.as_tensor(np.stack([np.interp(k, np.arange(len(shown)), shown[:, i])
                                              for i in range(3)], axis=1), dtype=arm.dtype)[None]
         q_goal, ok = planner.goal_configuration(goal, start)
         if not bool(ok[0]):

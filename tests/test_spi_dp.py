@@ -166,3 +166,31 @@ def test_a_shadow_program_can_plan_its_move_to_point_with_the_planner(cell):
     planned[0, -1, COLUMNS.index("x")].backward()                   # the end follows the goal: d x_end / d goal_x ~ 1
     goal_x = layout.slices["move/across.goal"].start
     assert x.grad[0, goal_x] == pytest.approx(1.0, abs=0.05)
+
+
+def test_the_demonstration_factor_pulls_planned_motions_toward_the_hand_path(kb):
+    from shadow.planned_motion import fit_ends, hand_paths
+    from sim.scene import load_scene
+    from synth.synthesis import synthesize
+    from synth.trace import read_trace
+    from synth.world import World
+
+    demo = "examples/demos/place_healingsalve_00.json"
+    scene = load_scene(kb, "lab")
+    program = synthesize(kb, demo, scene).program
+    paths = hand_paths(program, read_trace(demo))
+    assert "placing/above" in paths and paths["placing/above"].shape[1] == 3 and len(paths["placing/above"]) > 20
+    world = World(scene)
+
+    def distance_to_demo(config) -> float:
+        planned, plans = plan_program(program, scene, config, demos=paths, fit=True)
+        assert all(p.feasible and p.executed for p in plans), plans
+        skills = {f"{s.name}/{k.name}": k for s, k in planned.skills()}
+        tcp = np.array([world.tcp_matrix(np.array(q))[:3, 3] for q in skills["placing/above"].params["path"].value])
+        shown = fit_ends(paths["placing/above"], tcp[0], tcp[-1])
+        return float(np.mean([np.min(np.linalg.norm(shown - p, axis=1)) for p in tcp]))
+
+    loose = dataclasses.replace(CFG, n_states=50, duration=4.0, sigma_demo=1e3)      # the factor switched off
+    tight = dataclasses.replace(loose, sigma_demo=0.02)
+    near, far = distance_to_demo(tight), distance_to_demo(loose)
+    assert near < 0.7 * far
