@@ -426,7 +426,7 @@ def _checked_scene(state: Any, name: str) -> str:
 
 def _parse_trace_text(raw: bytes) -> Any:
     """The JSON of an uploaded trace (duplicate keys and NaN refused, errors with line and column)."""
-    from synth.trace import TraceError, _parse_json
+    from synth.trace import TraceError, parse_json
 
     try:
         text = raw.decode("utf-8")
@@ -434,7 +434,7 @@ def _parse_trace_text(raw: bytes) -> Any:
         raise ApiError(422, "invalid_trace", f"trace: byte {exc.start}: not valid UTF-8",
                        place=f"trace: byte {exc.start}") from None
     try:
-        return _parse_json(text, "trace")
+        return parse_json(text, "trace")
     except TraceError as exc:
         raise _trace_error(exc) from None
 

@@ -80,6 +80,7 @@ __all__ = [
     "Track",
     "WrenchTrack",
     "load_trace",
+    "parse_json",
     "read_trace",
     "read_traces",
 ]
@@ -272,7 +273,7 @@ def read_trace(path: str | Path, known_class: KnownClass | None = None) -> Trace
     """
     path = Path(path)
     source = str(path)
-    return load_trace(_parse_json(_read_text(path), source), source, known_class)
+    return load_trace(parse_json(_read_text(path), source), source, known_class)
 
 
 def load_trace(
@@ -345,7 +346,9 @@ def _reject_constant(name: str) -> NoReturn:
 _STRING_OR_CONSTANT = re.compile(r'"(?:[^"\\]|\\.)*"|(-?Infinity|NaN)')
 
 
-def _parse_json(text: str, source: str) -> Any:
+def parse_json(text: str, source: str) -> Any:
+    """Parse JSON text as a trace reader does: a :class:`TraceError` (line and column) on bad
+    syntax, a duplicate key in an object, or NaN / Infinity; ``source`` names the input."""
     duplicates: dict[int, str] = {}  # id(JSON object) -> its first repeated key
 
     def make_object(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
