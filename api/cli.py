@@ -418,7 +418,10 @@ def cmd_shadow_train(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.data}: {exc}") from None
     names = args.skill or list(dict.fromkeys(batch.skill_names))
     out = Path(args.output)
-    config = TrainConfig(hidden=args.hidden, layers=args.layers, epochs=args.epochs, lr=args.lr, seed=args.seed)
+    if args.adapter_stride < 1:
+        raise UsageError(f"--adapter-stride must be >= 1, got {args.adapter_stride}")
+    config = TrainConfig(hidden=args.hidden, layers=args.layers, stride=args.adapter_stride, epochs=args.epochs,
+                         lr=args.lr, seed=args.seed)
     for name in names:
         rows = [i for i, n in enumerate(batch.skill_names) if name in (n, batch.skill_types[i])]
         if not rows:
@@ -689,6 +692,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stride", type=int, default=5, help="recorded 50 Hz rows per step (default 5: 10 Hz)")
     p.add_argument("--hidden", type=int, default=128, help="GRU hidden size (default 128)")
     p.add_argument("--layers", type=int, default=4, help="stacked GRUs (default 4)")
+    p.add_argument("--adapter-stride", type=int, default=10,
+                   help="steps per GRU step: the GRUs run on means of this many steps (default 10; 1: every step)")
     p.add_argument("--epochs", type=int, default=100)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--held-out", type=float, default=0.2, help="share of executions kept for evaluation (default 0.2)")

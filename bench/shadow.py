@@ -1,10 +1,11 @@
 """Speed of shadow programs: forward pass, SPI iterations, training throughput.
 
-    .venv/bin/python bench/shadow.py [--threads 1] [--batch 256] [--steps 500]
+    .venv/bin/python bench/shadow.py [--threads 1] [--batch 256] [--steps 500] [--strides 1,10]
 
 Prints, for a spiral-search shadow skill as its prior alone and with neural adapters of two
-sizes (the seed's 4 x 128 GRUs and the 3 x 64 of bench/spi_spiral.py; random weights, the
-speed does not depend on them):
+sizes (the seed's 4 x 128 GRUs and the 3 x 64 of bench/spi_spiral.py), each at the temporal
+strides of ``--strides`` (1: GRUs on every step; 10: the default of shadow.train.TrainConfig;
+random weights, the speed does not depend on them):
 
 * the forward pass of ``--batch`` programs x ``--steps`` steps (no gradient; target < 100 ms),
 * 200 SPI iterations (16 starts, forward + backward, the touch-and-search program with
@@ -46,6 +47,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=500)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--iterations", type=int, default=200)
+    ap.add_argument("--strides", default="1,10", help="comma-separated adapter strides (default 1,10)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -68,16 +70,22 @@ def main() -> None:
     start[:, 2:5] = torch.tensor([0.45, -0.2, 0.12])
     start[:, 5] = 1.0
 
-    def adaptation(hidden: int, layers: int, steps: int) -> Adaptation:
+    def adaptation(hidden: int, layers: int, stride: int, steps: int) -> Adaptation:
         bare = ShadowSkill("spiral_search_relative", steps, 0.1)
         with torch.no_grad():
             prior = bare.prior(x[:32], start[:32])
-        return Adaptation(NeuralAdapter(9, hidden, layers), MinMax.fit(x), MinMax.for_trajectories(prior))
+        return Adaptation(NeuralAdapter(9, hidden, layers, stride=stride), MinMax.fit(x),
+                          MinMax.for_trajectories(prior))
+
+    strides = [int(s) for s in args.strides.split(",")]
+    rows: list[tuple[str, tuple[int, int, int] | None]] = [("prior only", None)]
+    for hidden, layers, name in ((64, 3, "3 x 64"), (128, 4, "4 x 128 (seed)")):
+        rows += [(f"adapter {name}, stride {s}", (hidden, layers, s)) for s in strides]
 
     print(f"torch {torch.__version__}, {args.threads} thread(s), 2-core CPU (shared)")
-    print(f"{'spiral shadow skill':<22} {'forward ' + str(B) + 'x' + str(L):>16} {'SPI ' + str(args.iterations) + ' it':>12}"
+    print(f"{'spiral shadow skill':<32} {'forward ' + str(B) + 'x' + str(L):>16} {'SPI ' + str(args.iterations) + ' it':>12}"
           f" {'train (exec/s)':>15}")
-    for label, size in (("prior only", None), ("adapter 3 x 64", (64, 3)), ("adapter 4 x 128 (seed)", (128, 4))):
+    for label, size in rows:
         ad = None if size is None else adaptation(*size, L)
         skill = ShadowSkill("spiral_search_relative", L, 0.1, ad).eval()
         with torch.no_grad():
@@ -105,7 +113,7 @@ def main() -> None:
 
             train = 32 / best_of(step, args.repeats)
             ad.eval()
-        print(f"{label:<22} {fwd * 1000:>13.0f} ms {spi:>10.2f} s {train:>15.1f}")
+        print(f"{label:<32} {fwd * 1000:>13.0f} ms {spi:>10.2f} s {train:>15.1f}")
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ spiral search (``peg_search`` program). Steps, each cached in ``--out`` (delete 
 1. ``train.npz``: ``--budget`` executions with the spiral's extents, path increment, speed and
    acceleration sampled uniformly (path increment 0.5-5 mm, speed 5-50 mm/s, acceleration
    0.05-0.5 m/s^2, extents over their declared 1-20 mm);
-2. ``models/``: shadow skills for ``touch`` and ``search`` (stacked GRUs, see --hidden/--layers);
+2. ``models/``: shadow skills for ``touch`` and ``search`` (stacked GRUs, see --hidden/--layers/--adapter-stride);
 3. SPI (``fail + 0.02*cycle``, the touch frozen) from the default parameters;
 4. CMA-ES run directly on simulated executions with the same budget (``--budget`` executions,
    ``--repeats`` per candidate, same objective measured in the simulator);
@@ -55,6 +55,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--hidden", type=int, default=64)
     ap.add_argument("--layers", type=int, default=3)
+    ap.add_argument("--adapter-stride", type=int, default=None,
+                    help="steps per GRU step (default: shadow.train.TrainConfig's, 10)")
     ap.add_argument("--epochs", type=int, default=60)
     ap.add_argument("--steps", type=int, default=120, help="search trajectory length (0.1 s steps)")
     args = ap.parse_args()
@@ -102,15 +104,17 @@ def main() -> None:
     # 2. shadow skills
     models = out / "models"
     trained = {}
+    stride = TrainConfig.stride if args.adapter_stride is None else args.adapter_stride
     for name, steps, epochs in (("touch", 30, max(10, args.epochs // 3)), ("search", args.steps, args.epochs)):
         ck = models / ("move_linear_relative_contact.pt" if name == "touch" else "spiral_search_relative.pt")
         data = SkillDataset.load(train_file, name, steps, 5)
         held = SkillDataset.load(random_file, name, steps, 5)
         if not ck.exists():
             log(f"training {name}: {len(data)} executions, {steps} steps, GRU {args.hidden} x {args.layers}, "
-                f"{epochs} epochs")
+                f"stride {stride}, {epochs} epochs")
             t = time.perf_counter()
-            skill, losses = train_skill(data, TrainConfig(hidden=args.hidden, layers=args.layers, epochs=epochs))
+            skill, losses = train_skill(data, TrainConfig(hidden=args.hidden, layers=args.layers, stride=stride,
+                                                          epochs=epochs))
             log(f"  {time.perf_counter() - t:.0f} s, loss {losses[0]:.4f} -> {losses[-1]:.4f}")
             skill.save(ck, skill_name=name, evaluation=evaluate(skill, held))
         from shadow.skills import ShadowSkill

@@ -7,12 +7,23 @@ output layer. It outputs, per step, logits of the EOS and success tokens and a c
 the normalised prior state (the posterior state is ``prior + correction``). The seed's
 defaults: 4 GRUs, hidden size 128, dropout 0.2.
 
+With a temporal ``stride`` k > 1 the adapter runs on a k-times shorter sequence: the input
+projection of the augmented prior is averaged over windows of k steps (the last window may be
+shorter, so the last step is covered; the projection is linear, so this is the projection of
+the window means), the GRU stack runs on those M = ceil(L/k) steps, and its hidden sequence is
+linearly interpolated in time back to the L steps (between window centres, constant before the
+first and after the last centre) before the output layer -- computed, as the output layer is
+linear too, by interpolating its (B, M, 22) output instead of the (B, M, H) hidden states. The
+correction of each step is thus piecewise linear in time while the prior keeps its per-step
+detail (posterior = prior + correction); every part of the network costs ``1/k``. Stride 1 is
+the plain, every-step adapter.
+
 :class:`MinMax` normalises to [-1, 1] over the training data's range (a constant column maps
 to 0) and back; for trajectories its token columns span [0, 1] (:meth:`MinMax.for_trajectories`),
 so a normalised token is -1 or 1. :func:`trajectory_loss` is the seed's Eq. 2.1: BCE on the EOS and success
 tokens plus the MSE of the (normalised) states::
 
-    adapter = NeuralAdapter(params=9)
+    adapter = NeuralAdapter(params=9)              # NeuralAdapter(params=9, stride=10): GRUs on every 10th step
     out = adapter(prior_n, x_n)                    # (B, L, 22): 2 logits, 20 normalised states
     loss = trajectory_loss(out, target_n)          # target_n: tokens in {0, 1}, normalised states
 """
@@ -26,7 +37,7 @@ from torch import Tensor, nn
 
 from shadow.tensors import EOS, POS, QUAT, STATE, SUCCESS, WIDTH
 
-__all__ = ["Adaptation", "MinMax", "NeuralAdapter", "trajectory_loss"]
+__all__ = ["Adaptation", "MinMax", "NeuralAdapter", "interpolate_windows", "trajectory_loss", "window_means"]
 
 
 class MinMax(nn.Module):
@@ -79,18 +90,26 @@ class NeuralAdapter(nn.Module):
 
     Args:
         params: P, the number of skill inputs appended to every prior state.
-        hidden: GRU hidden size (seed: 128).
+        hidden: H, the GRU hidden size (seed: 128).
         layers: number of stacked GRUs (seed: 4).
         dropout: dropout after each GRU (seed: 0.2), active in training mode only.
         width: D, the trajectory width (22).
+        stride: k, the GRUs' time step in prior steps (1: every step; module docs).
+
+    >>> adapter = NeuralAdapter(params=9, hidden=16, layers=2, stride=10)
+    >>> adapter(torch.zeros(3, 95, 22), torch.zeros(3, 9)).shape     # GRUs over 10 window means
+    torch.Size([3, 95, 22])
     """
 
     def __init__(self, params: int, hidden: int = 128, layers: int = 4, dropout: float = 0.2,
-                 width: int = WIDTH) -> None:
+                 width: int = WIDTH, stride: int = 1) -> None:
         super().__init__()
         if layers < 1 or hidden < 1:
             raise ValueError(f"an adapter needs layers >= 1 and hidden >= 1, got {layers} and {hidden}")
+        if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
+            raise ValueError(f"an adapter's stride must be an integer >= 1, got {stride!r}")
         self.params, self.hidden, self.layers, self.dropout_rate, self.width = params, hidden, layers, dropout, width
+        self.stride = stride
         self.inp = nn.Linear(width + params, hidden)
         self.grus = nn.ModuleList(nn.GRU(hidden, hidden, batch_first=True) for _ in range(layers))
         self.drop = nn.Dropout(dropout)
@@ -99,20 +118,60 @@ class NeuralAdapter(nn.Module):
         nn.init.zeros_(self.out.bias)
 
     def config(self) -> dict[str, float]:
-        """The constructor arguments (for checkpoints)."""
+        """The constructor arguments (for checkpoints; a config without ``stride`` means stride 1)."""
         return {"params": self.params, "hidden": self.hidden, "layers": self.layers, "dropout": self.dropout_rate,
-                "width": self.width}
+                "width": self.width, "stride": self.stride}
 
     def forward(self, prior: Tensor, x: Tensor) -> Tensor:
         """``prior`` (B, L, D) and ``x`` (B, P), both normalised -> (B, L, D): token logits in
         columns EOS and SUCCESS, normalised posterior states in the rest."""
         B, L, _ = prior.shape
-        h = F.selu(self.inp(torch.cat([prior, x[:, None, :].expand(B, L, x.shape[-1])], dim=-1)))
+        coarse = prior if self.stride == 1 else window_means(prior, self.stride)   # (B, M, D), M = ceil(L/k)
+        M = coarse.shape[1]
+        h = F.selu(self.inp(torch.cat([coarse, x[:, None, :].expand(B, M, x.shape[-1])], dim=-1)))   # (B, M, H)
         for gru in self.grus:
             h = h + self.drop(F.selu(gru(h)[0]))
-        delta = self.out(h)
-        tokens = delta[..., :2] + 3.0 * prior[..., :2]     # logits around the prior's tokens (in [-1, 1])
-        return torch.cat([tokens, prior[..., 2:] + delta[..., 2:]], dim=-1)
+        delta = self.out(h)                                                         # (B, M, D)
+        if self.stride > 1:
+            delta = interpolate_windows(delta, L, self.stride)                      # (B, L, D)
+        # token logits around the prior's tokens (3 x their value in [-1, 1]), states prior + correction
+        scale = torch.ones(prior.shape[-1], dtype=prior.dtype, device=prior.device)
+        scale[:2] = 3.0
+        return delta + prior * scale
+
+
+def window_means(h: Tensor, stride: int) -> Tensor:
+    """Means of ``h`` (B, L, H) over consecutive windows of ``stride`` steps -> (B, ceil(L/stride), H);
+    the last window holds the remaining ``L - (M-1)*stride`` steps.
+
+    >>> window_means(torch.arange(5.0).view(1, 5, 1), 2).flatten().tolist()
+    [0.5, 2.5, 4.0]
+    """
+    B, L, H = h.shape
+    full = (L - 1) // stride                                                        # windows of stride steps
+    n = full * stride
+    return torch.cat([h[:, :n].reshape(B, full, stride, H).mean(dim=2), h[:, n:].mean(dim=1, keepdim=True)], dim=1)
+
+
+def interpolate_windows(g: Tensor, steps: int, stride: int) -> Tensor:
+    """Values ``g`` (B, M, H) at the centres of :func:`window_means`' windows, linearly
+    interpolated at every step 0..steps-1 -> (B, steps, H); constant before the first and after
+    the last centre.
+
+    >>> interpolate_windows(torch.tensor([[[0.0], [2.0], [5.0]]]), 5, 2).flatten().tolist()   # centres 0.5, 2.5, 4
+    [0.0, 0.5, 1.5, 3.0, 5.0]
+    """
+    M = g.shape[1]
+    starts = torch.arange(M, dtype=g.dtype, device=g.device) * stride
+    ends = torch.clamp(starts + stride, max=steps)
+    centres = (starts + ends - 1) / 2                                               # (M,)
+    t = torch.arange(steps, dtype=g.dtype, device=g.device)
+    right = torch.searchsorted(centres, t).clamp(max=M - 1)                         # first centre >= t
+    left = (right - 1).clamp(min=0)
+    gap = centres[right] - centres[left]
+    w = torch.where(gap > 0, (t - centres[left]) / gap.clamp(min=1e-9), torch.zeros_like(t)).clamp(0, 1)
+    w = w[:, None].expand(steps, g.shape[-1]).contiguous()             # (steps, H): lerp is fast without broadcasting
+    return torch.lerp(g.index_select(1, left), g.index_select(1, right), w)
 
 
 def trajectory_loss(prediction: Tensor, target: Tensor) -> Tensor:

@@ -36,11 +36,16 @@ __all__ = ["TrainConfig", "evaluate", "precompute_priors", "train_skill"]
 
 @dataclass
 class TrainConfig:
-    """Adapter size and optimisation settings (the seed's defaults: 4 GRUs of 128, dropout 0.2, batches of 32)."""
+    """Adapter size and optimisation settings (the seed's defaults: 4 GRUs of 128, dropout 0.2, batches of 32).
+
+    ``stride`` is the adapter's temporal stride (:class:`shadow.adapters.NeuralAdapter`): its GRUs
+    run on means of ``stride`` steps, about ``stride`` times faster; 1 is the seed's every-step adapter.
+    """
 
     hidden: int = 128
     layers: int = 4
     dropout: float = 0.2
+    stride: int = 10
     epochs: int = 100
     batch_size: int = 32
     lr: float = 1e-3
@@ -76,8 +81,9 @@ def _train(data: SkillDataset, config: TrainConfig,
     torch.manual_seed(config.seed)
     bare = ShadowSkill(data.skill_type, data.steps, data.dt)
     priors = precompute_priors(bare, data.x, data.start)
-    adaptation = Adaptation(NeuralAdapter(bare.size, config.hidden, config.layers, config.dropout),
-                            MinMax.fit(data.x), MinMax.for_trajectories(torch.cat([priors, data.trajectories])))
+    adapter = NeuralAdapter(bare.size, config.hidden, config.layers, config.dropout, stride=config.stride)
+    state_norm = MinMax.for_trajectories(torch.cat([priors, data.trajectories]))
+    adaptation = Adaptation(adapter, MinMax.fit(data.x), state_norm)
     targets = adaptation.loss_target(data.trajectories)
     optim = torch.optim.AdamW(adaptation.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     batches = int(np.ceil(len(data) / config.batch_size))

@@ -12,6 +12,7 @@ from api.cli import main
 from shadow.blackbox import cma_es, random_search
 from shadow.data import (SkillDataset, collect, peg_search_program, sample_values,
                          save_executions, summarize)
+from shadow.skills import ShadowSkill
 from sim.cells import HOLE_PLATE, HOLE_PLATE_GEOMS, PegCell
 from sim.skills import load_trajectories
 from synth.program import NRP, Program, Skill, Subprogram
@@ -104,9 +105,11 @@ def test_the_shadow_commands_end_to_end(tmp_path, capsys):
     assert "4 executions of peg_search" in capsys.readouterr().out
     models = tmp_path / "models"
     assert main(["shadow", "train", str(data), "-o", str(models), "--skill", "search", "--hidden", "8",
-                 "--layers", "1", "--epochs", "2", "--held-out", "0.25"]) == 0
-    assert (models / "spiral_search_relative.pt").is_file()
+                 "--layers", "1", "--adapter-stride", "3", "--epochs", "2", "--held-out", "0.25"]) == 0
+    assert ShadowSkill.load(models / "spiral_search_relative.pt").adaptation.adapter.stride == 3
     assert "spiral_search_relative.pt: 3 executions" in capsys.readouterr().out
+    assert main(["shadow", "train", str(data), "-o", str(models), "--adapter-stride", "0"]) == 2
+    assert "--adapter-stride must be >= 1, got 0" in capsys.readouterr().err
     assert main(["shadow", "eval", str(models), str(data), "--json", "--plot", str(tmp_path / "eval.png")]) == 0
     report = json.loads(capsys.readouterr().out)
     assert 0 <= report["spiral_search_relative.pt"]["success_accuracy"] <= 1 and (tmp_path / "eval.png").is_file()
