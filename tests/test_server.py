@@ -159,7 +159,7 @@ def test_jobs_report_progress_and_can_be_cancelled(api):
     trace = post_trace(api)
     long = {"trace": trace["id"], "scene": "supermarket", "all_programs": True}   # about a minute
     running = api.post("/v1/syntheses", json=long)
-    assert running.status_code == 202 and running.json()["state"] == "queued"
+    assert running.status_code == 202 and running.json()["state"] in ("queued", "running")  # a worker may take it at once
     queued = api.post("/v1/syntheses", json=long).json()          # one worker: this one waits
     job = wait_job(api, running.json()["id"], {"running"})
     deadline = time.monotonic() + 30
