@@ -189,8 +189,8 @@ class World:
 
     def collisions(self, q: np.ndarray, ignore: frozenset[str] = frozenset()) -> list[str]:
         """Names of the bodies in unexpected contact at ``q`` (``"link <-> Table_0"``): the
-        robot or the held object with the world; the bodies named in ``ignore`` (e.g. the
-        object about to be grasped) do not count."""
+        robot or the held object with the world, or the arm with itself (see :meth:`_contacts`);
+        the bodies named in ``ignore`` (e.g. the object about to be grasped) do not count."""
         m = self.scene.model
         return [f"{m.body(a).name} <-> {m.body(b).name}" for a, b in self._contacts(q, ignore)]
 
