@@ -18,6 +18,7 @@ Usage::
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any, Callable
 
 import mujoco
 import numpy as np
@@ -49,32 +50,36 @@ def kinematics() -> Kinematics:
     return _KINEMATICS
 
 
-#: IK answers by (target, reference, seeds): grounding asks the same poses again on every
-#: alternative it backtracks over, and the IK is deterministic (fixed RNG seed).
-_IK_CACHE: dict[tuple[bytes, bytes, int], tuple[bool, np.ndarray]] = {}
+#: IK answers by (question, target, reference, seeds): grounding asks the same poses again on
+#: every alternative it backtracks over, and the IK is deterministic (fixed RNG seed).
+_IK_CACHE: dict[tuple[str, bytes, bytes, int], Any] = {}
 _IK_CACHE_SIZE = 20_000
+
+
+def _memo_ik(question: str, target: np.ndarray, ref: np.ndarray, seeds: int, answer: Callable[[], Any]) -> Any:
+    """``answer()`` for an IK ``question`` about a mount-frame target (4, 4) from ``ref`` (6,), memoised."""
+    key = (question, np.round(target, 10).tobytes(), np.round(ref, 10).tobytes(), seeds)
+    hit = _IK_CACHE.get(key)
+    if hit is None:
+        if len(_IK_CACHE) >= _IK_CACHE_SIZE:
+            _IK_CACHE.clear()
+        hit = _IK_CACHE[key] = answer()
+    return hit
 
 
 def _solve_ik(target: np.ndarray, ref: np.ndarray, seeds: int) -> tuple[bool, np.ndarray]:
     """``(success, q (6,))`` for a mount-frame TCP target (4, 4) nearest ``ref`` (6,), memoised."""
-    key = (np.round(target, 10).tobytes(), np.round(ref, 10).tobytes(), seeds)
-    hit = _IK_CACHE.get(key)
-    if hit is None:
+    def answer() -> tuple[bool, np.ndarray]:
         res = kinematics().ik(torch.as_tensor(target)[None], seeds=seeds, q0=torch.as_tensor(ref)[None])
-        if len(_IK_CACHE) >= _IK_CACHE_SIZE:
-            _IK_CACHE.clear()
-        hit = _IK_CACHE[key] = (bool(res.success[0]), res.q[0].numpy())
-    return hit[0], hit[1].copy()
+        return bool(res.success[0]), res.q[0].numpy()
 
-
-#: IK solution lists of joint-space motions by (goal, start configuration).
-_SOLUTIONS: dict[tuple[bytes, bytes], list[np.ndarray]] = {}
+    ok, q = _memo_ik("nearest", target, ref, seeds, answer)
+    return ok, q.copy()
 
 
 def clear_ik_cache() -> None:
     """Forget the memoised IK answers (for cold-start timings)."""
     _IK_CACHE.clear()
-    _SOLUTIONS.clear()
 
 
 class Infeasible(Exception):
@@ -240,13 +245,8 @@ class World:
     def _joint_move(self, goal: np.ndarray, ignore: frozenset[str]) -> np.ndarray:
         """A straight joint-space motion to the world TCP pose ``goal`` (4, 4) by the first IK
         solution, nearest first, whose path is free (as the physics' move_to_point chooses)."""
-        key = (np.round(goal, 10).tobytes(), np.round(self.q, 10).tobytes())
-        solutions = _SOLUTIONS.get(key)
-        if solutions is None:
-            solutions = kinematics().ik_solutions(self._mount_inv @ goal, self.q)
-            if len(_SOLUTIONS) >= _IK_CACHE_SIZE:
-                _SOLUTIONS.clear()
-            _SOLUTIONS[key] = solutions
+        target = self._mount_inv @ goal
+        solutions = _memo_ik("all", target, self.q, 0, lambda: kinematics().ik_solutions(target, self.q))
         if not solutions:
             p = goal[:3, 3]
             raise Infeasible(f"no IK solution for the TCP at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f})")
