@@ -89,6 +89,19 @@ def _dumps(value: Any) -> str:
     return json.dumps(value, sort_keys=True, separators=(",", ":"))
 
 
+#: The columns of the programs and jobs tables that hold JSON.
+_PROGRAM_JSON = ("options", "program", "report")
+_JOB_JSON = ("params", "result", "error")
+
+
+def _decoded(columns: tuple[str, ...], row: sqlite3.Row) -> dict[str, Any]:
+    """A row as a dict, its JSON ``columns`` decoded."""
+    out = dict(row)
+    for column in columns:
+        out[column] = _loads(out[column])
+    return out
+
+
 def _loads(text: str | None) -> Any:
     return None if text is None else json.loads(text)
 
@@ -160,7 +173,7 @@ class Store:
     def program(self, key: str) -> dict[str, Any] | None:
         """Everything stored about a program, JSON columns parsed."""
         rows = self._run("SELECT * FROM programs WHERE id = ?", (key,))
-        return self._program_row(rows[0]) if rows else None
+        return _decoded(_PROGRAM_JSON, rows[0]) if rows else None
 
     def add_synthesis(self, *, trace: str, scene: str, options: dict[str, Any], output: dict[str, Any]) -> list[str]:
         """Store the programs of a synthesis (``api.tasks.synthesize_trace`` output), each with the
@@ -173,7 +186,7 @@ class Store:
         (the synthesis cache); ``[]`` if it was not made yet."""
         rows = self._run("SELECT * FROM programs WHERE trace = ? AND scene = ? AND options = ? AND source = "
                          "'synthesis' ORDER BY rowid", (trace, scene, _dumps(options)))
-        return [self._program_row(r) for r in rows]
+        return [_decoded(_PROGRAM_JSON, r) for r in rows]
 
     def programs(self, *, trace: str | None = None, scene: str | None = None, limit: int = 100) -> list[dict]:
         """Program summaries (no documents), newest first, optionally of one trace and/or scene."""
@@ -186,12 +199,6 @@ class Store:
                + (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY created DESC LIMIT ?")
         return [dict(r) for r in self._run(sql, (*params, limit))]
 
-    @staticmethod
-    def _program_row(row: sqlite3.Row) -> dict[str, Any]:
-        out = dict(row)
-        for column in ("options", "program", "report"):
-            out[column] = _loads(out[column])
-        return out
 
     # ------------------------------------------------------------------- jobs
     def add_job(self, kind: str, params: dict[str, Any]) -> str:
@@ -233,7 +240,7 @@ class Store:
     def job(self, key: str) -> dict[str, Any] | None:
         """A job: ``id kind state params progress message result error created started finished``."""
         rows = self._run("SELECT * FROM jobs WHERE id = ?", (key,))
-        return self._job_row(rows[0]) if rows else None
+        return _decoded(_JOB_JSON, rows[0]) if rows else None
 
     def jobs(self, *, state: str | None = None, limit: int = 100) -> list[dict[str, Any]]:
         """Jobs, newest first, optionally only those in ``state``."""
@@ -241,7 +248,7 @@ class Store:
             rows = self._run("SELECT * FROM jobs ORDER BY created DESC LIMIT ?", (limit,))
         else:
             rows = self._run("SELECT * FROM jobs WHERE state = ? ORDER BY created DESC LIMIT ?", (state, limit))
-        return [self._job_row(r) for r in rows]
+        return [_decoded(_JOB_JSON, r) for r in rows]
 
     def interrupt_unfinished(self, message: str = "the server stopped before the job finished") -> list[str]:
         """Mark every ``queued`` or ``running`` job ``interrupted``; their ids."""
@@ -250,12 +257,6 @@ class Store:
             self.update_job(key, state="interrupted", message=message)
         return keys
 
-    @staticmethod
-    def _job_row(row: sqlite3.Row) -> dict[str, Any]:
-        out = dict(row)
-        for column in ("params", "result", "error"):
-            out[column] = _loads(out[column])
-        return out
 
     def counts(self) -> dict[str, int]:
         """How many traces, programs and jobs are stored."""

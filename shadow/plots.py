@@ -16,6 +16,16 @@ import numpy as np
 __all__ = ["plot_optimization", "plot_trajectories"]
 
 
+def _save(plt, fig, path: str | Path) -> Path:
+    """Lay out ``fig``, write it to ``path`` (PNG; folders made as needed), close it."""
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _pyplot():
     import matplotlib
 
@@ -50,12 +60,7 @@ def plot_optimization(result, path: str | Path) -> Path:
     b.set_aspect("equal", adjustable="datalim")
     b.legend(fontsize=8)
     b.set_title("TCP path")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def plot_trajectories(path: str | Path, executed: Sequence[np.ndarray], predicted: Sequence[np.ndarray],
@@ -78,9 +83,4 @@ def plot_trajectories(path: str | Path, executed: Sequence[np.ndarray], predicte
         ax.tick_params(labelsize=7)
         if i == 0:
             ax.legend(fontsize=7)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
