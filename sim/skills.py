@@ -447,6 +447,15 @@ def move_linear(ctl: Controller, goal: Sequence[float], vel: float = 0.1, acc: f
     return _run(ctl, "move_linear", name, {"goal": goal, "vel": vel, "acc": acc}, body)
 
 
+def _relative_start(ctl: Controller, tcp_vector: Sequence[float], what: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Start a motion along a TCP-frame vector: tare the F/T sensor, then ``(T0 (4, 4) commanded
+    TCP pose, p_start (3,) measured TCP position, the unit vector (3,) in the world frame)``."""
+    direction = _unit(tcp_vector, what)
+    ctl.tare()
+    T0 = ctl.fk(ctl.q_cmd)
+    return T0, ctl.tcp_matrix()[:3, 3], T0[:3, :3] @ direction
+
+
 def _offset(T0: np.ndarray, dp: np.ndarray) -> np.ndarray:
     T = T0.copy()
     T[:3, 3] = T0[:3, 3] + dp
@@ -462,11 +471,7 @@ def move_linear_relative_contact(ctl: Controller, direction: Sequence[float] = (
               "vel": vel, "acc": acc}
 
     def body() -> None:
-        d_tcp = _unit(direction, "direction")
-        ctl.tare()
-        T0 = ctl.fk(ctl.q_cmd)
-        p_start = ctl.tcp_matrix()[:3, 3]
-        d = T0[:3, :3] @ d_tcp
+        T0, p_start, d = _relative_start(ctl, direction, "direction")
         profile = trapezoid(max_distance, vel, acc)
         tick, t = _ticks(ctl), 0.0
         end = profile.duration + 0.3          # a little time for the arm to catch up at the end
@@ -582,11 +587,7 @@ def insert(ctl: Controller, axis: Sequence[float] = (0.0, 0.0, 1.0), distance: f
     params = {"axis": axis, "distance": distance, "max_force": max_force, "vel": vel, "acc": acc}
 
     def body() -> None:
-        a_tcp = _unit(axis, "axis")
-        ctl.tare()
-        T0 = ctl.fk(ctl.q_cmd)
-        p_start = ctl.tcp_matrix()[:3, 3]
-        a = T0[:3, :3] @ a_tcp
+        T0, p_start, a = _relative_start(ctl, axis, "axis")
         profile = trapezoid(distance, vel, acc)
         tick, t = _ticks(ctl), 0.0
         lateral = np.zeros(3)
