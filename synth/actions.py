@@ -379,7 +379,7 @@ def _over_container(ctx: Context, world: World, container: str | None = None) ->
     lo, hi = body_aabb(ctx.scene, world.held, world._data)
     centre = (lo + hi) / 2
     for iri in ([container] if container else ctx.scene.individuals):
-        if ctx.knowledge.kb.ask(f"instance_of('{iri}', soma:'DesignedContainer')"):
+        if ctx.knowledge.ask(f"instance_of('{iri}', soma:'DesignedContainer')"):
             c_lo, c_hi = body_aabb(ctx.scene, iri)
             if c_lo[0] < centre[0] < c_hi[0] and c_lo[1] < centre[1] < c_hi[1] and lo[2] > c_lo[2]:
                 return True
@@ -485,11 +485,11 @@ def _frame(ctx: Context, iri: str | None) -> str:
 
 
 def _is_peg(ctx: Context, iri: str | None) -> bool:
-    return iri is not None and ctx.knowledge.kb.ask(f"instance_of('{iri}', nrp:'Peg')")
+    return iri is not None and ctx.knowledge.ask(f"instance_of('{iri}', nrp:'Peg')")
 
 
 def _is_object(ctx: Context, iri: str) -> bool:
-    return ctx.knowledge.kb.ask(f"instance_of('{iri}', dul:'DesignedArtifact'), \\+ instance_of('{iri}', soma:'PhysicalEffector'), "
+    return ctx.knowledge.ask(f"instance_of('{iri}', dul:'DesignedArtifact'), \\+ instance_of('{iri}', soma:'PhysicalEffector'), "
                                 f"\\+ instance_of('{iri}', dul:'Agent')")
 
 

@@ -108,7 +108,8 @@ class MotionDesignator:
 
 
 class Knowledge:
-    """Skill parameters that are knowledge, not geometry, from the KB (``skill_parameter/4``), cached."""
+    """What grounding asks the KB, cached for one synthesis: skill parameters that are knowledge,
+    not geometry (``skill_parameter/4``), and yes/no questions about the scene (types)."""
 
     SKILL_CLASS = {
         "move_to_point": "MoveToPoint", "move_linear": "MoveLinear",
@@ -121,6 +122,13 @@ class Knowledge:
     def __init__(self, kb: KnowledgeBase):
         self.kb = kb
         self._cache: dict[tuple[str, str, str], float | None] = {}
+        self._asked: dict[str, bool] = {}
+
+    def ask(self, goal: str) -> bool:
+        """Whether ``goal`` has an answer; asked once per goal (the KB does not change during grounding)."""
+        if goal not in self._asked:
+            self._asked[goal] = self.kb.ask(goal)
+        return self._asked[goal]
 
     def value(self, task_type: str, skill: str, name: str) -> float | None:
         """The KB's value of ``skill``'s parameter ``name`` when grounding ``task_type``, if any."""
