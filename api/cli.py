@@ -678,7 +678,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="parameters sampled uniformly over their domains (default: the spiral's shape and speed)")
     p.add_argument("--box", nargs="+", default=[], metavar="PATH=LO:HI", help="sample PATH in [LO, HI] instead")
     p.add_argument("--hole-mean", default="0.004,0.003", help="mean hole offset X,Y in m (default 0.004,0.003)")
-    p.add_argument("--hole-sigma", default="0.0015,0.0015", help="hole offset scatter X,Y in m (default 0.0015,0.0015)")
+    p.add_argument("--hole-sigma", default="0.00025,0.00025",
+                   help="hole offset scatter X,Y in m (default 0.00025,0.00025)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1, help="processes executing in parallel (default 1)")
     p.add_argument("-o", "--output", required=True, help="the trajectories file (.npz)")

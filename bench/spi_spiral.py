@@ -1,24 +1,28 @@
 """The spiral-search experiment of the seed (3.1.3.2) in the MuJoCo peg cell: SPI vs. baselines.
 
-    MUJOCO_GL=osmesa .venv/bin/python bench/spi_spiral.py [--out out/spi_spiral] [--budget 1000] [--evals 200]
+    MUJOCO_GL=osmesa .venv/bin/python bench/spi_spiral.py [--out out/spi_spiral] [--budgets 1000,300]
+        [--seeds 3] [--evals 200] [--sigma-mm 0.25]
 
 A grasped peg is brought into contact 5 mm above a plate whose hole is displaced between
-executions (Gaussian, mean 4, 3 mm, sigma 1.5 mm: :class:`shadow.data.HoleDistribution`); then a
-spiral search (``peg_search`` program). Steps, each cached in ``--out`` (delete a file to redo it):
+executions (Gaussian, mean 4, 3 mm, sigma ``--sigma-mm``, default 0.25 mm:
+:class:`shadow.data.HoleDistribution`); then a spiral search (``peg_search`` program). Steps,
+each cached in ``--out`` (delete a file to redo it):
 
-1. ``train.npz``: ``--budget`` executions with the spiral's extents, path increment, speed and
-   acceleration sampled uniformly (path increment 0.5-5 mm, speed 5-50 mm/s, acceleration
-   0.05-0.5 m/s^2, extents over their declared 1-20 mm);
-2. ``models/``: shadow skills for ``touch`` and ``search`` (stacked GRUs, see --hidden/--layers/--adapter-stride);
-3. SPI (``fail + 0.02*cycle``, the touch frozen) from the default parameters;
-4. CMA-ES run directly on simulated executions with the same budget (``--budget`` executions,
-   ``--repeats`` per candidate, same objective measured in the simulator);
-5. ``--evals`` executions each of the default, random (uniform in the data box; also the
-   held-out set of the shadow skill), SPI and CMA-ES parameters, on the same hole offsets.
+1. ``train.npz``: max(``--budgets``) executions with the spiral's extents, path increment, speed
+   and acceleration sampled uniformly (path increment 0.5-5 mm, speed 5-50 mm/s, acceleration
+   0.05-0.5 m/s^2, extents over their declared 1-20 mm); ``random.npz``: ``--evals`` more, the
+   held-out set of the shadow skills and the "random parameters" row;
+2. for every budget B and seed S: shadow skills for ``touch`` and ``search`` trained (torch seed S)
+   on the first B executions (``models_B_S/``), then SPI (``fail + 0.02*cycle``, the touch frozen,
+   16 starts) from the default parameters;
+3. for every budget B and seed S: CMA-ES (seed S) run directly on simulated executions, spending B
+   executions (``--repeats`` per candidate), same objective measured in the simulator;
+4. ``--evals`` executions each of the default parameters and of every SPI and CMA-ES result, on
+   the same hole offsets as the random row.
 
-Prints the shadow skill's held-out accuracy and a table of failure rate, cycle time and path
-length measured in the simulator, with the changes relative to the defaults; writes
-``results.json`` and ``spi.png``.
+Prints the shadow skills' held-out accuracy and, per budget, failure rate, cycle time, path
+length and objective measured in the simulator (mean and spread over the seeds), with the
+changes relative to the defaults; writes ``results.json`` and ``spi.png`` (the first SPI run).
 """
 from __future__ import annotations
 
@@ -40,17 +44,29 @@ BOX = {"peg/search.path_increment": (0.0005, 0.005), "peg/search.vel": (0.005, 0
        "peg/search.acc": (0.05, 0.5)}
 WEIGHT = 0.02                    # objective: fail + WEIGHT * cycle time (s)
 OBJECTIVE = f"fail+{WEIGHT}*cycle"
+EVAL_SEED = 12345                # hole offsets (and random parameters) of every evaluated row
 
 
 def log(msg: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
+def measured_row(runs) -> dict:
+    """Failure rate (and its standard error), cycle time, path length and objective of executions."""
+    from shadow.data import summarize
+
+    row = summarize(runs)
+    row["objective"] = row["failure_rate"] + WEIGHT * row["cycle_time"]
+    return row
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="out/spi_spiral")
-    ap.add_argument("--budget", type=int, default=1000, help="executions for SPI's data and for CMA-ES")
+    ap.add_argument("--budgets", default="1000,300", help="executions for SPI's data and for CMA-ES (comma-separated)")
+    ap.add_argument("--seeds", type=int, default=3, help="training seeds of SPI and seeds of CMA-ES per budget")
     ap.add_argument("--evals", type=int, default=200, help="executions per evaluated parameter set")
+    ap.add_argument("--sigma-mm", type=float, default=0.25, help="hole scatter in mm (both axes)")
     ap.add_argument("--repeats", type=int, default=5, help="executions per CMA-ES candidate")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--hidden", type=int, default=64)
@@ -65,152 +81,180 @@ def main() -> None:
 
     from shadow.blackbox import cma_es
     from shadow.data import (SEARCH_PARAMS, HoleDistribution, SkillDataset, collect, peg_search_program,
-                             save_executions, summarize)
+                             save_executions, worker_pool)
     from shadow.params import ParamLayout
     from shadow.plots import plot_optimization
+    from shadow.skills import ShadowSkill
     from shadow.spi import optimize
     from shadow.train import TrainConfig, evaluate, train_skill
-    from sim.cells import PegCell
+    from sim.skills import load_trajectories
 
     torch.set_num_threads(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    holes = HoleDistribution()
+    budgets = sorted({int(b) for b in args.budgets.split(",")}, reverse=True)
+    seeds = list(range(args.seeds))
+    holes = HoleDistribution(sigma=(args.sigma_mm / 1000,) * 2)
     program = peg_search_program()
     layout = ParamLayout.of(program)
     paths = list(SEARCH_PARAMS)
     lower = np.array([BOX.get(p, (layout.lower[layout.slices[p]][0], 0))[0] for p in paths])
     upper = np.array([BOX.get(p, (0, layout.upper[layout.slices[p]][0]))[1] for p in paths])
-    results: dict = {"objective": OBJECTIVE, "budget": args.budget, "evals": args.evals,
-                     "holes": {"mean": holes.mean, "sigma": holes.sigma}, "box": BOX}
-    t_all = time.perf_counter()
-
-    # 1. training data
-    train_file = out / "train.npz"
-    if not train_file.exists():
-        log(f"collecting {args.budget} training executions ({args.workers} workers)")
-        t = time.perf_counter()
-        runs = collect(program, args.budget, box=BOX, holes=holes, seed=0, workers=args.workers)
-        save_executions(train_file, runs, box={k: list(v) for k, v in BOX.items()})
-        log(f"  {time.perf_counter() - t:.0f} s, failure rate {summarize(runs)['failure_rate']:.3f}")
-
-    # 5a. the evaluation offsets and the random-parameter set (also the held-out data)
-    random_file = out / "random.npz"
-    if not random_file.exists():
-        log(f"collecting {args.evals} executions with random parameters (held-out set)")
-        runs = collect(program, args.evals, box=BOX, holes=holes, seed=12345, workers=args.workers)
-        save_executions(random_file, runs, box={k: list(v) for k, v in BOX.items()})
-
-    # 2. shadow skills
-    models = out / "models"
-    trained = {}
     stride = TrainConfig.stride if args.adapter_stride is None else args.adapter_stride
-    for name, steps, epochs in (("touch", 30, max(10, args.epochs // 3)), ("search", args.steps, args.epochs)):
-        ck = models / ("move_linear_relative_contact.pt" if name == "touch" else "spiral_search_relative.pt")
-        data = SkillDataset.load(train_file, name, steps, 5)
-        held = SkillDataset.load(random_file, name, steps, 5)
-        if not ck.exists():
-            log(f"training {name}: {len(data)} executions, {steps} steps, GRU {args.hidden} x {args.layers}, "
-                f"stride {stride}, {epochs} epochs")
+    results: dict = {"objective": OBJECTIVE, "budgets": budgets, "seeds": len(seeds), "evals": args.evals,
+                     "holes": {"mean": holes.mean, "sigma": holes.sigma}, "box": BOX,
+                     "adapter": {"hidden": args.hidden, "layers": args.layers, "stride": stride}}
+    t_all = time.perf_counter()
+    pool = worker_pool(args.workers) if args.workers > 1 else None
+
+    def run(values: list[dict], seed: int):
+        return collect(program, len(values), values=values, holes=holes, seed=seed, workers=args.workers, pool=pool)
+
+    # 1. training and held-out data
+    meta = {"box": {k: list(v) for k, v in BOX.items()}, "hole_sigma": list(holes.sigma)}
+    for name, n, seed in (("train", budgets[0], 0), ("random", args.evals, EVAL_SEED)):
+        file = out / f"{name}.npz"
+        if file.exists():
+            cached = load_trajectories(file).meta
+            if cached.get("hole_sigma") != list(holes.sigma) or cached["execution"][-1] + 1 < n:
+                raise SystemExit(f"{file} holds other data (hole sigma {cached.get('hole_sigma')}, "
+                                 f"{cached['execution'][-1] + 1} executions): use another --out or delete it")
+            continue
+        log(f"collecting {n} executions with random parameters ({name}.npz, {args.workers} workers)")
+        t = time.perf_counter()
+        runs = collect(program, n, box=BOX, holes=holes, seed=seed, workers=args.workers, pool=pool)
+        save_executions(file, runs, **meta)
+        log(f"  {time.perf_counter() - t:.0f} s, failure rate {measured_row(runs)['failure_rate']:.3f}")
+
+    exec_of = np.asarray(load_trajectories(out / "train.npz").meta["execution"])
+    x0 = np.array([program.parameters()[p].value for p in paths])
+    sets: dict[tuple[str, int, int], dict] = {}
+    held_out: dict[str, list[dict]] = {"touch": [], "search": []}
+    for budget in budgets:
+        for seed in seeds:
+            # 2. shadow skills and SPI
+            models = out / f"models_{budget}_{seed}"
+            for name, steps, epochs in (("touch", 30, max(10, args.epochs // 3)), ("search", args.steps, args.epochs)):
+                ck = models / ("move_linear_relative_contact.pt" if name == "touch" else "spiral_search_relative.pt")
+                held = SkillDataset.load(out / "random.npz", name, steps, 5)
+                if not ck.exists():
+                    data = SkillDataset.load(out / "train.npz", name, steps, 5)
+                    data = data.subset([j for j, row in enumerate(data.meta["indices"]) if exec_of[row] < budget])
+                    log(f"training {name} (budget {budget}, seed {seed}): {len(data)} executions, {steps} steps, "
+                        f"GRU {args.hidden} x {args.layers}, stride {stride}, {epochs} epochs")
+                    t = time.perf_counter()
+                    skill, losses = train_skill(data, TrainConfig(hidden=args.hidden, layers=args.layers,
+                                                                  stride=stride, epochs=epochs, seed=seed))
+                    log(f"  {time.perf_counter() - t:.0f} s, loss {losses[0]:.4f} -> {losses[-1]:.4f}")
+                    skill.save(ck, skill_name=name, evaluation=evaluate(skill, held))
+                ev = evaluate(ShadowSkill.load(ck), held)
+                held_out[name].append({"budget": budget, "seed": seed, **ev})
+                log(f"{name} (budget {budget}, seed {seed}) held out ({len(held)} executions): "
+                    + ", ".join(f"{k} {v:.4g}" for k, v in ev.items()))
             t = time.perf_counter()
-            skill, losses = train_skill(data, TrainConfig(hidden=args.hidden, layers=args.layers, stride=stride,
-                                                          epochs=epochs))
-            log(f"  {time.perf_counter() - t:.0f} s, loss {losses[0]:.4f} -> {losses[-1]:.4f}")
-            skill.save(ck, skill_name=name, evaluation=evaluate(skill, held))
-        from shadow.skills import ShadowSkill
+            spi = optimize(program, OBJECTIVE, models=models, iterations=200, starts=16, freeze=["peg/touch"],
+                           lr=0.02, seed=seed)
+            log(f"SPI (budget {budget}, seed {seed}) {time.perf_counter() - t:.1f} s: predicted "
+                f"{spi.initial:.4f} -> {spi.final:.4f}\n  " + spi.diff.replace("\n", "\n  "))
+            if not (out / "spi.png").exists():
+                plot_optimization(spi, out / "spi.png")
+                spi.program.save(out / "spi_program.json")
+            sets[("SPI", budget, seed)] = {"values": {p: spi.program.parameters()[p].value for p in paths},
+                                           "seconds": time.perf_counter() - t, "predicted": spi.final}
 
-        trained[name] = ShadowSkill.load(ck)
-        trained[name].meta["evaluation"] = evaluate(trained[name], held)
-        log(f"{name} held out ({len(held)} executions): " +
-            ", ".join(f"{k} {v:.4g}" for k, v in trained[name].meta["evaluation"].items()))
-    results["shadow_search_held_out"] = trained["search"].meta["evaluation"]
-    results["shadow_touch_held_out"] = trained["touch"].meta["evaluation"]
+            # 3. CMA-ES on the simulator
+            cma_file = out / f"cma_{budget}_{seed}.json"
+            if not cma_file.exists():
+                log(f"CMA-ES (seed {seed}) on the simulator: {budget} executions, {args.repeats} per candidate")
+                generation = [0]
 
-    # 3. SPI
-    t = time.perf_counter()
-    spi = optimize(program, OBJECTIVE, models=models, iterations=200, starts=16, freeze=["peg/touch"], lr=0.02)
-    results["spi"] = {"seconds": time.perf_counter() - t, "initial": spi.initial, "final": spi.final,
-                      "diff": spi.diff.splitlines()}
-    log(f"SPI {time.perf_counter() - t:.1f} s: predicted {spi.initial:.4f} -> {spi.final:.4f}\n  "
-        + spi.diff.replace("\n", "\n  "))
-    plot_optimization(spi, out / "spi.png")
-    spi.program.save(out / "spi_program.json")
+                def simulated(X: np.ndarray, repeats: int) -> np.ndarray:
+                    generation[0] += 1
+                    runs = run([dict(zip(paths, map(float, row))) for row in X for _ in range(repeats)],
+                               1000 * (seed + 1) + generation[0])
+                    cost = [float(not r.success) + WEIGHT * r.duration for r in runs]
+                    return np.array(cost).reshape(len(X), repeats).mean(axis=1)
 
-    cell = PegCell() if args.workers <= 1 else None
+                t = time.perf_counter()
+                best, trace = cma_es(simulated, lower, upper, x0, budget=budget, repeats=args.repeats, seed=seed)
+                cma_file.write_text(json.dumps({"values": dict(zip(paths, best.tolist())), "trace": trace,
+                                                "seconds": time.perf_counter() - t}, indent=1))
+                log(f"  {time.perf_counter() - t:.0f} s")
+            cma = json.loads(cma_file.read_text())
+            sets[("CMA-ES", budget, seed)] = {"values": cma["values"], "seconds": cma["seconds"],
+                                              "executions": cma["trace"][-1]["executions"] if cma["trace"] else 0}
+    results["held_out"] = held_out
 
-    # 4. CMA-ES on the simulator
-    cma_file = out / "cma.json"
-    if not cma_file.exists():
-        log(f"CMA-ES on the simulator: {args.budget} executions, {args.repeats} per candidate")
-        generation = [0]
-
-        def measured(X: np.ndarray, repeats: int) -> np.ndarray:
-            generation[0] += 1
-            values = [dict(zip(paths, map(float, row))) for row in X for _ in range(repeats)]
-            runs = collect(program, len(values), values=values, holes=holes, seed=1000 + generation[0],
-                           workers=args.workers, cell=cell)
-            cost = [float(not r.success) + WEIGHT * r.duration for r in runs]
-            return np.array(cost).reshape(len(X), repeats).mean(axis=1)
-
-        x0 = np.array([program.parameters()[p].value for p in paths])
-        t = time.perf_counter()
-        best, trace = cma_es(measured, lower, upper, x0, budget=args.budget, repeats=args.repeats, seed=0)
-        cma_file.write_text(json.dumps({"values": dict(zip(paths, best.tolist())), "trace": trace,
-                                        "seconds": time.perf_counter() - t}, indent=1))
-    cma = json.loads(cma_file.read_text())
-    results["cma"] = {k: cma[k] for k in ("values", "seconds")}
-    results["cma"]["executions"] = cma["trace"][-1]["executions"] if cma["trace"] else 0
-
-    # 5b. evaluation in the simulator, same hole offsets for every parameter set
-    sets = {"default": {}, "SPI": {p: spi.program.parameters()[p].value for p in paths}, "CMA-ES": cma["values"]}
-    table = {}
-    for label, values in sets.items():
-        t = time.perf_counter()
-        runs = collect(program, args.evals, values=[values] * args.evals, holes=holes, seed=12345,
-                       workers=args.workers, cell=cell)
-        table[label] = summarize(runs)
-        table[label]["objective"] = table[label]["failure_rate"] + WEIGHT * table[label]["cycle_time"]
-        log(f"evaluated {label} ({time.perf_counter() - t:.0f} s)")
-    from sim.skills import load_trajectories
-
-    batch = load_trajectories(random_file)
-    per_run: dict[int, list[bool]] = {}
-    for i, k in enumerate(batch.meta["execution"]):
-        per_run.setdefault(k, []).append(bool(batch.success[i]))
-    n_search = {k: len(v) for k, v in per_run.items()}
-    fail = np.array([not (all(v) and n_search[k] == 2) for k, v in per_run.items()], float)
-    durations = np.zeros(len(per_run))
-    lengths = np.zeros(len(per_run))
-    for i, k in enumerate(batch.meta["execution"]):
-        durations[k] += batch.durations[i]
-        t = batch.trajectory(i)
-        lengths[k] += np.linalg.norm(np.diff(t[:, 2:5], axis=0), axis=1).sum()
-    table["random"] = {"executions": len(per_run), "failure_rate": float(fail.mean()),
-                       "failure_se": float(fail.std(ddof=1) / np.sqrt(len(fail))),
-                       "cycle_time": float(durations.mean()), "path_length": float(lengths.mean() * 1000)}
-    table["random"]["objective"] = table["random"]["failure_rate"] + WEIGHT * table["random"]["cycle_time"]
+    # 4. evaluation in the simulator, the same hole offsets for every parameter set
+    evals_file = out / "evals.json"
+    evals = json.loads(evals_file.read_text()) if evals_file.exists() else {}
+    todo = {"default": {}, **{f"{m} {b} {s}": v["values"] for (m, b, s), v in sets.items()}}
+    for label, values in todo.items():
+        key = json.dumps(values, sort_keys=True)
+        if key not in evals:
+            t = time.perf_counter()
+            evals[key] = measured_row(run([values] * args.evals, EVAL_SEED))
+            evals_file.write_text(json.dumps(evals, indent=1))
+            log(f"evaluated {label} ({time.perf_counter() - t:.0f} s): failure {evals[key]['failure_rate']:.3f}")
+    if pool is not None:
+        pool.close()
+    table = {"default": evals[json.dumps({}, sort_keys=True)], "random": random_row(out / "random.npz")}
+    for (method, budget, seed), v in sets.items():
+        v["measured"] = evals[json.dumps(v["values"], sort_keys=True)]
+    results["runs"] = [{"method": m, "budget": b, "seed": s, **v} for (m, b, s), v in sets.items()]
     results["table"] = table
     results["seconds"] = time.perf_counter() - t_all
     (out / "results.json").write_text(json.dumps(results, indent=1))
 
     base = table["default"]
-    print(f"\nspiral search in the peg cell, {args.evals} simulated executions per row "
-          f"(hole offset N({holes.mean}, {holes.sigma}) m); SPI and CMA-ES each used {args.budget} executions")
-    print(f"{'parameters':<10} {'failure rate':>16} {'cycle time (s)':>15} {'path (mm)':>10} {'objective':>10}")
-    for label in ("default", "random", "CMA-ES", "SPI"):
+    print(f"\nspiral search in the peg cell, {args.evals} simulated executions per parameter set "
+          f"(hole offset N({holes.mean}, {holes.sigma}) m); objective {OBJECTIVE}")
+    print(f"{'parameters':<22} {'failure rate':>20} {'cycle time (s)':>15} {'path (mm)':>10} {'objective':>10}")
+    for label in ("default", "random"):
         row = table[label]
-        rel = lambda k: (row[k] / base[k] - 1) * 100 if base[k] else 0.0  # noqa: E731
-        print(f"{label:<10} {row['failure_rate']:>6.3f} ± {row['failure_se']:.3f} ({rel('failure_rate'):+4.0f}%) "
-              f"{row['cycle_time']:>6.2f} ({rel('cycle_time'):+4.0f}%) {row['path_length']:>6.1f} "
-              f"{row['objective']:>10.4f}")
-    for label in ("CMA-ES", "SPI"):
-        vals = sets[label]
-        print(f"{label}: " + ", ".join(f"{p.split('.')[-1]}={v:.4g}" for p, v in vals.items()))
-    ev = results["shadow_search_held_out"]
-    print(f"search shadow skill, held out ({ev['executions']} executions): success accuracy "
-          f"{ev['success_accuracy']:.3f}, trajectory MSE (normalised) {ev['trajectory_mse']:.4f}, "
-          f"position RMSE {ev['position_rmse_mm']:.2f} mm, duration MAE {ev['duration_mae_s']:.2f} s")
+        print(f"{label:<22} {row['failure_rate']:>6.3f} ± {row['failure_se']:.3f} "
+              f"({(row['failure_rate'] / base['failure_rate'] - 1) * 100:+4.0f}%) {row['cycle_time']:>12.2f} "
+              f"{row['path_length']:>10.1f} {row['objective']:>10.4f}")
+    for budget in budgets:
+        for method in ("CMA-ES", "SPI"):
+            rows = [sets[(method, budget, s)]["measured"] for s in seeds]
+            mean = {k: float(np.mean([r[k] for r in rows])) for k in ("failure_rate", "cycle_time", "path_length",
+                                                                      "objective")}
+            spread = {k: float(np.std([r[k] for r in rows])) for k in mean}
+            print(f"{method + f' ({budget} exec.)':<22} {mean['failure_rate']:>6.3f} ± {spread['failure_rate']:.3f} "
+                  f"({(mean['failure_rate'] / base['failure_rate'] - 1) * 100:+4.0f}%) {mean['cycle_time']:>12.2f} "
+                  f"{mean['path_length']:>10.1f} {mean['objective']:>10.4f} ± {spread['objective']:.4f}   per seed: "
+                  + " ".join(f"{r['failure_rate']:.3f}/{r['objective']:.3f}" for r in rows))
+    print("(± after a method: the spread (std) over its seeds; per seed: failure rate/objective)")
+    for name in ("search", "touch"):
+        for ev in held_out[name]:
+            print(f"{name} shadow skill (budget {ev['budget']}, seed {ev['seed']}), held out ({ev['executions']} "
+                  f"executions): success accuracy {ev['success_accuracy']:.3f} (base rate "
+                  f"{max(ev['success_rate'], 1 - ev['success_rate']):.3f}), trajectory MSE (normalised) "
+                  f"{ev['trajectory_mse']:.4f}, position RMSE {ev['position_rmse_mm']:.2f} mm")
     print(f"total {results['seconds']:.0f} s (2-core CPU, shared)")
+
+
+def random_row(file: Path) -> dict:
+    """The measured metrics of the random-parameter executions of ``file`` (the held-out set)."""
+    from sim.skills import load_trajectories
+
+    batch = load_trajectories(file)
+    per_run: dict[int, list[bool]] = {}
+    durations: dict[int, float] = {}
+    lengths: dict[int, float] = {}
+    for i, k in enumerate(batch.meta["execution"]):
+        per_run.setdefault(k, []).append(bool(batch.success[i]))
+        durations[k] = durations.get(k, 0.0) + float(batch.durations[i])
+        t = batch.trajectory(i)
+        lengths[k] = lengths.get(k, 0.0) + float(np.linalg.norm(np.diff(t[:, 2:5], axis=0), axis=1).sum())
+    fail = np.array([not (all(v) and len(v) == 2) for v in per_run.values()], float)
+    row = {"executions": len(per_run), "failure_rate": float(fail.mean()),
+           "failure_se": float(fail.std(ddof=1) / np.sqrt(len(fail))),
+           "cycle_time": float(np.mean(list(durations.values()))),
+           "path_length": float(np.mean(list(lengths.values())) * 1000)}
+    row["objective"] = row["failure_rate"] + WEIGHT * row["cycle_time"]
+    return row
 
 
 if __name__ == "__main__":

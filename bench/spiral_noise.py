@@ -34,18 +34,22 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=16)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--sigma-mm", type=float, default=None,
+                    help="hole scatter (mm, both axes; default: HoleDistribution's)")
     args = ap.parse_args()
     program = peg_search_program()
     rng = np.random.default_rng(args.seed)
     sets = [sample_values(program, SEARCH_PARAMS, rng, BOX) for _ in range(args.sets)]
     values = [v for v in sets for _ in range(args.repeats)]
-    runs = collect(program, len(values), values=values, holes=HoleDistribution(), seed=args.seed,
+    holes = HoleDistribution() if args.sigma_mm is None else HoleDistribution(sigma=(args.sigma_mm / 1000,) * 2)
+    runs = collect(program, len(values), values=values, holes=holes, seed=args.seed,
                    workers=args.workers)
     outcomes: dict[tuple, list[bool]] = defaultdict(list)
     for run in runs:
         outcomes[tuple(sorted(run.values.items()))].append(run.success)
     rates = np.array([np.mean(v) for v in outcomes.values()])
-    print(f"{len(outcomes)} parameter sets x {args.repeats} hole offsets ({len(runs)} executions, 2-core CPU)")
+    print(f"{len(outcomes)} parameter sets x {args.repeats} hole offsets N({holes.mean}, {holes.sigma}) m "
+          f"({len(runs)} executions, 2-core CPU)")
     print("success rate per set:", " ".join(f"{r:.2f}" for r in sorted(rates)))
     print(f"overall success {np.mean([r.success for r in runs]):.3f}; sets with 0 < p < 1: "
           f"{int(np.sum((rates > 0) & (rates < 1)))}/{len(rates)}")

@@ -35,7 +35,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from shadow.tensors import EOS, POS, QUAT, STATE, SUCCESS, WIDTH
+from shadow.tensors import EOS, QUAT, STATE, SUCCESS, WIDTH
 
 __all__ = ["Adaptation", "MinMax", "NeuralAdapter", "interpolate_windows", "trajectory_loss", "window_means"]
 
@@ -80,9 +80,10 @@ class MinMax(nn.Module):
         centre, half = self._scale()
         return (v - centre.to(v.dtype)) / half.to(v.dtype)
 
-    def inverse(self, v: Tensor) -> Tensor:
+    def inverse(self, v: Tensor, first: int = 0) -> Tensor:
+        """Denormalise ``v`` (..., D - first): the columns ``first`` onwards."""
         centre, half = self._scale()
-        return v * half.to(v.dtype) + centre.to(v.dtype)
+        return v * half[first:].to(v.dtype) + centre[first:].to(v.dtype)
 
 
 class NeuralAdapter(nn.Module):
@@ -122,22 +123,38 @@ class NeuralAdapter(nn.Module):
         return {"params": self.params, "hidden": self.hidden, "layers": self.layers, "dropout": self.dropout_rate,
                 "width": self.width, "stride": self.stride}
 
-    def forward(self, prior: Tensor, x: Tensor) -> Tensor:
-        """``prior`` (B, L, D) and ``x`` (B, P), both normalised -> (B, L, D): token logits in
-        columns EOS and SUCCESS, normalised posterior states in the rest."""
-        B, L, _ = prior.shape
-        coarse = prior if self.stride == 1 else window_means(prior, self.stride)   # (B, M, D), M = ceil(L/k)
-        M = coarse.shape[1]
+    def correction(self, coarse: Tensor, x: Tensor) -> Tensor:
+        """The network itself: ``coarse`` (B, M, D), the normalised prior's window means (the
+        prior at stride 1), and ``x`` (B, P) normalised -> (B, M, D), the correction at the
+        window centres: of the token logits in columns EOS and SUCCESS, of the normalised
+        states in the rest."""
+        B, M, _ = coarse.shape
         h = F.selu(self.inp(torch.cat([coarse, x[:, None, :].expand(B, M, x.shape[-1])], dim=-1)))   # (B, M, H)
         for gru in self.grus:
             h = h + self.drop(F.selu(gru(h)[0]))
-        delta = self.out(h)                                                         # (B, M, D)
-        if self.stride > 1:
-            delta = interpolate_windows(delta, L, self.stride)                      # (B, L, D)
-        # token logits around the prior's tokens (3 x their value in [-1, 1]), states prior + correction
-        scale = torch.ones(prior.shape[-1], dtype=prior.dtype, device=prior.device)
-        scale[:2] = 3.0
-        return delta + prior * scale
+        return self.out(h)                                                          # (B, M, D)
+
+    def forward(self, prior: Tensor, x: Tensor) -> Tensor:
+        """``prior`` (B, L, D) and ``x`` (B, P), both normalised -> (B, L, D): token logits in
+        columns EOS and SUCCESS, normalised posterior states in the rest."""
+        delta = self.correction(self.coarse(prior), x)
+        return self.spread(delta, prior.shape[1]) + prior * _token_gain(prior)
+
+    def coarse(self, trajectory: Tensor) -> Tensor:
+        """``trajectory`` (B, L, D) -> its window means (B, ceil(L/k), D) (itself at stride 1)."""
+        return trajectory if self.stride == 1 else window_means(trajectory, self.stride)
+
+    def spread(self, coarse: Tensor, steps: int) -> Tensor:
+        """Values at the window centres (B, M, D) -> every step (B, ``steps``, D) (:func:`interpolate_windows`)."""
+        return coarse if self.stride == 1 else interpolate_windows(coarse, steps, self.stride)
+
+
+def _token_gain(prior: Tensor) -> Tensor:
+    """(D,): 3 for the token columns, 1 for the states. An adapter's token logits are centred on 3
+    times the prior's normalised tokens (-3 or 3), its states on the prior's."""
+    gain = torch.ones(prior.shape[-1], dtype=prior.dtype, device=prior.device)
+    gain[[EOS, SUCCESS]] = 3.0
+    return gain
 
 
 def window_means(h: Tensor, stride: int) -> Tensor:
@@ -174,6 +191,13 @@ def interpolate_windows(g: Tensor, steps: int, stride: int) -> Tensor:
     return torch.lerp(g.index_select(1, left), g.index_select(1, right), w)
 
 
+def _finish(tokens: Tensor, states: Tensor) -> Tensor:
+    """Tokens (..., 2) and denormalised states (..., 20) -> (..., 22) with unit quaternions."""
+    quat = states[..., QUAT.start - 2:QUAT.stop - 2]
+    quat = quat / quat.norm(dim=-1, keepdim=True).clamp(min=1e-9)
+    return torch.cat([tokens, states[..., :QUAT.start - 2], quat, states[..., QUAT.stop - 2:]], dim=-1)
+
+
 def trajectory_loss(prediction: Tensor, target: Tensor) -> Tensor:
     """Eq. 2.1: ``BCE(eos) + BCE(success) + MSE(states)`` of (B, L, D) tensors.
 
@@ -203,18 +227,28 @@ class Adaptation(nn.Module):
         self.adapter, self.x_norm, self.state_norm = adapter, x_norm, state_norm
 
     def raw(self, x: Tensor, prior: Tensor) -> Tensor:
-        """The adapter's output (B, L, 22): token logits and normalised states."""
+        """The adapter's output (B, L, 22): token logits and normalised states (the loss compares these)."""
         return self.adapter(self.state_norm(prior), self.x_norm(x))
 
     def posterior(self, raw: Tensor) -> Tensor:
         """(B, L, 22) from :meth:`raw`'s output: tokens in [0, 1], states denormalised, unit quaternions."""
-        states = self.state_norm.inverse(raw)
-        quat = states[..., QUAT]
-        quat = quat / quat.norm(dim=-1, keepdim=True).clamp(min=1e-9)
-        return torch.cat([torch.sigmoid(raw[..., :2]), states[..., POS], quat, states[..., QUAT.stop:]], dim=-1)
+        return _finish(torch.sigmoid(raw[..., :2]), self.state_norm.inverse(raw[..., 2:], first=2))
 
     def forward(self, x: Tensor, prior: Tensor) -> Tensor:
-        return self.posterior(self.raw(x, prior))
+        """``posterior(raw(x, prior))``, computed on the coarse sequence as far as it can be:
+        normalisation and denormalisation are affine, so the network's correction is scaled to
+        world units at the M window centres and only then spread over the L steps; the
+        full-length prior is read twice (window means, final sum) instead of about a dozen times."""
+        adapter = self.adapter
+        delta = adapter.correction(self.state_norm(adapter.coarse(prior)), self.x_norm(x))   # (B, M, 22)
+        _, half = self.state_norm._scale()
+        gain = torch.cat([torch.ones_like(half[:2]), half[2:]]).to(delta.dtype)            # logits stay logits
+        full = adapter.spread(delta * gain, prior.shape[1])                                  # (B, L, 22)
+        theta = prior + full                                                 # the states; tokens and quaternion next
+        theta[..., :2] = torch.sigmoid(full[..., :2] + 3.0 * (2.0 * prior[..., :2] - 1.0))   # tokens normalise to 2p - 1
+        quat = prior[..., QUAT] + full[..., QUAT]
+        theta[..., QUAT] = quat / quat.norm(dim=-1, keepdim=True).clamp(min=1e-9)
+        return theta
 
     def loss_target(self, trajectory: Tensor) -> Tensor:
         """A recorded trajectory (B, L, 22) as :func:`trajectory_loss` compares it with :meth:`raw`:

@@ -33,7 +33,7 @@ from sim.skills import SkillResult, TrajectoryBatch, load_trajectories, save_tra
 from synth.program import NRP, SKILL_TYPES, Program, Skill, Subprogram
 
 __all__ = ["Execution", "HoleDistribution", "SkillDataset", "collect", "data_hash", "execute", "peg_search_program",
-           "sample_values", "save_executions", "summarize"]
+           "sample_values", "save_executions", "summarize", "worker_pool"]
 
 #: The parameters the experiment varies by default (the spiral's shape and speed).
 SEARCH_PARAMS = ("peg/search.extents_x", "peg/search.extents_y", "peg/search.path_increment",
@@ -58,12 +58,15 @@ def peg_search_program(**search: float) -> Program:
 class HoleDistribution:
     """Gaussian hole offsets (world x, y, metres): ``mean`` (2,) and ``sigma`` (2,).
 
-    The default is a fixture placed 4, 3 mm off the nominal hole with 1.5 mm of scatter: the
-    peg rarely drops in straight away (2 mm clearance) and the default 5 mm spiral is too small.
+    The default is a fixture placed 4, 3 mm off the nominal hole with 0.25 mm of scatter (the
+    seed's process noise is "often at submillimeter scale", 3.1.3.2): the peg never drops in
+    straight away (2 mm clearance) and the default 5 mm spiral is too small. The scatter bounds
+    how well any model of the program can predict success, as the program never sees the
+    offset: ``bench/spiral_noise.py`` measures that ceiling (0.95 at 0.25 mm, 0.78 at 1.5 mm).
     """
 
     mean: tuple[float, float] = (0.004, 0.003)
-    sigma: tuple[float, float] = (0.0015, 0.0015)
+    sigma: tuple[float, float] = (0.00025, 0.00025)
 
     def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """(n, 2) offsets."""
@@ -170,13 +173,15 @@ def _run_chunk(job: tuple[dict, list[dict], list[list[float]]]) -> list[tuple[di
 def collect(program: Program, n: int, *, vary: Sequence[str] = SEARCH_PARAMS,
             box: Mapping[str, tuple[float, float]] | None = None, holes: HoleDistribution = HoleDistribution(),
             seed: int = 0, workers: int = 1, values: Sequence[Mapping[str, Any]] | None = None,
-            progress: Callable[[int, int], None] | None = None, cell=None) -> list[Execution]:
+            progress: Callable[[int, int], None] | None = None, cell=None, pool=None) -> list[Execution]:
     """``n`` executions of ``program`` in the peg cell (module docs).
 
     ``values`` gives the varied parameters of each execution explicitly (then ``vary`` and
     ``box`` are unused); ``workers`` > 1 runs chunks in that many processes (each builds its
     own cell); ``progress(done, n)`` is called as executions finish; ``cell`` reuses a
-    :class:`sim.cells.PegCell` in this process (with one worker).
+    :class:`sim.cells.PegCell` in this process (with one worker); ``pool`` reuses a
+    ``multiprocessing`` pool of ``workers`` processes (:func:`worker_pool`) across many calls,
+    saving each call the workers' start-up (seconds: they import torch and MuJoCo).
     """
     if n < 1:
         raise ValueError(f"collect: n must be >= 1, got {n}")
@@ -208,12 +213,27 @@ def collect(program: Program, n: int, *, vary: Sequence[str] = SEARCH_PARAMS,
             if progress is not None:
                 progress(len(runs), n)
         return runs
-    import multiprocessing as mp
-
-    with mp.get_context("spawn").Pool(workers) as pool:
+    if pool is not None:
         for part in pool.imap(_run_chunk, jobs):
             take(part)
+        return runs
+    with worker_pool(workers) as own:
+        for part in own.imap(_run_chunk, jobs):
+            take(part)
     return runs
+
+
+def worker_pool(workers: int):
+    """A pool of ``workers`` fresh (spawned) processes for :func:`collect`'s ``pool``; use it as a
+    context manager::
+
+        with worker_pool(2) as pool:
+            for generation in range(20):
+                runs = collect(program, 40, values=candidates, workers=2, pool=pool)
+    """
+    import multiprocessing as mp
+
+    return mp.get_context("spawn").Pool(workers)
 
 
 def save_executions(path: str | Path, runs: Sequence[Execution], **meta: Any) -> Path:

@@ -271,13 +271,13 @@ def assemble(start: Tensor, eos: Tensor, pose: Tensor | None = None, joints: Ten
     ``eos`` (B, L); ``pose`` (B, L, 7); ``joints`` (B, L, 6); ``gripper`` (B, L); ``wrench`` (B, L, 6).
     """
     B, L = eos.shape
-    held = start[:, None, :].expand(B, L, WIDTH)
-    parts = [eos[..., None], torch.ones_like(eos)[..., None],
-             held[..., 2:9] if pose is None else pose,
-             held[..., JOINTS] if joints is None else joints,
-             held[..., GRIPPER:GRIPPER + 1] if gripper is None else gripper[..., None],
-             held[..., 16:22] if wrench is None else wrench]
-    return torch.cat(parts, dim=-1)
+    out = start[:, None, :].expand(B, L, WIDTH).clone()       # one full-size write, then the parts in place
+    out[..., 0] = eos
+    out[..., 1] = 1.0
+    for cols, part in ((slice(2, 9), pose), (JOINTS, joints), (GRIPPER, gripper), (slice(16, 22), wrench)):
+        if part is not None:
+            out[..., cols] = part
+    return out
 
 
 def _relative_line(p: Mapping[str, Tensor], start: Tensor, direction: Tensor, distance: Tensor, steps: int,
@@ -327,14 +327,13 @@ def spiral_search_prior(p: Mapping[str, Tensor], start: Tensor, steps: int, dt: 
     points, arc = archimedean_spiral(p["extents_x"], p["extents_y"], p["path_increment"])
     s, eos = trapezoid_progress(arc[:, -1], p["vel"], p["acc"], steps, dt)
     xy = along(points, arc, s)                                               # (B, L, 2)
-    local = torch.cat([xy, torch.zeros_like(xy[..., :1])], dim=-1)
     q = start[:, QUAT]
-    pos = start[:, None, POS] + quat_rotate(q[:, None], local)
-    pose = torch.cat([pos, q[:, None].expand(-1, steps, -1)], dim=-1)
+    axes = quat_rotate(q[:, None], torch.eye(3, dtype=q.dtype, device=q.device)[:2].expand(len(q), 2, 3))  # TCP x, y (B, 2, 3)
+    trajectory = assemble(start, eos)
+    trajectory[..., POS] = start[:, None, POS] + torch.bmm(xy, axes)
     f_goal = torch.minimum(p["min_force"] + 0.25 * (p["max_force"] - p["min_force"]), 1.5 * p["min_force"])
-    wrench = start[:, None, 16:22].expand(-1, steps, -1)
-    wrench = torch.cat([wrench[..., :2], f_goal[:, None, None].expand(-1, steps, 1), wrench[..., 3:]], dim=-1)
-    return assemble(start, eos, pose=pose, wrench=wrench)
+    trajectory[..., 18] = f_goal[:, None]                                    # fz: the force the admittance aims at
+    return trajectory
 
 
 def _gripper_to(p: Mapping[str, Tensor], start: Tensor, steps: int, dt: float) -> Tensor:

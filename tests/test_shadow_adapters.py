@@ -154,3 +154,20 @@ def test_training_with_a_stride_lowers_the_loss():
     assert losses[-1] < 0.5 * losses[0], losses
     report = evaluate(skill, test)
     assert report["success_accuracy"] >= 0.9, report
+
+
+@pytest.mark.parametrize("stride", [1, 4, 10])
+def test_the_fast_posterior_is_the_posterior_of_the_raw_output(stride):
+    """Adaptation.forward works on the coarse sequence (module docs of shadow.adapters); it must
+    equal denormalising the adapter's per-step output, constant columns and tokens included."""
+    adapter = randomised(NeuralAdapter(params=9, hidden=16, layers=2, stride=stride, dropout=0.0))
+    prior = torch.rand(3, 47, 22)
+    prior[..., :2] = (prior[..., :2] > 0.5).float()
+    prior[..., 12] = 0.7                                          # a constant column
+    x = torch.rand(3, 9)
+    adaptation = Adaptation(adapter, MinMax.fit(x), MinMax.for_trajectories(prior)).eval()
+    with torch.no_grad():
+        fast, slow = adaptation(x, prior), adaptation.posterior(adaptation.raw(x, prior))
+    assert torch.allclose(fast, slow, atol=1e-5)
+    assert torch.allclose(fast[..., QUAT].norm(dim=-1), torch.ones(3, 47), atol=1e-6)
+    assert not torch.allclose(fast[..., POS], prior[..., POS], atol=1e-4)      # the correction is there

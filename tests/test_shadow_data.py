@@ -11,7 +11,7 @@ import torch
 from api.cli import main
 from shadow.blackbox import cma_es, random_search
 from shadow.data import (SkillDataset, collect, peg_search_program, sample_values,
-                         save_executions, summarize)
+                         save_executions, summarize, worker_pool)
 from shadow.skills import ShadowSkill
 from sim.cells import HOLE_PLATE, HOLE_PLATE_GEOMS, PegCell
 from sim.skills import load_trajectories
@@ -41,6 +41,17 @@ def test_the_hole_moves_between_executions(cell):
     assert np.allclose(cell.model.geom(HOLE_PLATE_GEOMS[0]).pos, cell.hole_nominal[0])
     with pytest.raises(ValueError, match="hole offset"):
         cell.set_hole_offset((0.1,))
+
+
+def test_worker_processes_and_a_reused_pool_give_the_executions_of_one_process(runs):
+    """The simulation is deterministic: the same seeds give the same executions wherever they run."""
+    program = peg_search_program()
+    with worker_pool(2) as pool:
+        pooled = [collect(program, 6, box=BOX, seed=3, workers=2, pool=pool) for _ in range(2)]
+    for again in pooled:
+        assert [r.values for r in again] == [r.values for r in runs]
+        assert [r.success for r in again] == [r.success for r in runs]
+        assert all(np.allclose(a.results[-1].trajectory, b.results[-1].trajectory) for a, b in zip(again, runs))
 
 
 def test_parameters_are_sampled_inside_their_domains():
