@@ -18,6 +18,7 @@ Usage::
     nrp serve [--port 8000] [--data DIR] [--token T]     # the HTTP API (docs at /docs)
     nrp shadow collect -n 500 -o out/spiral.npz          # executions in the MuJoCo peg cell (sampled parameters)
     nrp shadow train out/spiral.npz -o out/models        # a shadow skill per skill of the data
+    nrp shadow train out/spiral.npz -o out/models --adapter _program   # then the program-level adapter
     nrp shadow eval out/models out/held_out.npz --plot out/eval.png
     nrp optimize program.json --objective fail+cycle -o optimized.json --models out/models   # SPI
     nrp optimize program.json --trajectories --scene lab -o optimized.json   # SPI-DP over planned motions
@@ -422,6 +423,12 @@ def cmd_shadow_train(args: argparse.Namespace) -> int:
         raise UsageError(f"--adapter-stride must be >= 1, got {args.adapter_stride}")
     config = TrainConfig(hidden=args.hidden, layers=args.layers, stride=args.adapter_stride, epochs=args.epochs,
                          lr=args.lr, seed=args.seed)
+    if args.adapter is not None:
+        return _train_adapter(args, batch, config)
+    if args.program:
+        raise UsageError("--program is for --adapter: shadow skills are trained per skill of the data")
+    args.stride = 5 if args.stride is None else args.stride
+    args.max_steps = 300 if args.max_steps is None else args.max_steps
     for name in names:
         rows = [i for i, n in enumerate(batch.skill_names) if name in (n, batch.skill_types[i])]
         if not rows:
@@ -443,6 +450,66 @@ def cmd_shadow_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_adapter(args: argparse.Namespace, batch, config) -> int:
+    """``nrp shadow train --adapter SCOPE``: the adapter of SCOPE of the shadow program built
+    from the ``-o`` folder (its skill checkpoints, else priors alone; the other adapters in it)."""
+    from dataclasses import asdict
+
+    from shadow.data import ProgramDataset, data_hash
+    from shadow.program import ShadowProgram
+    from shadow.train import evaluate_adapter, train_adapter
+    from synth.program import Program, ProgramError
+
+    skill_only = [flag for flag, value in (("--skill", args.skill), ("--steps", args.steps), ("--stride", args.stride),
+                                           ("--max-steps", args.max_steps)) if value is not None]
+    if skill_only:
+        raise UsageError(f"--adapter trains on the steps of the shadow skills in {args.output}: "
+                         f"{', '.join(skill_only)} only apply to training skills")
+    if args.program:
+        try:
+            program = Program.load(args.program)
+        except (OSError, ProgramError) as exc:
+            raise UsageError(f"{args.program}: {exc}") from None
+    elif "program" in batch.meta:
+        try:
+            program = Program.from_json(batch.meta["program"], source=f"{args.data} (meta 'program')")
+        except ProgramError as exc:
+            raise UsageError(str(exc)) from None
+    else:
+        raise UsageError(f"{args.data} does not record its program: give it with --program PROGRAM.json")
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        shadow = ShadowProgram.build(program, out, skip_adapters=[args.adapter])
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if args.adapter not in shadow.scopes():
+        raise UsageError(f"--adapter {args.adapter}: not a scope of {program.name!r} "
+                         f"(scopes: {', '.join(shadow.scopes())})")
+    try:
+        data = ProgramDataset.from_batch(batch, shadow, data_hash(batch))
+    except ValueError as exc:
+        raise UsageError(f"{args.data}: {exc}") from None
+    train, test = data.split(args.held_out, seed=args.seed)
+    if len(train) < 2:
+        raise UsageError(f"{args.data}: {len(train)} executions to train the {args.adapter} adapter on, need 2")
+    bar, advance = _progress_bar(f"{args.adapter} adapter of {program.name}", config.epochs)
+    with bar:
+        adaptation, losses = train_adapter(shadow, train, args.adapter, config,
+                                           lambda e, n, loss: advance(e, f"loss {loss:.4f}"))
+    shadow.set_adapter(args.adapter, adaptation)
+    report = evaluate_adapter(shadow, test, args.adapter) if len(test) else {}
+    path = shadow.save_adapter(out, args.adapter, data_hash=data.source, executions=len(train),
+                               train=asdict(config), final_loss=losses[-1] if losses else None,
+                               evaluation=report, source=str(args.data))
+    trained = sum(shadow.skill(k).adaptation is not None for k in shadow.keys)
+    span = shadow.span(args.adapter)
+    shown = ", ".join(f"{k} {v:.4g}" for k, v in report.items() if k != "executions")
+    print(f"wrote {path}: {len(train)} executions, {span.stop - span.start} steps over {len(shadow.keys)} shadow "
+          f"skills ({trained} trained); held out {len(test)}: {shown or '-'}")
+    return 0
+
+
 def cmd_shadow_eval(args: argparse.Namespace) -> int:
     from shadow.data import SkillDataset
     from shadow.plots import plot_trajectories
@@ -450,8 +517,12 @@ def cmd_shadow_eval(args: argparse.Namespace) -> int:
     from shadow.train import evaluate, precompute_priors
 
     models = Path(args.models)
-    paths = sorted(models.glob("*.pt")) if models.is_dir() else [models]
-    if not paths or not all(p.is_file() for p in paths):
+    if models.name.endswith(".adapter.pt"):
+        raise UsageError(f"{models}: an adapter checkpoint; give its models folder ({models.parent})")
+    found = sorted(models.glob("*.pt")) if models.is_dir() else [models]
+    paths = [p for p in found if not p.name.endswith(".adapter.pt")]
+    adapters = [p for p in found if p.name.endswith(".adapter.pt")]
+    if not (paths or adapters) or not all(p.is_file() for p in paths):
         raise UsageError(f"{models}: no shadow-skill checkpoints (*.pt)")
     report = {}
     for path in paths:
@@ -480,9 +551,38 @@ def cmd_shadow_eval(args: argparse.Namespace) -> int:
             plot_trajectories(plot_path, data.trajectories[:k].numpy(), predicted.numpy(), prior.numpy(), titles)
             if not args.json:
                 print(f"wrote {plot_path}")
+    if adapters:
+        report.update(_eval_adapters(models, args))
     if args.json:
         print(json.dumps(report, indent=2))
     return 0
+
+
+def _eval_adapters(models: Path, args: argparse.Namespace) -> dict[str, dict[str, float]]:
+    """``nrp shadow eval``: the adapters ``*.adapter.pt`` of ``models`` on the whole executions of
+    ``args.data``, if it records its program (``nrp shadow collect`` does)."""
+    from shadow.data import ProgramDataset, data_hash
+    from shadow.program import ShadowProgram
+    from shadow.train import evaluate_adapter
+    from sim.skills import load_trajectories
+    from synth.program import Program
+
+    batch = load_trajectories(args.data)
+    if "program" not in batch.meta:
+        print(f"nrp: {args.data} does not record its program: the adapters in {models} are not evaluated",
+              file=sys.stderr)
+        return {}
+    try:
+        shadow = ShadowProgram.build(Program.from_json(batch.meta["program"]), models)
+        data = ProgramDataset.from_batch(batch, shadow, data_hash(batch))
+        report = {shadow.adapter_path(models, scope).name: evaluate_adapter(shadow, data, scope)
+                  for scope in shadow.adapters}
+    except ValueError as exc:
+        raise UsageError(f"{args.data}: {exc}") from None
+    if not args.json:
+        for name, metrics in report.items():
+            print(f"{name}: " + ", ".join(f"{k} {v:.4g}" for k, v in metrics.items()))
+    return report
 
 
 def cmd_optimize(args: argparse.Namespace) -> int:
@@ -684,13 +784,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1, help="processes executing in parallel (default 1)")
     p.add_argument("-o", "--output", required=True, help="the trajectories file (.npz)")
     p.set_defaults(func=cmd_shadow_collect)
-    p = shadow.add_parser("train", help="train a shadow skill per skill of a trajectories file")
+    p = shadow.add_parser("train", help="train a shadow skill per skill of a trajectories file, or (--adapter) "
+                                        "a program-level adapter")
     p.add_argument("data", help="an nrp-trajectories/1 file (nrp shadow collect)")
-    p.add_argument("-o", "--output", required=True, help="folder for the checkpoints <skill_type>.pt")
+    p.add_argument("-o", "--output", required=True,
+                   help="folder for the checkpoints <skill_type>.pt (with --adapter: <PROGRAM>.<SCOPE>.adapter.pt; its "
+                        "skill checkpoints make the shadow program)")
+    p.add_argument("--adapter", metavar="SCOPE",
+                   help="train the adapter of SCOPE, _program (the whole program) or a subprogram name, over the "
+                        "shadow program of the -o folder's skills, instead of shadow skills")
+    p.add_argument("--program", metavar="PROGRAM.json",
+                   help="with --adapter: the program the data executed (default: the one nrp shadow collect "
+                        "recorded in the data)")
     p.add_argument("--skill", nargs="+", help="skill names or types to train (default: every skill in the data)")
     p.add_argument("--steps", type=int, help="trajectory length L (default: the 99th percentile of the data)")
-    p.add_argument("--max-steps", type=int, default=300, help="upper limit of the default L (default 300)")
-    p.add_argument("--stride", type=int, default=5, help="recorded 50 Hz rows per step (default 5: 10 Hz)")
+    p.add_argument("--max-steps", type=int, help="upper limit of the default L (default 300)")
+    p.add_argument("--stride", type=int, help="recorded 50 Hz rows per step (default 5: 10 Hz)")
     p.add_argument("--hidden", type=int, default=128, help="GRU hidden size (default 128)")
     p.add_argument("--layers", type=int, default=4, help="stacked GRUs (default 4)")
     p.add_argument("--adapter-stride", type=int, default=10,
@@ -700,8 +809,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--held-out", type=float, default=0.2, help="share of executions kept for evaluation (default 0.2)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_shadow_train)
-    p = shadow.add_parser("eval", help="accuracy of shadow skills on executions (trajectory MSE, success accuracy)")
-    p.add_argument("models", help="a checkpoint (.pt) or a folder of them")
+    p = shadow.add_parser("eval", help="accuracy of shadow skills and program-level adapters on executions "
+                                       "(trajectory MSE, success accuracy)")
+    p.add_argument("models", help="a checkpoint (.pt) or a folder of them (its *.adapter.pt are evaluated on whole "
+                                  "executions if the data records its program)")
     p.add_argument("data", help="an nrp-trajectories/1 file")
     p.add_argument("--plot", metavar="PNG", help="plot prior / predicted / executed paths of the first executions")
     p.add_argument("--json", action="store_true", help="print JSON")

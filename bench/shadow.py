@@ -7,7 +7,9 @@ sizes (the seed's 4 x 128 GRUs and the 3 x 64 of bench/spi_spiral.py), each at t
 strides of ``--strides`` (1: GRUs on every step; 10: the default of shadow.train.TrainConfig;
 random weights, the speed does not depend on them):
 
-* the forward pass of ``--batch`` programs x ``--steps`` steps (no gradient; target < 100 ms),
+* the forward pass of ``--batch`` spiral searches x ``--steps`` steps, and of ``--batch`` whole
+  touch-and-search programs (30 touch steps, a prior, then the search's ``--steps - 30``: 
+  ``--steps`` in all), without gradients (target < 100 ms),
 * 200 SPI iterations (16 starts, forward + backward, the touch-and-search program with
   ``--steps`` search steps; target < 10 s),
 * training throughput (executions per second; batches of 32, forward + backward + AdamW).
@@ -83,20 +85,32 @@ def main() -> None:
         rows += [(f"adapter {name}, stride {s}", (hidden, layers, s)) for s in strides]
 
     print(f"torch {torch.__version__}, {args.threads} thread(s), 2-core CPU (shared)")
-    print(f"{'spiral shadow skill':<32} {'forward ' + str(B) + 'x' + str(L):>16} {'SPI ' + str(args.iterations) + ' it':>12}"
-          f" {'train (exec/s)':>15}")
+    from shadow.params import ParamLayout
+
+    layout = ParamLayout.of(program)
+    xp = torch.tensor(np.tile(layout.values(program), (B, 1)), dtype=torch.float32)
+    search_cols = [c for path in layout.paths if path.startswith("peg/search.") for c in
+                   range(layout.slices[path].start, layout.slices[path].stop)]
+    xp[:, search_cols] = x
+    s0 = start.clone()
+    s0[:, 18] = 5.0
+    print(f"{'spiral shadow skill':<32} {'forward ' + str(B) + 'x' + str(L):>16} {'program ' + str(B) + 'x' + str(L):>16}"
+          f" {'SPI ' + str(args.iterations) + ' it':>12} {'train (exec/s)':>15}")
     for label, size in rows:
         ad = None if size is None else adaptation(*size, L)
         skill = ShadowSkill("spiral_search_relative", L, 0.1, ad).eval()
         with torch.no_grad():
             fwd = best_of(lambda: skill(x, start), args.repeats)
         touch = ShadowSkill("move_linear_relative_contact", 30, 0.1)
+        search = ShadowSkill("spiral_search_relative", L - 30, 0.1, None if ad is None else
+                             adaptation(size[0], size[1], size[2], L - 30)).eval()
+        whole = ShadowProgram(program, {"peg/touch": touch, "peg/search": search})
+        with torch.no_grad():
+            fwd_program = best_of(lambda: whole(xp, s0), args.repeats)
         shadow = ShadowProgram(program, {"peg/touch": touch, "peg/search": skill})
-        s0 = start[0].clone()
-        s0[18] = 5.0
         t = time.perf_counter()
         optimize(program, "fail+0.02*cycle", shadow=shadow, iterations=args.iterations, starts=16,
-                 freeze=["peg/touch"], start_state=s0, keep_irrelevant=True)
+                 freeze=["peg/touch"], start_state=s0[0], keep_irrelevant=True)
         spi = time.perf_counter() - t
         train = float("nan")
         if ad is not None:
@@ -113,7 +127,7 @@ def main() -> None:
 
             train = 32 / best_of(step, args.repeats)
             ad.eval()
-        print(f"{label:<32} {fwd * 1000:>13.0f} ms {spi:>10.2f} s {train:>15.1f}")
+        print(f"{label:<32} {fwd * 1000:>13.0f} ms {fwd_program * 1000:>13.0f} ms {spi:>10.2f} s {train:>15.1f}")
 
 
 if __name__ == "__main__":

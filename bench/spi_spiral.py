@@ -11,14 +11,20 @@ each cached in ``--out`` (delete a file to redo it):
 1. ``train.npz``: max(``--budgets``) executions with the spiral's extents, path increment, speed
    and acceleration sampled uniformly (path increment 0.5-5 mm, speed 5-50 mm/s, acceleration
    0.05-0.5 m/s^2, extents over their declared 1-20 mm); ``random.npz``: ``--evals`` more, the
-   held-out set of the shadow skills and the "random parameters" row;
+   "random parameters" row; ``heldout.npz``: ``--held-out`` more, the held-out set of the shadow
+   skills (a large one: on 200 executions an accuracy of 0.9 has a standard error of 0.02);
 2. for every budget B and seed S: shadow skills for ``touch`` and ``search`` trained (torch seed S)
    on the first B executions (``models_B_S/``), then SPI (``fail + 0.02*cycle``, the touch frozen,
    16 starts) from the default parameters;
 3. for every budget B and seed S: CMA-ES (seed S) run directly on simulated executions, spending B
    executions (``--repeats`` per candidate), same objective measured in the simulator;
-4. ``--evals`` executions each of the default parameters and of every SPI and CMA-ES result, on
-   the same hole offsets as the random row.
+4. for every budget B and seed S, "SPI, refined" (the seed's finetuning on the program's own
+   executions, 3.2, in rounds): shadow skills trained on the first B/2 executions, then
+   ``--rounds`` times: SPI, B/2/``--rounds`` executions at parameters scattered around SPI's
+   result (5 % of the box), the search skill trained again on all executions so far; SPI on
+   the last model. It spends B executions, as the others do;
+5. ``--evals`` executions each of the default parameters and of every result, on the same hole
+   offsets as the random row.
 
 Prints the shadow skills' held-out accuracy and, per budget, failure rate, cycle time, path
 length and objective measured in the simulator (mean and spread over the seeds), with the
@@ -66,6 +72,7 @@ def main() -> None:
     ap.add_argument("--budgets", default="1000,300", help="executions for SPI's data and for CMA-ES (comma-separated)")
     ap.add_argument("--seeds", type=int, default=3, help="training seeds of SPI and seeds of CMA-ES per budget")
     ap.add_argument("--evals", type=int, default=200, help="executions per evaluated parameter set")
+    ap.add_argument("--held-out", type=int, default=1000, help="held-out executions to evaluate the shadow skills on")
     ap.add_argument("--sigma-mm", type=float, default=0.25, help="hole scatter in mm (both axes)")
     ap.add_argument("--repeats", type=int, default=5, help="executions per CMA-ES candidate")
     ap.add_argument("--workers", type=int, default=2)
@@ -75,6 +82,7 @@ def main() -> None:
                     help="steps per GRU step (default: shadow.train.TrainConfig's, 10)")
     ap.add_argument("--epochs", type=int, default=60)
     ap.add_argument("--steps", type=int, default=120, help="search trajectory length (0.1 s steps)")
+    ap.add_argument("--rounds", type=int, default=4, help="refinement rounds of 'SPI, refined'")
     args = ap.parse_args()
 
     import torch
@@ -112,7 +120,7 @@ def main() -> None:
 
     # 1. training and held-out data
     meta = {"box": {k: list(v) for k, v in BOX.items()}, "hole_sigma": list(holes.sigma)}
-    for name, n, seed in (("train", budgets[0], 0), ("random", args.evals, EVAL_SEED)):
+    for name, n, seed in (("train", budgets[0], 0), ("random", args.evals, EVAL_SEED), ("heldout", args.held_out, 777)):
         file = out / f"{name}.npz"
         if file.exists():
             cached = load_trajectories(file).meta
@@ -136,7 +144,7 @@ def main() -> None:
             models = out / f"models_{budget}_{seed}"
             for name, steps, epochs in (("touch", 30, max(10, args.epochs // 3)), ("search", args.steps, args.epochs)):
                 ck = models / ("move_linear_relative_contact.pt" if name == "touch" else "spiral_search_relative.pt")
-                held = SkillDataset.load(out / "random.npz", name, steps, 5)
+                held = SkillDataset.load(out / "heldout.npz", name, steps, 5)
                 if not ck.exists():
                     data = SkillDataset.load(out / "train.npz", name, steps, 5)
                     data = data.subset([j for j, row in enumerate(data.meta["indices"]) if exec_of[row] < budget])
@@ -180,6 +188,14 @@ def main() -> None:
                 cma_file.write_text(json.dumps({"values": dict(zip(paths, best.tolist())), "trace": trace,
                                                 "seconds": time.perf_counter() - t}, indent=1))
                 log(f"  {time.perf_counter() - t:.0f} s")
+            refined_file = out / f"refined_{budget}_{seed}.json"
+            if not refined_file.exists():
+                t = time.perf_counter()
+                values = refined_spi(out / f"refined_{budget}_{seed}", program, budget, seed, args, stride, run,
+                                     exec_of, lower, upper)
+                refined_file.write_text(json.dumps({"values": values, "seconds": time.perf_counter() - t}))
+            sets[("SPI, refined", budget, seed)] = json.loads(refined_file.read_text())
+
             cma = json.loads(cma_file.read_text())
             sets[("CMA-ES", budget, seed)] = {"values": cma["values"], "seconds": cma["seconds"],
                                               "executions": cma["trace"][-1]["executions"] if cma["trace"] else 0}
@@ -216,12 +232,12 @@ def main() -> None:
               f"({(row['failure_rate'] / base['failure_rate'] - 1) * 100:+4.0f}%) {row['cycle_time']:>12.2f} "
               f"{row['path_length']:>10.1f} {row['objective']:>10.4f}")
     for budget in budgets:
-        for method in ("CMA-ES", "SPI"):
+        for method in ("CMA-ES", "SPI", "SPI, refined"):
             rows = [sets[(method, budget, s)]["measured"] for s in seeds]
             mean = {k: float(np.mean([r[k] for r in rows])) for k in ("failure_rate", "cycle_time", "path_length",
                                                                       "objective")}
             spread = {k: float(np.std([r[k] for r in rows])) for k in mean}
-            print(f"{method + f' ({budget} exec.)':<22} {mean['failure_rate']:>6.3f} ± {spread['failure_rate']:.3f} "
+            print(f"{method + f' ({budget})':<22} {mean['failure_rate']:>6.3f} ± {spread['failure_rate']:.3f} "
                   f"({(mean['failure_rate'] / base['failure_rate'] - 1) * 100:+4.0f}%) {mean['cycle_time']:>12.2f} "
                   f"{mean['path_length']:>10.1f} {mean['objective']:>10.4f} ± {spread['objective']:.4f}   per seed: "
                   + " ".join(f"{r['failure_rate']:.3f}/{r['objective']:.3f}" for r in rows))
@@ -233,6 +249,54 @@ def main() -> None:
                   f"{max(ev['success_rate'], 1 - ev['success_rate']):.3f}), trajectory MSE (normalised) "
                   f"{ev['trajectory_mse']:.4f}, position RMSE {ev['position_rmse_mm']:.2f} mm")
     print(f"total {results['seconds']:.0f} s (2-core CPU, shared)")
+
+
+def refined_spi(folder: Path, program, budget: int, seed: int, args, stride: int, run, exec_of: np.ndarray,
+                lower: np.ndarray, upper: np.ndarray) -> dict:
+    """SPI refined on its own executions (module docs, step 4); returns the final values."""
+    import shutil
+
+    from shadow.data import SEARCH_PARAMS, SkillDataset, save_executions
+    from shadow.spi import optimize
+    from shadow.train import TrainConfig, train_skill
+
+    paths = list(SEARCH_PARAMS)
+    first = budget // 2
+    per_round = (budget - first) // args.rounds
+    rng = np.random.default_rng(50_000 + seed)
+
+    def train(name: str, data: SkillDataset, epochs: int, models: Path) -> None:
+        skill, _ = train_skill(data, TrainConfig(hidden=args.hidden, layers=args.layers, stride=stride,
+                                                 epochs=epochs, seed=seed))
+        skill.save(models / f"{skill.skill_type}.pt", skill_name=name)
+
+    def initial(name: str, steps: int) -> SkillDataset:
+        data = SkillDataset.load(folder.parent / "train.npz", name, steps, 5)
+        return data.subset([j for j, row in enumerate(data.meta["indices"]) if exec_of[row] < first])
+
+    models = folder / "round_0"
+    models.mkdir(parents=True, exist_ok=True)
+    train("touch", initial("touch", 30), max(10, args.epochs // 3), models)
+    data = initial("search", args.steps)
+    train("search", data, args.epochs, models)
+    for k in range(1, args.rounds + 1):
+        spi = optimize(program, OBJECTIVE, models=models, iterations=200, starts=16, freeze=["peg/touch"],
+                       lr=0.02, seed=seed)
+        centre = np.array([spi.program.parameters()[p].value for p in paths])
+        scatter = np.clip(centre + rng.normal(0, 0.05, (per_round, len(paths))) * (upper - lower), lower, upper)
+        runs = run([dict(zip(paths, map(float, row))) for row in scatter], 60_000 + 100 * seed + k)
+        save_executions(folder / f"round_{k}.npz", runs)
+        log(f"SPI, refined (budget {budget}, seed {seed}) round {k}: {per_round} executions around "
+            + ", ".join(f"{p.split('.')[-1]}={v:.4g}" for p, v in zip(paths, centre))
+            + f": failure {np.mean([not r.success for r in runs]):.3f}")
+        data = SkillDataset.concat([data, SkillDataset.load(folder / f"round_{k}.npz", "search", args.steps, 5)])
+        previous, models = models, folder / f"round_{k}"
+        models.mkdir(exist_ok=True)
+        shutil.copy(previous / "move_linear_relative_contact.pt", models)
+        train("search", data, args.epochs, models)
+    spi = optimize(program, OBJECTIVE, models=models, iterations=200, starts=16, freeze=["peg/touch"], lr=0.02,
+                   seed=seed)
+    return {p: spi.program.parameters()[p].value for p in paths}
 
 
 def random_row(file: Path) -> dict:

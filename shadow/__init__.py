@@ -9,9 +9,9 @@ Modules, from data to optimisation:
 * :mod:`shadow.adapters` -- stacked-GRU neural adapters, min-max normalisation, the loss (Eq. 2.1);
 * :mod:`shadow.skills` -- a shadow skill: prior + optional adapter, checkpoints;
 * :mod:`shadow.params` -- a program's parameters as one flat tensor, mapped by name both ways;
-* :mod:`shadow.program` -- the shadow program of a source program (Listing 2.4);
-* :mod:`shadow.data` -- executions in the MuJoCo peg cell, datasets of one skill;
-* :mod:`shadow.train` -- training and held-out evaluation of shadow skills;
+* :mod:`shadow.program` -- the shadow program of a source program (Listing 2.4), its adapters' checkpoints;
+* :mod:`shadow.data` -- executions in the MuJoCo peg cell, datasets of one skill or a whole program;
+* :mod:`shadow.train` -- training and held-out evaluation of shadow skills and program-level adapters;
 * :mod:`shadow.objectives` -- task objectives (fail, cycle, path, wrench, contact, demo) and sums;
 * :mod:`shadow.spi` -- SPI: :func:`shadow.spi.optimize`;
 * :mod:`shadow.blackbox` -- CMA-ES and random search on executions (the baselines);

@@ -1,4 +1,5 @@
-"""Training data for shadow skills: executions in the MuJoCo peg cell, and datasets of one skill.
+"""Training data for shadow skills and programs: executions in the MuJoCo peg cell, datasets of
+one skill and of a whole program.
 
 :func:`peg_search_program` is the source program of the spiral-search experiment (seed
 3.1.3.2): from 5 mm above the hole plate, a contact move down (``touch``), then a spiral search
@@ -14,6 +15,16 @@ perturbation: it is not an input of the program), optionally in worker processes
 
 :class:`SkillDataset` reads the executions of one skill from such a file as tensors: inputs
 ``x`` (N, P), start states (N, 22) and trajectories (N, L, 22) (:mod:`shadow.tensors`).
+:class:`ProgramDataset` reads whole executions for a :class:`shadow.program.ShadowProgram`, the
+training data of its program-level adapter (:func:`shadow.train.train_adapter`): inputs in the
+program's layout (N, P), start states (N, 22) and the executions' trajectories (N, L, 22) on the
+shadow's steps, with the success token of the whole execution on every step::
+
+    from shadow.data import ProgramDataset
+    from shadow.program import ShadowProgram
+    shadow = ShadowProgram.build(program, "out/models")
+    data = ProgramDataset.load("out/spiral.npz", shadow)      # data.trajectories: (N, L, 22)
+    data.ran[:3]                                               # (N, K) bool: which skills ran
 """
 from __future__ import annotations
 
@@ -22,18 +33,21 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 import numpy as np
 import torch
 
 from shadow.params import ParamLayout, skill_params
-from shadow.tensors import pad
+from shadow.tensors import EOS, SUCCESS, pad
 from sim.skills import SkillResult, TrajectoryBatch, load_trajectories, save_trajectories
 from synth.program import NRP, SKILL_TYPES, Program, Skill, Subprogram
 
-__all__ = ["Execution", "HoleDistribution", "SkillDataset", "collect", "data_hash", "execute", "peg_search_program",
-           "sample_values", "save_executions", "summarize", "worker_pool"]
+if TYPE_CHECKING:
+    from shadow.program import ShadowProgram
+
+__all__ = ["Execution", "HoleDistribution", "ProgramDataset", "SkillDataset", "collect", "data_hash", "execute",
+           "peg_search_program", "sample_values", "save_executions", "summarize", "worker_pool"]
 
 #: The parameters the experiment varies by default (the spiral's shape and speed).
 SEARCH_PARAMS = ("peg/search.extents_x", "peg/search.extents_y", "peg/search.path_increment",
@@ -238,14 +252,17 @@ def worker_pool(workers: int):
 
 def save_executions(path: str | Path, runs: Sequence[Execution], **meta: Any) -> Path:
     """Write executions as an ``nrp-trajectories/1`` file; the meta holds, per skill result, its
-    execution index and hole offset."""
+    execution index (``execution``) and hole offset (``hole_offset``), and per execution the
+    values it varied (``values``: also those of skills that never ran)."""
     results, execution, offsets = [], [], []
     for i, run in enumerate(runs):
         for r in run.results:
             results.append(r)
             execution.append(i)
             offsets.append([float(v) for v in run.offset])
-    return save_trajectories(path, results, meta={"execution": execution, "hole_offset": offsets, **meta})
+    values = [{k: list(v) if isinstance(v, tuple) else v for k, v in run.values.items()} for run in runs]
+    return save_trajectories(path, results, meta={"execution": execution, "hole_offset": offsets,
+                                                  "values": values, **meta})
 
 
 def data_hash(batch: TrajectoryBatch) -> str:
@@ -319,6 +336,18 @@ class SkillDataset:
         batch = load_trajectories(path)
         return cls.from_batch(batch, skill, steps, stride, data_hash(batch))
 
+    @classmethod
+    def concat(cls, parts: Sequence[SkillDataset]) -> SkillDataset:
+        """The executions of ``parts`` (one skill type, steps and stride) in one dataset."""
+        first = parts[0]
+        if any((p.skill_type, p.steps, p.stride, p.dt) != (first.skill_type, first.steps, first.stride, first.dt)
+               for p in parts):
+            raise ValueError("concat: the datasets differ in skill type, steps, stride or dt")
+        return cls(first.skill_type, torch.cat([p.x for p in parts]), torch.cat([p.start for p in parts]),
+                   torch.cat([p.trajectories for p in parts]), np.concatenate([p.success for p in parts]),
+                   np.concatenate([p.durations for p in parts]), first.dt, first.stride,
+                   "+".join(p.source for p in parts), dict(first.meta))
+
     def subset(self, index: np.ndarray | Sequence[int]) -> SkillDataset:
         """The executions at ``index``."""
         i = torch.as_tensor(np.asarray(index), dtype=torch.long)
@@ -328,9 +357,154 @@ class SkillDataset:
 
     def split(self, held_out: float = 0.2, seed: int = 0) -> tuple[SkillDataset, SkillDataset]:
         """``(train, held-out)``, a random split with ``held_out`` of the executions in the second."""
-        order = np.random.default_rng(seed).permutation(len(self))
-        k = int(round(len(self) * held_out))
-        return self.subset(np.sort(order[k:])), self.subset(np.sort(order[:k]))
+        train, test = _split(len(self), held_out, seed)
+        return self.subset(train), self.subset(test)
+
+
+def _base_values(batch: TrajectoryBatch, shadow: ShadowProgram) -> np.ndarray:
+    """(P,) the values of the program the data was collected with (meta ``program``, written by
+    ``nrp shadow collect``) if it has the shadow's layout, else those of the shadow's program."""
+    try:
+        collected = Program.from_json(batch.meta["program"])
+        layout = ParamLayout.of(collected)
+        if layout.paths == shadow.layout.paths:
+            return layout.values(collected)
+    except (KeyError, TypeError, ValueError):
+        pass
+    return shadow.layout.values(shadow.program)
+
+
+def _split(n: int, held_out: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted indices ``(train, held-out)`` of a random split of ``n`` with ``held_out`` in the second."""
+    order = np.random.default_rng(seed).permutation(n)
+    k = int(round(n * held_out))
+    return np.sort(order[k:]), np.sort(order[:k])
+
+
+@dataclass
+class ProgramDataset:
+    """Whole executions of a program on its shadow's steps (module docs).
+
+    ``x`` (N, P) the inputs in the program's :class:`shadow.params.ParamLayout`: the program's
+    values, with each execution's varied values and its skills' recorded parameters filled in;
+    ``start`` (N, 22) the first state of the first skill; ``trajectories`` (N, L, 22), L the sum
+    of the shadow skills' steps: each executed skill's recording padded or cut to its shadow
+    skill's steps (its rows subsampled to the skill's ``dt``, as :class:`SkillDataset` does), a
+    skill that never ran (the program stops after a failing one) the last state before it
+    repeated with EOS 1, and the success token of every step the execution's success (program-level
+    semantics, seed 2.4.4.4); ``success`` (N,) bool, every skill ran and succeeded; ``ran`` (N, K)
+    bool, which of the K skills ran; ``durations`` (N,) s of the executed skills; ``step_dt`` (L,) s;
+    ``segments`` the shadow's ``("subprogram/skill", slice of L)``; ``source`` the data hash of the file.
+    """
+
+    program: str
+    x: torch.Tensor
+    start: torch.Tensor
+    trajectories: torch.Tensor
+    success: np.ndarray
+    ran: np.ndarray
+    durations: np.ndarray
+    step_dt: torch.Tensor
+    segments: list[tuple[str, slice]]
+    source: str = ""
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    @property
+    def steps(self) -> int:
+        """L."""
+        return self.trajectories.shape[1]
+
+    @classmethod
+    def from_batch(cls, batch: TrajectoryBatch, shadow: ShadowProgram, source: str = "") -> ProgramDataset:
+        """The executions in ``batch`` (a :func:`save_executions` file) of ``shadow``'s program; a
+        ValueError naming what does not fit (no execution index, other skills, a ``dt`` that is
+        not a whole number of recorded rows)."""
+        name = shadow.program.name
+        if "execution" not in batch.meta or len(batch.meta["execution"]) != len(batch):
+            raise ValueError(f"the data has no execution index per row (meta 'execution'): not a file of "
+                             f"save_executions / nrp shadow collect, cannot read whole executions of {name!r}")
+        if not len(batch):
+            raise ValueError(f"the data holds no executions of {name!r}")
+        keys = list(shadow.keys)
+        skills = {f"{sub.name}/{skill.name}": skill for sub, skill in shadow.program.skills()}
+        strides = {}
+        for key in keys:
+            skill = shadow.skill(key)
+            rows = skill.dt * batch.rate
+            if abs(rows - round(rows)) > 1e-6 or round(rows) < 1:
+                raise ValueError(f"{key}: its shadow skill's dt {skill.dt:g} s is not a whole number of the data's "
+                                 f"{batch.rate:g} Hz rows")
+            strides[key] = int(round(rows))
+        runs: dict[int, list[int]] = {}
+        for row, e in enumerate(batch.meta["execution"]):
+            runs.setdefault(int(e), []).append(row)
+        varied = batch.meta.get("values")
+        base = _base_values(batch, shadow)
+        xs, starts, trajectories, success, ran, durations, indices = [], [], [], [], [], [], []
+        for e, rows in runs.items():
+            if len(rows) > len(keys):
+                raise ValueError(f"execution {e} has {len(rows)} skill results, program {name!r} only "
+                                 f"{len(keys)} skills")
+            x = base.copy()
+            for path, value in (varied[e] if varied is not None and e < len(varied) else {}).items():
+                if path in shadow.layout.slices:
+                    x[shadow.layout.slices[path]] = np.ravel(np.asarray(value, float))
+            for k, (key, row) in enumerate(zip(keys, rows)):
+                skill = skills[key]
+                if (batch.skill_types[row], batch.skill_names[row]) != (skill.type, skill.name):
+                    raise ValueError(f"execution {e}, skill {k + 1}: the data has "
+                                     f"{batch.skill_types[row]} {batch.skill_names[row]!r}, program {name!r} "
+                                     f"{skill.type} {key!r} (data of another program?)")
+                x[shadow.columns(key)] = _vector(skill.type, batch.params[row])
+            ok = len(rows) == len(keys) and bool(np.all(np.asarray(batch.success)[rows]))
+            parts = []
+            for k, key in enumerate(keys):
+                steps = shadow.skill(key).steps
+                if k < len(rows):
+                    part = pad([batch.trajectory(rows[k])], steps, strides[key])[0]
+                else:                            # never ran: the last state, ended
+                    part = parts[-1][-1:].repeat(steps, 1)
+                    part[:, EOS] = 1.0
+                parts.append(part)
+            theta = torch.cat(parts)
+            theta[:, SUCCESS] = float(ok)
+            xs.append(x)
+            starts.append(batch.trajectory(rows[0])[0])
+            trajectories.append(theta)
+            success.append(ok)
+            ran.append([k < len(rows) for k in range(len(keys))])
+            durations.append(float(np.asarray(batch.durations)[rows].sum()))
+            indices.append(e)
+        return cls(name, torch.tensor(np.array(xs), dtype=torch.float32),
+                   torch.tensor(np.array(starts), dtype=torch.float32), torch.stack(trajectories),
+                   np.array(success, bool), np.array(ran, bool), np.array(durations), shadow.step_dt.clone(),
+                   list(shadow.segments), source, {"executions": indices, "rate": batch.rate, "strides": strides})
+
+    @classmethod
+    def load(cls, path: str | Path, shadow: ShadowProgram) -> ProgramDataset:
+        """:meth:`from_batch` of the file ``path`` (:func:`save_executions`)."""
+        batch = load_trajectories(path)
+        try:
+            return cls.from_batch(batch, shadow, data_hash(batch))
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+
+    def subset(self, index: np.ndarray | Sequence[int]) -> ProgramDataset:
+        """The executions at ``index``."""
+        i = torch.as_tensor(np.asarray(index), dtype=torch.long)
+        n = np.asarray(index, dtype=int)
+        meta = dict(self.meta, executions=[self.meta["executions"][j] for j in n]) if "executions" in self.meta \
+            else dict(self.meta)
+        return ProgramDataset(self.program, self.x[i], self.start[i], self.trajectories[i], self.success[n],
+                              self.ran[n], self.durations[n], self.step_dt, list(self.segments), self.source, meta)
+
+    def split(self, held_out: float = 0.2, seed: int = 0) -> tuple[ProgramDataset, ProgramDataset]:
+        """``(train, held-out)``, a random split with ``held_out`` of the executions in the second."""
+        train, test = _split(len(self), held_out, seed)
+        return self.subset(train), self.subset(test)
 
 
 def summarize(runs: Sequence[Execution]) -> dict[str, float]:

@@ -1,4 +1,4 @@
-"""Training and evaluation of shadow skills (seed 2.4.3).
+"""Training and evaluation of shadow skills (seed 2.4.3) and of program-level adapters (2.4.4.4).
 
 :func:`train_skill` fits a :class:`shadow.adapters.NeuralAdapter` to a
 :class:`shadow.data.SkillDataset` with the seed's loss (Eq. 2.1) and AdamW, on priors computed
@@ -16,22 +16,44 @@ once before training (the seed's "precomputed prior trajectories"), and returns 
 
 The seed trains with ``lr=5e-5`` for up to 1000 epochs; on this CPU budget the default is a
 larger rate (1e-3) with linear decay over fewer epochs.
+
+:func:`train_adapter` fits the adapter of a scope of a :class:`shadow.program.ShadowProgram` --
+``"_program"`` or a subprogram -- to a :class:`shadow.data.ProgramDataset` with the same loop,
+the shadow skills frozen: its prior is the scope's concatenated posteriors
+(:meth:`shadow.program.ShadowProgram.adapter_input`, computed once), its target the executions'
+trajectories with the program-level EOS and success tokens. :func:`evaluate_adapter` measures it
+as :func:`evaluate` does a skill, and how well its prior alone predicted success::
+
+    from shadow.data import ProgramDataset
+    from shadow.program import ShadowProgram
+    from shadow.train import TrainConfig, evaluate_adapter, train_adapter
+    shadow = ShadowProgram.build(program, "out/models")
+    train, test = ProgramDataset.load("out/spiral.npz", shadow).split(0.2)
+    adaptation, losses = train_adapter(shadow, train, "_program", TrainConfig(epochs=100))
+    shadow.set_adapter("_program", adaptation)
+    evaluate_adapter(shadow, test)     # {'success_accuracy': 0.9, 'prior_success_accuracy': 0.5, ...}
+    shadow.save_adapter("out/models", "_program", data_hash=train.source)   # out/models/peg_search._program.adapter.pt
 """
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 import torch
 
 from shadow.adapters import Adaptation, MinMax, NeuralAdapter, trajectory_loss
-from shadow.data import SkillDataset
+from shadow.data import ProgramDataset, SkillDataset
+from shadow.program import PROGRAM, ShadowProgram
 from shadow.skills import ShadowSkill
 from shadow.tensors import EOS, POS, STATE, SUCCESS
 
-__all__ = ["TrainConfig", "evaluate", "precompute_priors", "train_skill"]
+__all__ = ["TrainConfig", "adapter_priors", "evaluate", "evaluate_adapter", "precompute_priors", "train_adapter",
+           "train_skill"]
+
+Progress = Callable[[int, int, float], None]
 
 
 @dataclass
@@ -60,54 +82,75 @@ def precompute_priors(skill: ShadowSkill, x: torch.Tensor, start: torch.Tensor, 
         return torch.cat([skill.prior(x[i:i + chunk], start[i:i + chunk]) for i in range(0, len(x), chunk)])
 
 
+@contextmanager
+def _threads(n: int) -> Iterator[None]:
+    """Torch on ``n`` intra-op threads inside the block."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
 def train_skill(data: SkillDataset, config: TrainConfig = TrainConfig(),
-                progress: Callable[[int, int, float], None] | None = None) -> tuple[ShadowSkill, list[float]]:
+                progress: Progress | None = None) -> tuple[ShadowSkill, list[float]]:
     """Train a shadow skill on ``data``; returns it (in eval mode) and the mean loss of each epoch.
 
     ``progress(epoch, epochs, loss)`` is called after every epoch.
     """
     if len(data) < 2:
         raise ValueError(f"training {data.skill_type}: need at least 2 executions, got {len(data)}")
-    threads = torch.get_num_threads()
-    torch.set_num_threads(config.threads)
-    try:
+    with _threads(config.threads):
         return _train(data, config, progress)
-    finally:
-        torch.set_num_threads(threads)
 
 
-def _train(data: SkillDataset, config: TrainConfig,
-           progress: Callable[[int, int, float], None] | None) -> tuple[ShadowSkill, list[float]]:
+def _adaptation(x: torch.Tensor, priors: torch.Tensor, trajectories: torch.Tensor, config: TrainConfig) -> Adaptation:
+    """A new adaptation (seeded by ``config.seed``) for inputs (N, P), priors and targets (N, L, 22):
+    its normalisations over this data."""
     torch.manual_seed(config.seed)
-    bare = ShadowSkill(data.skill_type, data.steps, data.dt)
-    priors = precompute_priors(bare, data.x, data.start)
-    adapter = NeuralAdapter(bare.size, config.hidden, config.layers, config.dropout, stride=config.stride)
-    state_norm = MinMax.for_trajectories(torch.cat([priors, data.trajectories]))
-    adaptation = Adaptation(adapter, MinMax.fit(data.x), state_norm)
-    targets = adaptation.loss_target(data.trajectories)
+    adapter = NeuralAdapter(x.shape[1], config.hidden, config.layers, config.dropout, stride=config.stride)
+    state_norm = MinMax.for_trajectories(torch.cat([priors, trajectories]))
+    return Adaptation(adapter, MinMax.fit(x), state_norm)
+
+
+def _fit(adaptation: Adaptation, x: torch.Tensor, priors: torch.Tensor, trajectories: torch.Tensor,
+         config: TrainConfig, progress: Progress | None) -> list[float]:
+    """Fit ``adaptation`` to map ``priors`` (N, L, 22) of inputs ``x`` (N, P) to ``trajectories``
+    (N, L, 22): Eq. 2.1, AdamW, linear decay, gradients clipped to norm 1. Returns the mean
+    loss of each epoch; leaves ``adaptation`` in eval mode."""
+    targets = adaptation.loss_target(trajectories)
     optim = torch.optim.AdamW(adaptation.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    batches = int(np.ceil(len(data) / config.batch_size))
+    batches = int(np.ceil(len(x) / config.batch_size))
     schedule = torch.optim.lr_scheduler.LinearLR(optim, 1.0, 0.05, total_iters=max(1, config.epochs * batches))
     gen = torch.Generator().manual_seed(config.seed)
     losses: list[float] = []
     adaptation.train()
-    t0 = time.perf_counter()
     for epoch in range(config.epochs):
-        order = torch.randperm(len(data), generator=gen)
+        order = torch.randperm(len(x), generator=gen)
         total = 0.0
         for b in range(batches):
             i = order[b * config.batch_size:(b + 1) * config.batch_size]
             optim.zero_grad()
-            loss = trajectory_loss(adaptation.raw(data.x[i], priors[i]), targets[i])
+            loss = trajectory_loss(adaptation.raw(x[i], priors[i]), targets[i])
             loss.backward()
             torch.nn.utils.clip_grad_norm_(adaptation.parameters(), 1.0)
             optim.step()
             schedule.step()
             total += float(loss.detach()) * len(i)
-        losses.append(total / len(data))
+        losses.append(total / len(x))
         if progress is not None:
             progress(epoch + 1, config.epochs, losses[-1])
     adaptation.eval()
+    return losses
+
+
+def _train(data: SkillDataset, config: TrainConfig, progress: Progress | None) -> tuple[ShadowSkill, list[float]]:
+    bare = ShadowSkill(data.skill_type, data.steps, data.dt)
+    priors = precompute_priors(bare, data.x, data.start)
+    adaptation = _adaptation(data.x, priors, data.trajectories, config)
+    t0 = time.perf_counter()
+    losses = _fit(adaptation, data.x, priors, data.trajectories, config, progress)
     domain = (data.x.min(dim=0).values.numpy().astype(float), data.x.max(dim=0).values.numpy().astype(float))
     skill = ShadowSkill(data.skill_type, data.steps, data.dt, adaptation, domain,
                         data.start.mean(dim=0).numpy().astype(float),
@@ -128,19 +171,97 @@ def evaluate(skill: ShadowSkill, data: SkillDataset) -> dict[str, float]:
     """
     if skill.adaptation is None:
         raise ValueError(f"{skill.skill_type}: a prior-only shadow skill has no learned part to evaluate")
+    prior = precompute_priors(skill, data.x, data.start)
+    return _metrics(skill.adaptation, data.x, prior, data.trajectories, data.success,
+                    torch.full((data.steps,), data.dt))
+
+
+def _metrics(adaptation: Adaptation, x: torch.Tensor, prior: torch.Tensor, trajectories: torch.Tensor,
+             success: np.ndarray, dt: torch.Tensor) -> dict[str, float]:
+    """:func:`evaluate`'s metrics of ``adaptation`` on inputs (N, P), priors and recorded
+    trajectories (N, L, 22), success (N,) and seconds per step ``dt`` (L,)."""
     with torch.no_grad():
-        prior = precompute_priors(skill, data.x, data.start)
-        raw = skill.adaptation.raw(data.x, prior)
-        target = skill.adaptation.loss_target(data.trajectories)
-        theta = skill.adaptation.posterior(raw)
+        raw = adaptation.raw(x, prior)
+        target = adaptation.loss_target(trajectories)
+        theta = adaptation.posterior(raw)
         mse = float(((raw[..., STATE] - target[..., STATE]) ** 2).mean())
-        pos = float(((theta[..., POS] - data.trajectories[..., POS]) ** 2).sum(-1).mean().sqrt()) * 1000
+        pos = float(((theta[..., POS] - trajectories[..., POS]) ** 2).sum(-1).mean().sqrt()) * 1000
         predicted = (theta[..., SUCCESS].mean(dim=-1) > 0.5).numpy()
-        eos = float(((theta[..., EOS] > 0.5) == (data.trajectories[..., EOS] > 0.5)).float().mean())
-        steps_pred = (1 - theta[..., EOS]).sum(-1).numpy()
-        steps_true = (data.trajectories[..., EOS] <= 0.5).sum(-1).numpy()
+        eos = float(((theta[..., EOS] > 0.5) == (trajectories[..., EOS] > 0.5)).float().mean())
+        dt = dt.to(theta)
+        duration_pred = ((1 - theta[..., EOS]) * dt).sum(-1).numpy()
+        duration_true = ((trajectories[..., EOS] <= 0.5).to(theta) * dt).sum(-1).numpy()
         loss = float(trajectory_loss(raw, target))
-    return {"executions": len(data), "trajectory_mse": mse, "position_rmse_mm": pos,
-            "success_accuracy": float((predicted == data.success).mean()),
-            "success_rate": float(data.success.mean()), "eos_accuracy": eos,
-            "duration_mae_s": float(np.abs(steps_pred - steps_true).mean() * data.dt), "loss": loss}
+    return {"executions": len(x), "trajectory_mse": mse, "position_rmse_mm": pos,
+            "success_accuracy": float((predicted == success).mean()),
+            "success_rate": float(success.mean()), "eos_accuracy": eos,
+            "duration_mae_s": float(np.abs(duration_pred - duration_true).mean()), "loss": loss}
+
+
+# ------------------------------------------------------------------ program-level adapters
+
+def adapter_priors(shadow: ShadowProgram, x: torch.Tensor, start: torch.Tensor, scope: str = PROGRAM,
+                   chunk: int = 256) -> torch.Tensor:
+    """(N, L_scope, 22) the priors of the adapter of ``scope`` (the scope's concatenated
+    posteriors, :meth:`shadow.program.ShadowProgram.adapter_input`) of program inputs (N, P)
+    from start states (N, 22): without gradients, the shadow in eval mode."""
+    training = shadow.training
+    shadow.eval()
+    try:
+        with torch.no_grad():
+            return torch.cat([shadow.adapter_input(x[i:i + chunk], start[i:i + chunk], scope)
+                              for i in range(0, len(x), chunk)])
+    finally:
+        shadow.train(training)
+
+
+def _check_data(shadow: ShadowProgram, data: ProgramDataset) -> None:
+    if (data.x.shape[1] != shadow.layout.size or list(data.segments) != list(shadow.segments)
+            or not torch.equal(data.step_dt, shadow.step_dt)):
+        raise ValueError(f"the data of program {data.program!r} ({data.x.shape[1]} inputs, steps "
+                         f"{[(k, s.stop - s.start) for k, s in data.segments]}) was not made for this shadow of "
+                         f"{shadow.program.name!r} ({shadow.layout.size} inputs, steps "
+                         f"{[(k, s.stop - s.start) for k, s in shadow.segments]}): ProgramDataset.load(path, shadow)")
+
+
+def train_adapter(shadow: ShadowProgram, data: ProgramDataset, scope: str = PROGRAM,
+                  config: TrainConfig = TrainConfig(),
+                  progress: Progress | None = None) -> tuple[Adaptation, list[float]]:
+    """Train a new adapter of ``scope`` (``"_program"`` or a subprogram of ``shadow``) on
+    ``data`` (made for ``shadow``, :meth:`shadow.data.ProgramDataset.load`): the shadow skills and
+    the other adapters frozen, its prior the scope's concatenated posteriors (computed once),
+    its inputs the scope's columns, its target the scope's steps of the data. Returns the
+    adaptation (in eval mode; not yet set in ``shadow``: :meth:`~shadow.program.ShadowProgram.set_adapter`)
+    and the mean loss of each epoch; ``progress(epoch, epochs, loss)`` after every epoch."""
+    scope = shadow.check_scope(scope)
+    _check_data(shadow, data)
+    cols, span = shadow.columns(scope), shadow.span(scope)
+    if len(data) < 2:
+        raise ValueError(f"training the {scope} adapter: need at least 2 executions, got {len(data)}")
+    with _threads(config.threads):
+        priors = adapter_priors(shadow, data.x, data.start, scope)
+        x, trajectories = data.x[:, cols], data.trajectories[:, span]
+        adaptation = _adaptation(x, priors, trajectories, config)
+        losses = _fit(adaptation, x, priors, trajectories, config, progress)
+    return adaptation, losses
+
+
+def evaluate_adapter(shadow: ShadowProgram, data: ProgramDataset, scope: str = PROGRAM,
+                     adaptation: Adaptation | None = None) -> dict[str, float]:
+    """Held-out accuracy of the adapter of ``scope`` (``adaptation``, default the one set in
+    ``shadow``) on ``data``: :func:`evaluate`'s metrics over the scope's steps, against the
+    program-level tokens, and ``prior_success_accuracy``, that of its prior (the scope's
+    concatenated posteriors) alone."""
+    scope = shadow.check_scope(scope)
+    _check_data(shadow, data)
+    if adaptation is None:
+        if scope not in shadow.adapters:
+            raise ValueError(f"the shadow of {shadow.program.name!r} has no {scope!r} adapter to evaluate")
+        adaptation = shadow.adapters[scope]
+    cols, span = shadow.columns(scope), shadow.span(scope)
+    prior = adapter_priors(shadow, data.x, data.start, scope)
+    metrics = _metrics(adaptation, data.x[:, cols], prior, data.trajectories[:, span], data.success,
+                       data.step_dt[span])
+    predicted = (prior[..., SUCCESS].mean(dim=-1) > 0.5).numpy()
+    metrics["prior_success_accuracy"] = float((predicted == data.success).mean())
+    return metrics
