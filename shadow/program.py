@@ -42,7 +42,7 @@ from torch import Tensor, nn
 
 from shadow.adapters import Adaptation
 from shadow.params import ParamLayout
-from shadow.skills import ShadowSkill
+from shadow.skills import ShadowSkill, read_checkpoint
 from shadow.tensors import WIDTH
 from synth.program import Program
 
@@ -249,12 +249,7 @@ class ShadowProgram(nn.Module):
         (program, scope -- ``scope`` if given --, the scope's skills with their steps and dt,
         inputs) and use it; returns its scope. A ValueError naming the file and the difference
         if it does not fit."""
-        try:
-            ck = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as exc:        # noqa: BLE001 - torch raises many kinds
-            raise ValueError(f"{path}: not a readable shadow-adapter checkpoint ({exc})") from None
-        if not isinstance(ck, dict) or ck.get("format") != ADAPTER_FORMAT:
-            raise ValueError(f"{path}: not an {ADAPTER_FORMAT} checkpoint")
+        ck = read_checkpoint(path, ADAPTER_FORMAT, "shadow-adapter")
         if scope is not None and ck["scope"] != (scope or PROGRAM):
             raise ValueError(f"{path}: holds the adapter of {ck['scope']!r}, not of {scope!r}")
         scope, name = ck["scope"], self.program.name

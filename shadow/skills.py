@@ -30,7 +30,7 @@ from shadow.params import skill_params
 from shadow.priors import PRIORS, Prior
 from shadow.tensors import WIDTH
 
-__all__ = ["CHECKPOINT_FORMAT", "ShadowSkill"]
+__all__ = ["CHECKPOINT_FORMAT", "ShadowSkill", "read_checkpoint"]
 
 CHECKPOINT_FORMAT = "nrp-shadow-skill/1"
 
@@ -109,12 +109,7 @@ class ShadowSkill(nn.Module):
     @classmethod
     def load(cls, path: str | Path) -> ShadowSkill:
         """A shadow skill from a checkpoint written by :meth:`save` (in eval mode)."""
-        try:
-            ck = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as exc:        # noqa: BLE001 - torch raises many kinds
-            raise ValueError(f"{path}: not a readable shadow-skill checkpoint ({exc})") from None
-        if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"{path}: not an {CHECKPOINT_FORMAT} checkpoint")
+        ck = read_checkpoint(path, CHECKPOINT_FORMAT, "shadow-skill")
         adaptation = None if ck["adaptation"] is None else Adaptation.from_checkpoint(ck["adaptation"])
         skill = cls(ck["skill_type"], ck["steps"], ck["dt"], adaptation,
                     (np.array(ck["domain_lo"]), np.array(ck["domain_hi"])),
@@ -122,3 +117,15 @@ class ShadowSkill(nn.Module):
         if [tuple(i) for i in ck["inputs"]] != skill.inputs:
             raise ValueError(f"{path}: its inputs {ck['inputs']} are not those of {skill.skill_type} {skill.inputs}")
         return skill.eval()
+
+
+def read_checkpoint(path: str | Path, fmt: str, kind: str) -> dict[str, Any]:
+    """The dict of a checkpoint file of format ``fmt`` (tensors only, on the CPU); a ValueError
+    naming ``path`` if it cannot be read or is no ``fmt`` checkpoint (``kind`` names what was expected)."""
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:        # noqa: BLE001 - torch raises many kinds
+        raise ValueError(f"{path}: not a readable {kind} checkpoint ({exc})") from None
+    if not isinstance(ck, dict) or ck.get("format") != fmt:
+        raise ValueError(f"{path}: not an {fmt} checkpoint")
+    return ck
