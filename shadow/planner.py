@@ -699,23 +699,23 @@ class Planner:
         """
         c = config or self.config
         saved, self.config = self.config, c
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)          # small batched ops: the thread pool only costs here
+        from sim.kinematics import one_thread
+
         try:
-            result = self._plan(start_q, goal, init, demo, goal_q)
-            gen = torch.Generator().manual_seed(0)
-            for k in range(c.restarts):
-                bad = (~result.feasible).nonzero()[:, 0]
-                if bad.numel() == 0:
-                    break
-                # each restart also trusts the demonstration less (it may lead into collision)
-                self.config = replace(c, sigma_demo=c.sigma_demo * 3 ** (k + 1))
-                result = self._restart(result, bad, gen, start_q, goal, demo, goal_q)
-                self.config = c
-            return result
+            with one_thread():            # small batched ops: the thread pool only costs here
+                result = self._plan(start_q, goal, init, demo, goal_q)
+                gen = torch.Generator().manual_seed(0)
+                for k in range(c.restarts):
+                    bad = (~result.feasible).nonzero()[:, 0]
+                    if bad.numel() == 0:
+                        break
+                    # each restart also trusts the demonstration less (it may lead into collision)
+                    self.config = replace(c, sigma_demo=c.sigma_demo * 3 ** (k + 1))
+                    result = self._restart(result, bad, gen, start_q, goal, demo, goal_q)
+                    self.config = c
+                return result
         finally:
             self.config = saved
-            torch.set_num_threads(threads)
 
     def _restart(self, result: PlanResult, bad: torch.Tensor, gen: torch.Generator, start_q, goal, demo,
                  goal_q) -> PlanResult:

@@ -26,6 +26,7 @@ Listing 3.1). Beyond the seed:
 from __future__ import annotations
 
 import difflib
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -37,7 +38,12 @@ from shadow.objectives import Objective, parse_objective
 from shadow.program import ShadowProgram, default_models_dir
 from synth.program import Program, diff, to_text
 
-__all__ = ["SPIResult", "invert", "optimize", "prune"]
+__all__ = ["ONE_THREAD_STARTS", "SPIResult", "invert", "optimize", "prune"]
+
+#: Up to this many starts, SPI runs torch on one thread: its small batches are bound by the
+#: GRUs' step-by-step latency, not by arithmetic (200 iterations of 16 starts, bench/shadow.py:
+#: 7.1-7.4 s on one thread, 7.9-10.6 s on two).
+ONE_THREAD_STARTS = 64
 
 
 @dataclass
@@ -189,9 +195,12 @@ def optimize(program: Program, objective: str = "fail+cycle", *, models: str | P
     shadow.eval()
     for p, _ in flags:
         p.requires_grad_(False)
+    from sim.kinematics import one_thread
+
     try:
-        return _optimize(program, objective, goal, shadow, iterations, starts, freeze, lr, seed, progress,
-                         should_stop, start_state, keep_irrelevant)
+        with one_thread() if starts <= ONE_THREAD_STARTS else nullcontext():
+            return _optimize(program, objective, goal, shadow, iterations, starts, freeze, lr, seed, progress,
+                             should_stop, start_state, keep_irrelevant)
     finally:                                   # the shadow as it was (its weights are shared)
         for p, flag in flags:
             p.requires_grad_(flag)

@@ -87,13 +87,11 @@ def spi_dp(planner: Planner, start_q: torch.Tensor, goal: torch.Tensor, objectiv
         init: (B, N, 12) initial trajectories of the first outer iteration (default: straight lines).
         demo: (B, N, 3 | 7) demonstration for the planner's demonstration factor.
     """
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)      # the backward pass through the unrolled planner: 10-30x faster here
-    try:
+    from sim.kinematics import one_thread
+
+    with one_thread():            # the backward pass through the unrolled planner: 10-30x faster here
         return _spi_dp(planner, start_q, goal, objective, lower, upper, iterations, lr, w_obstacle, w_limit,
                        warm_start, init, demo)
-    finally:
-        torch.set_num_threads(threads)
 
 
 def _spi_dp(planner, start_q, goal, objective, lower, upper, iterations, lr, w_obstacle, w_limit, warm_start,

@@ -37,9 +37,8 @@ as :func:`evaluate` does a skill, and how well its prior alone predicted success
 from __future__ import annotations
 
 import time
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass
-from typing import Callable, Iterator
+from typing import Callable
 
 import numpy as np
 import torch
@@ -49,6 +48,7 @@ from shadow.data import ProgramDataset, SkillDataset
 from shadow.program import PROGRAM, ShadowProgram
 from shadow.skills import ShadowSkill
 from shadow.tensors import EOS, POS, STATE, SUCCESS
+from sim.kinematics import torch_threads
 
 __all__ = ["TrainConfig", "adapter_priors", "evaluate", "evaluate_adapter", "precompute_priors", "train_adapter",
            "train_skill"]
@@ -82,17 +82,6 @@ def precompute_priors(skill: ShadowSkill, x: torch.Tensor, start: torch.Tensor, 
         return torch.cat([skill.prior(x[i:i + chunk], start[i:i + chunk]) for i in range(0, len(x), chunk)])
 
 
-@contextmanager
-def _threads(n: int) -> Iterator[None]:
-    """Torch on ``n`` intra-op threads inside the block."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(threads)
-
-
 def train_skill(data: SkillDataset, config: TrainConfig = TrainConfig(),
                 progress: Progress | None = None) -> tuple[ShadowSkill, list[float]]:
     """Train a shadow skill on ``data``; returns it (in eval mode) and the mean loss of each epoch.
@@ -101,7 +90,7 @@ def train_skill(data: SkillDataset, config: TrainConfig = TrainConfig(),
     """
     if len(data) < 2:
         raise ValueError(f"training {data.skill_type}: need at least 2 executions, got {len(data)}")
-    with _threads(config.threads):
+    with torch_threads(config.threads):
         return _train(data, config, progress)
 
 
@@ -238,7 +227,7 @@ def train_adapter(shadow: ShadowProgram, data: ProgramDataset, scope: str = PROG
     cols, span = shadow.columns(scope), shadow.span(scope)
     if len(data) < 2:
         raise ValueError(f"training the {scope} adapter: need at least 2 executions, got {len(data)}")
-    with _threads(config.threads):
+    with torch_threads(config.threads):
         priors = adapter_priors(shadow, data.x, data.start, scope)
         x, trajectories = data.x[:, cols], data.trajectories[:, span]
         adaptation = _adaptation(x, priors, trajectories, config)

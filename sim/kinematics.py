@@ -63,17 +63,22 @@ _F = TypeVar("_F", bound=Callable)
 
 
 @contextlib.contextmanager
-def one_thread() -> Iterator[None]:
-    """Run torch on one intra-op thread inside the block, then restore the setting."""
-    n = torch.get_num_threads()
-    if n == 1:
+def torch_threads(n: int) -> Iterator[None]:
+    """Run torch on ``n`` intra-op threads inside the block, then restore the setting."""
+    before = torch.get_num_threads()
+    if n == before:
         yield
         return
-    torch.set_num_threads(1)
+    torch.set_num_threads(n)
     try:
         yield
     finally:
-        torch.set_num_threads(n)
+        torch.set_num_threads(before)
+
+
+def one_thread() -> contextlib.AbstractContextManager[None]:
+    """:func:`torch_threads` (1): small batches of small operations run faster without the thread pool."""
+    return torch_threads(1)
 
 
 def _small_batches_on_one_thread(method: _F) -> _F:
