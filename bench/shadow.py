@@ -8,7 +8,7 @@ strides of ``--strides`` (1: GRUs on every step; 10: the default of shadow.train
 random weights, the speed does not depend on them):
 
 * the forward pass of ``--batch`` spiral searches x ``--steps`` steps, and of ``--batch`` whole
-  touch-and-search programs (30 touch steps, a prior, then the search's ``--steps - 30``: 
+  touch-and-search programs (30 touch steps, a prior, then the search's ``--steps - 30``:
   ``--steps`` in all), without gradients (target < 100 ms),
 * 200 SPI iterations (16 starts, forward + backward, the touch-and-search program with
   ``--steps`` search steps; target < 10 s),
