@@ -282,12 +282,13 @@ class ShadowProgram(nn.Module):
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(P,) the box SPI keeps the inputs in: the declared domains, narrowed to the data
-        domain of each trained shadow skill (its model is valid only there)."""
+        domain of each trained shadow skill and of each adapter (a model is valid only there)."""
         lo, hi = self.layout.lower.copy(), self.layout.upper.copy()
-        for key in self.keys:
-            s, cols = self.skill(key), self._columns[key]
-            lo[cols] = np.maximum(lo[cols], s.domain[0])
-            hi[cols] = np.minimum(hi[cols], s.domain[1])
+        domains = [(self._columns[k], *self.skill(k).domain) for k in self.keys]
+        domains += [(self.columns(scope), a.x_norm.lo.numpy(), a.x_norm.hi.numpy()) for scope, a in self.adapters.items()]
+        for cols, low, high in domains:
+            lo[cols] = np.maximum(lo[cols], low)
+            hi[cols] = np.minimum(hi[cols], high)
         return lo, np.maximum(hi, lo)
 
     def start_state(self) -> Tensor:

@@ -201,3 +201,15 @@ def test_the_adapter_command_end_to_end(tmp_path, capsys):
     assert main(["shadow", "train", str(bare), "-o", str(models), "--adapter", "_program"]) == 2
     assert "does not record its program: give it with --program" in capsys.readouterr().err
     assert load_trajectories(bare).meta["values"][0].keys() == {"peg/search.vel"}
+
+
+def test_spi_keeps_the_inputs_inside_the_data_an_adapter_was_trained_on(data):
+    shadow = small_shadow()
+    lo0, hi0 = shadow.bounds()
+    shadow.set_adapter("_program", train_adapter(shadow, data, config=dataclasses.replace(SMALL, epochs=1))[0])
+    lo, hi = shadow.bounds()
+    col = shadow.layout.slices["peg/search.extents_x"].start
+    seen = data.x[:, col].numpy()
+    assert (lo0[col], hi0[col]) == (0.001, 0.02)                    # the declared domain, no trained skill
+    assert lo[col] == pytest.approx(seen.min()) and hi[col] == pytest.approx(seen.max())
+    assert BOX["peg/search.extents_x"][0] <= lo[col] < hi[col] <= BOX["peg/search.extents_x"][1]
