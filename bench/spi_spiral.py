@@ -88,8 +88,8 @@ def main() -> None:
     import torch
 
     from shadow.blackbox import cma_es
-    from shadow.data import (SEARCH_PARAMS, HoleDistribution, SkillDataset, collect, peg_search_program,
-                             save_executions, worker_pool)
+    from shadow.data import (SEARCH_PARAMS, HoleDistribution, SkillDataset, collect, load_executions,
+                             peg_search_program, save_executions, worker_pool)
     from shadow.params import ParamLayout
     from shadow.plots import plot_optimization
     from shadow.skills import ShadowSkill
@@ -214,7 +214,8 @@ def main() -> None:
             log(f"evaluated {label} ({time.perf_counter() - t:.0f} s): failure {evals[key]['failure_rate']:.3f}")
     if pool is not None:
         pool.close()
-    table = {"default": evals[json.dumps({}, sort_keys=True)], "random": random_row(out / "random.npz")}
+    table = {"default": evals[json.dumps({}, sort_keys=True)],
+             "random": measured_row(load_executions(out / "random.npz", program))}
     for (method, budget, seed), v in sets.items():
         v["measured"] = evals[json.dumps(v["values"], sort_keys=True)]
     results["runs"] = [{"method": m, "budget": b, "seed": s, **v} for (m, b, s), v in sets.items()]
@@ -297,28 +298,6 @@ def refined_spi(folder: Path, program, budget: int, seed: int, args, stride: int
     spi = optimize(program, OBJECTIVE, models=models, iterations=200, starts=16, freeze=["peg/touch"], lr=0.02,
                    seed=seed)
     return {p: spi.program.parameters()[p].value for p in paths}
-
-
-def random_row(file: Path) -> dict:
-    """The measured metrics of the random-parameter executions of ``file`` (the held-out set)."""
-    from sim.skills import load_trajectories
-
-    batch = load_trajectories(file)
-    per_run: dict[int, list[bool]] = {}
-    durations: dict[int, float] = {}
-    lengths: dict[int, float] = {}
-    for i, k in enumerate(batch.meta["execution"]):
-        per_run.setdefault(k, []).append(bool(batch.success[i]))
-        durations[k] = durations.get(k, 0.0) + float(batch.durations[i])
-        t = batch.trajectory(i)
-        lengths[k] = lengths.get(k, 0.0) + float(np.linalg.norm(np.diff(t[:, 2:5], axis=0), axis=1).sum())
-    fail = np.array([not (all(v) and len(v) == 2) for v in per_run.values()], float)
-    row = {"executions": len(per_run), "failure_rate": float(fail.mean()),
-           "failure_se": float(fail.std(ddof=1) / np.sqrt(len(fail))),
-           "cycle_time": float(np.mean(list(durations.values()))),
-           "path_length": float(np.mean(list(lengths.values())) * 1000)}
-    row["objective"] = row["failure_rate"] + WEIGHT * row["cycle_time"]
-    return row
 
 
 if __name__ == "__main__":

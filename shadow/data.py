@@ -47,7 +47,7 @@ if TYPE_CHECKING:
     from shadow.program import ShadowProgram
 
 __all__ = ["Execution", "HoleDistribution", "ProgramDataset", "SkillDataset", "collect", "data_hash", "execute",
-           "peg_search_program", "sample_values", "save_executions", "summarize", "worker_pool"]
+           "load_executions", "peg_search_program", "sample_values", "save_executions", "summarize", "worker_pool"]
 
 #: The parameters the experiment varies by default (the spiral's shape and speed).
 SEARCH_PARAMS = ("peg/search.extents_x", "peg/search.extents_y", "peg/search.path_increment",
@@ -263,6 +263,25 @@ def save_executions(path: str | Path, runs: Sequence[Execution], **meta: Any) ->
     values = [{k: list(v) if isinstance(v, tuple) else v for k, v in run.values.items()} for run in runs]
     return save_trajectories(path, results, meta={"execution": execution, "hole_offset": offsets,
                                                   "values": values, **meta})
+
+
+def load_executions(path: str | Path, program: Program) -> list[Execution]:
+    """The executions of a :func:`save_executions` file of ``program``, in order: the inverse of
+    :func:`save_executions` for what :func:`summarize` measures (values, offsets, skill results)."""
+    batch = load_trajectories(path)
+    rows: dict[int, list[int]] = {}
+    for row, e in enumerate(batch.meta["execution"]):
+        rows.setdefault(int(e), []).append(row)
+    skills = len(list(program.skills()))
+    values = batch.meta.get("values")
+    runs = []
+    for e, picked in rows.items():
+        results = [SkillResult(bool(batch.success[i]), batch.reasons[i], float(batch.durations[i]),
+                               batch.trajectory(i), batch.skill_types[i], batch.skill_names[i], batch.params[i])
+                   for i in picked]
+        runs.append(Execution(dict(values[e]) if values else {}, np.asarray(batch.meta["hole_offset"][picked[0]]),
+                              results, complete=len(picked) == skills))
+    return runs
 
 
 def data_hash(batch: TrajectoryBatch) -> str:

@@ -10,7 +10,7 @@ import torch
 
 from api.cli import main
 from shadow.blackbox import cma_es, random_search
-from shadow.data import (SkillDataset, collect, peg_search_program, sample_values,
+from shadow.data import (SkillDataset, collect, load_executions, peg_search_program, sample_values,
                          save_executions, summarize, worker_pool)
 from shadow.skills import ShadowSkill
 from sim.cells import HOLE_PLATE, HOLE_PLATE_GEOMS, PegCell
@@ -81,6 +81,9 @@ def test_collected_executions_become_a_skill_dataset(runs, tmp_path):
     path = save_executions(tmp_path / "runs.npz", runs, note="test")
     batch = load_trajectories(path)
     assert batch.meta["note"] == "test" and len(batch.meta["hole_offset"]) == len(batch)
+    again = load_executions(path, peg_search_program())          # what summarize measures comes back
+    assert summarize(again) == metrics and [r.values for r in again] == [r.values for r in runs]
+    assert all(np.allclose(a.offset, r.offset) and a.complete == r.complete for a, r in zip(again, runs))
     searches = [r for r in runs if len(r.results) == 2]
     data = SkillDataset.load(path, "search", steps=60, stride=5)
     assert len(data) == len(searches) and data.x.shape == (len(searches), 9) and data.trajectories.shape[1:] == (60, 22)
