@@ -135,6 +135,15 @@ def main() -> None:
         log(f"  {time.perf_counter() - t:.0f} s, failure rate {measured_row(runs)['failure_rate']:.3f}")
 
     exec_of = np.asarray(load_trajectories(out / "train.npz").meta["execution"])
+    lengths = {"touch": (30, max(10, args.epochs // 3)), "search": (args.steps, args.epochs)}   # steps, epochs
+    train_sets = {name: SkillDataset.load(out / "train.npz", name, steps, 5) for name, (steps, _) in lengths.items()}
+    held_sets = {name: SkillDataset.load(out / "heldout.npz", name, steps, 5) for name, (steps, _) in lengths.items()}
+
+    def first(name: str, n: int) -> SkillDataset:
+        """The executions of skill ``name`` among the first ``n`` of train.npz."""
+        data = train_sets[name]
+        return data.subset([j for j, row in enumerate(data.meta["indices"]) if exec_of[row] < n])
+
     x0 = np.array([program.parameters()[p].value for p in paths])
     sets: dict[tuple[str, int, int], dict] = {}
     held_out: dict[str, list[dict]] = {"touch": [], "search": []}
@@ -142,20 +151,21 @@ def main() -> None:
         for seed in seeds:
             # 2. shadow skills and SPI
             models = out / f"models_{budget}_{seed}"
-            for name, steps, epochs in (("touch", 30, max(10, args.epochs // 3)), ("search", args.steps, args.epochs)):
+            for name, (steps, epochs) in lengths.items():
                 ck = models / ("move_linear_relative_contact.pt" if name == "touch" else "spiral_search_relative.pt")
-                held = SkillDataset.load(out / "heldout.npz", name, steps, 5)
-                if not ck.exists():
-                    data = SkillDataset.load(out / "train.npz", name, steps, 5)
-                    data = data.subset([j for j, row in enumerate(data.meta["indices"]) if exec_of[row] < budget])
+                held = held_sets[name]
+                if ck.exists():
+                    ev = evaluate(ShadowSkill.load(ck), held)
+                else:
+                    data = first(name, budget)
                     log(f"training {name} (budget {budget}, seed {seed}): {len(data)} executions, {steps} steps, "
                         f"GRU {args.hidden} x {args.layers}, stride {stride}, {epochs} epochs")
                     t = time.perf_counter()
                     skill, losses = train_skill(data, TrainConfig(hidden=args.hidden, layers=args.layers,
                                                                   stride=stride, epochs=epochs, seed=seed))
                     log(f"  {time.perf_counter() - t:.0f} s, loss {losses[0]:.4f} -> {losses[-1]:.4f}")
-                    skill.save(ck, skill_name=name, evaluation=evaluate(skill, held))
-                ev = evaluate(ShadowSkill.load(ck), held)
+                    ev = evaluate(skill, held)
+                    skill.save(ck, skill_name=name, evaluation=ev)
                 held_out[name].append({"budget": budget, "seed": seed, **ev})
                 log(f"{name} (budget {budget}, seed {seed}) held out ({len(held)} executions): "
                     + ", ".join(f"{k} {v:.4g}" for k, v in ev.items()))
@@ -192,7 +202,7 @@ def main() -> None:
             if not refined_file.exists():
                 t = time.perf_counter()
                 values = refined_spi(out / f"refined_{budget}_{seed}", program, budget, seed, args, stride, run,
-                                     exec_of, lower, upper)
+                                     first, lower, upper)
                 refined_file.write_text(json.dumps({"values": values, "seconds": time.perf_counter() - t}))
             sets[("SPI, refined", budget, seed)] = json.loads(refined_file.read_text())
 
@@ -252,9 +262,10 @@ def main() -> None:
     print(f"total {results['seconds']:.0f} s (2-core CPU, shared)")
 
 
-def refined_spi(folder: Path, program, budget: int, seed: int, args, stride: int, run, exec_of: np.ndarray,
+def refined_spi(folder: Path, program, budget: int, seed: int, args, stride: int, run, first,
                 lower: np.ndarray, upper: np.ndarray) -> dict:
-    """SPI refined on its own executions (module docs, step 4); returns the final values."""
+    """SPI refined on its own executions (module docs, step 4); returns the final values.
+    ``first(name, n)`` is the training data of skill ``name`` among the first ``n`` executions."""
     import shutil
 
     from shadow.data import SEARCH_PARAMS, SkillDataset, save_executions
@@ -262,8 +273,8 @@ def refined_spi(folder: Path, program, budget: int, seed: int, args, stride: int
     from shadow.train import TrainConfig, train_skill
 
     paths = list(SEARCH_PARAMS)
-    first = budget // 2
-    per_round = (budget - first) // args.rounds
+    half = budget // 2
+    per_round = (budget - half) // args.rounds
     rng = np.random.default_rng(50_000 + seed)
 
     def train(name: str, data: SkillDataset, epochs: int, models: Path) -> None:
@@ -271,14 +282,10 @@ def refined_spi(folder: Path, program, budget: int, seed: int, args, stride: int
                                                  epochs=epochs, seed=seed))
         skill.save(models / f"{skill.skill_type}.pt", skill_name=name)
 
-    def initial(name: str, steps: int) -> SkillDataset:
-        data = SkillDataset.load(folder.parent / "train.npz", name, steps, 5)
-        return data.subset([j for j, row in enumerate(data.meta["indices"]) if exec_of[row] < first])
-
     models = folder / "round_0"
     models.mkdir(parents=True, exist_ok=True)
-    train("touch", initial("touch", 30), max(10, args.epochs // 3), models)
-    data = initial("search", args.steps)
+    train("touch", first("touch", half), max(10, args.epochs // 3), models)
+    data = first("search", half)
     train("search", data, args.epochs, models)
     for k in range(1, args.rounds + 1):
         spi = optimize(program, OBJECTIVE, models=models, iterations=200, starts=16, freeze=["peg/touch"],
