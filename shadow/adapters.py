@@ -37,7 +37,8 @@ from torch import Tensor, nn
 
 from shadow.tensors import EOS, QUAT, STATE, SUCCESS, WIDTH
 
-__all__ = ["Adaptation", "MinMax", "NeuralAdapter", "interpolate_windows", "trajectory_loss", "window_means"]
+__all__ = ["TOKEN_GAIN", "Adaptation", "MinMax", "NeuralAdapter", "interpolate_windows", "trajectory_loss",
+           "window_means"]
 
 
 class MinMax(nn.Module):
@@ -149,11 +150,14 @@ class NeuralAdapter(nn.Module):
         return coarse if self.stride == 1 else interpolate_windows(coarse, steps, self.stride)
 
 
+#: An adapter's token logits are centred on this times the prior's normalised tokens (-1 or 1).
+TOKEN_GAIN = 3.0
+
+
 def _token_gain(prior: Tensor) -> Tensor:
-    """(D,): 3 for the token columns, 1 for the states. An adapter's token logits are centred on 3
-    times the prior's normalised tokens (-3 or 3), its states on the prior's."""
+    """(D,): :data:`TOKEN_GAIN` for the token columns, 1 for the states (centred on the prior's)."""
     gain = torch.ones(prior.shape[-1], dtype=prior.dtype, device=prior.device)
-    gain[[EOS, SUCCESS]] = 3.0
+    gain[[EOS, SUCCESS]] = TOKEN_GAIN
     return gain
 
 
@@ -245,7 +249,8 @@ class Adaptation(nn.Module):
         gain = torch.cat([torch.ones_like(half[:2]), half[2:]]).to(delta.dtype)            # logits stay logits
         full = adapter.spread(delta * gain, prior.shape[1])                                  # (B, L, 22)
         theta = prior + full                                                 # the states; tokens and quaternion next
-        theta[..., :2] = torch.sigmoid(full[..., :2] + 3.0 * (2.0 * prior[..., :2] - 1.0))   # tokens normalise to 2p - 1
+        tokens = 2.0 * prior[..., :2] - 1.0                                 # normalised tokens (for_trajectories)
+        theta[..., :2] = torch.sigmoid(full[..., :2] + TOKEN_GAIN * tokens)
         quat = prior[..., QUAT] + full[..., QUAT]
         theta[..., QUAT] = quat / quat.norm(dim=-1, keepdim=True).clamp(min=1e-9)
         return theta
