@@ -376,7 +376,7 @@ def ground_putting_into(ctx: Context, world: World):
 
 def _over_container(ctx: Context, world: World, container: str | None = None) -> bool:
     """Whether the held object is above the opening of ``container`` (None: any container)."""
-    lo, hi = body_aabb(ctx.scene, world.held, world._data)
+    lo, hi = world.held_aabb()
     centre = (lo + hi) / 2
     for iri in ([container] if container else ctx.scene.individuals):
         if ctx.knowledge.ask(f"instance_of('{iri}', soma:'DesignedContainer')"):
@@ -456,7 +456,7 @@ def _feature(ctx: Context, thing: str, local_type: str) -> str:
 
 def _pegs_near(ctx: Context, world: World, margin: float = 0.01) -> list[str]:
     """The pegs (bars) of the scene whose bounding box comes within ``margin`` of the held product's."""
-    lo, hi = body_aabb(ctx.scene, world.held, world._data)
+    lo, hi = world.held_aabb()
     near = []
     for iri in ctx.scene.individuals:
         if iri != world.held and _is_peg(ctx, iri):

@@ -328,8 +328,7 @@ class World:
     def support_gap(self, onto: str | None = None) -> float:
         """How far (m) the held object's bottom is above the highest thing beneath it (may be
         < 0); with ``onto`` (a scene IRI), above the highest part of that thing beneath it."""
-        self._place(self.q)
-        lo, hi = body_aabb(self.scene, self.held, self._data)
+        lo, hi = self.held_aabb()
         m = self.scene.model
         held_root = m.body(self.scene.individuals[self.held].frame).id
         onto_root = None if onto is None else m.body(self.scene.individuals[onto].frame).id
@@ -345,12 +344,16 @@ class World:
                 top = max(top, g_hi[2])
         return float(lo[2] - top)
 
+    def held_aabb(self) -> tuple[np.ndarray, np.ndarray]:
+        """World bounds ``(lo (3,), hi (3,))`` of the held object where the TCP carries it now."""
+        self._place(self.q)
+        return body_aabb(self.scene, self.held, self._data)
+
     def held_bottom_below_tcp(self) -> float:
         """How far the held object's lowest point is below the TCP (m), 0 if nothing is held."""
         if self.held is None:
             return 0.0
-        self._place(self.q)
-        return float(self.tcp_matrix()[2, 3] - body_aabb(self.scene, self.held, self._data)[0][2])
+        return float(self.tcp_matrix()[2, 3] - self.held_aabb()[0][2])
 
 
 def _slerp_matrix(Ra: np.ndarray, Rb: np.ndarray, u: float) -> np.ndarray:
