@@ -74,9 +74,7 @@ def peg_cell() -> SimpleNamespace:
     peg.add_geom(name="peg_geom", type=box, size=list(PEG_HALF), mass=0.05, **contact)
     R.attach_robot(spec)
     model = spec.compile()
-    data = mujoco.MjData(model)
-    mujoco.mj_resetDataKeyframe(model, data, model.key(R.HOME_KEY).id)
-    mujoco.mj_forward(model, data)
+    data = R.home_data(model)
     nominal = np.array([model.geom(name).pos.copy() for name in HOLE_PLATE_GEOMS])
     return SimpleNamespace(model=model, data=data, hole_nominal=nominal)
 

@@ -120,9 +120,7 @@ def household_cell() -> SimpleNamespace:
                  rgba=[0.8, 0.1, 0.1, 1], friction=[1.0, 0.01, 0.001], condim=4)
     R.attach_robot(spec)
     model = spec.compile()
-    data = mujoco.MjData(model)
-    mujoco.mj_resetDataKeyframe(model, data, model.key(R.HOME_KEY).id)
-    mujoco.mj_forward(model, data)
+    data = R.home_data(model)
     cell = SimpleNamespace(model=model, data=data, spec=spec, targets=TARGETS.copy(),
                            cup_start=tcp_pose(CUP_START[0], CUP_START[1], LIFT))
 

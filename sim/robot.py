@@ -303,6 +303,15 @@ def load_robot_model(base_pose=None, gripper: bool = True, floor: bool = False) 
     return scene_spec(base_pose=base_pose, gripper=gripper, floor=floor).compile()
 
 
+def home_data(model: mujoco.MjModel, data: mujoco.MjData | None = None) -> mujoco.MjData:
+    """``data`` (default: a new one) of a model with the robot attached, reset to the home
+    keyframe (:data:`HOME_KEY`) and with its positions computed (``mj_forward``)."""
+    data = mujoco.MjData(model) if data is None else data
+    mujoco.mj_resetDataKeyframe(model, data, model.key(HOME_KEY).id)
+    mujoco.mj_forward(model, data)
+    return data
+
+
 # ---------------------------------------------------------------- indices
 def arm_qpos_indices(model: mujoco.MjModel, prefix: str = "") -> np.ndarray:
     """qpos addresses of the six arm joints, shape (6,)."""

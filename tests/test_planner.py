@@ -33,9 +33,7 @@ def post_cell(tmp_path_factory):
     spec.worldbody.add_geom(name="post", type=mujoco.mjtGeom.mjGEOM_BOX, **POST)
     R.attach_robot(spec)
     m = spec.compile()
-    d = mujoco.MjData(m)
-    mujoco.mj_resetDataKeyframe(m, d, m.key(R.HOME_KEY).id)
-    mujoco.mj_forward(m, d)
+    d = R.home_data(m)
     scene = SimpleNamespace(model=m, data=d)
     sdf = scene_sdf(m, d, voxel=0.02, bounds=([-0.3, -0.8, -0.1], [1.0, 0.8, 1.0]),
                     cache_dir=tmp_path_factory.mktemp("sdf"))

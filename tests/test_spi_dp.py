@@ -35,8 +35,7 @@ def post_scene() -> SimpleNamespace:
     d = mujoco.MjData(m)
 
     def reset() -> None:
-        mujoco.mj_resetDataKeyframe(m, d, m.key(R.HOME_KEY).id)
-        mujoco.mj_forward(m, d)
+        R.home_data(m, d)
 
     reset()
     return SimpleNamespace(model=m, data=d, reset=reset, name="post")
