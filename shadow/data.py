@@ -302,8 +302,24 @@ def _vector(skill_type: str, params: Mapping[str, Any]) -> list[float]:
     return out
 
 
+class _Executions:
+    """What :class:`SkillDataset` and :class:`ProgramDataset` share: N executions with inputs
+    ``x`` (N, P) and trajectories (N, L, 22)."""
+
+    x: torch.Tensor
+    trajectories: torch.Tensor
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    @property
+    def steps(self) -> int:
+        """L."""
+        return self.trajectories.shape[1]
+
+
 @dataclass
-class SkillDataset:
+class SkillDataset(_Executions):
     """The executions of one skill: ``x`` (N, P), ``start`` (N, 22), ``trajectories`` (N, L, 22).
 
     ``success`` (N,) bool, ``durations`` (N,) s; ``dt`` seconds per step (``stride`` rows of the
@@ -320,14 +336,6 @@ class SkillDataset:
     stride: int
     source: str = ""
     meta: dict[str, Any] = field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return len(self.x)
-
-    @property
-    def steps(self) -> int:
-        """L."""
-        return self.trajectories.shape[1]
 
     @classmethod
     def from_batch(cls, batch: TrajectoryBatch, skill: str, steps: int, stride: int = 5,
@@ -401,7 +409,7 @@ def _split(n: int, held_out: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @dataclass
-class ProgramDataset:
+class ProgramDataset(_Executions):
     """Whole executions of a program on its shadow's steps (module docs).
 
     ``x`` (N, P) the inputs in the program's :class:`shadow.params.ParamLayout`: the program's
@@ -427,14 +435,6 @@ class ProgramDataset:
     segments: list[tuple[str, slice]]
     source: str = ""
     meta: dict[str, Any] = field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return len(self.x)
-
-    @property
-    def steps(self) -> int:
-        """L."""
-        return self.trajectories.shape[1]
 
     @classmethod
     def from_batch(cls, batch: TrajectoryBatch, shadow: ShadowProgram, source: str = "") -> ProgramDataset:
