@@ -679,8 +679,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     if args.workers < 1:
         raise UsageError(f"--workers {args.workers}: at least 1")
+    if args.query_threads < 1 or args.query_backlog < 0:
+        raise UsageError("--query-threads must be at least 1 and --query-backlog at least 0")
     serve(args.host, args.port, data_dir=args.data or default_data_dir(), workers=args.workers,
-          token=args.token, max_body=args.max_body, access_log=args.access_log)
+          token=args.token, max_body=args.max_body, access_log=args.access_log, header_timeout=args.header_timeout,
+          query_threads=args.query_threads, query_backlog=args.query_backlog)
     return 0
 
 
@@ -860,6 +863,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="require 'Authorization: Bearer TOKEN' (default $NRP_API_TOKEN; none: open)")
     p.add_argument("--max-body", type=int, default=16 * 1024 * 1024, help="request body limit in bytes (16 MiB)")
     p.add_argument("--access-log", action="store_true", help="log every request")
+    p.add_argument("--header-timeout", type=float, default=10.0,
+                   help="seconds a connection may take to send a request head (default 10)")
+    p.add_argument("--query-threads", type=int, default=16, help="queries answered at once (default 16)")
+    p.add_argument("--query-backlog", type=int, default=64,
+                   help="queries waiting beyond those; then 429 (default 64)")
     p.set_defaults(func=cmd_serve)
     return parser
 

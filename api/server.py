@@ -26,11 +26,13 @@ Endpoints (OpenAPI at ``/docs`` and ``/openapi.json``):
 How it holds up:
 
 - **Concurrency.** The server process owns one knowledge base (the ontologies and every
-  scene's map), used for queries and trace validation; its Prolog thread takes one goal
-  at a time and requests wait for it in a thread pool, never in the event loop.
-  Synthesis, simulation and optimisation run in a :class:`~api.workers.WorkerPool` of
-  spawned processes with their own knowledge bases and a lower CPU priority, so health
-  checks are answered while they work.
+  scene's map), used for trace validation; requests wait for it in a thread pool, never
+  in the event loop. Queries are answered by a :class:`~kb.query_service.QueryService`:
+  a SWI-Prolog process of its own, started from a snapshot of that knowledge base, where
+  each goal runs in a thread of its own (``query_threads`` at once, ``query_backlog``
+  more waiting, then 429). Synthesis, simulation and optimisation run in a
+  :class:`~api.workers.WorkerPool` of spawned processes with their own knowledge bases
+  and a lower CPU priority, so health checks are answered while they work.
 - **Caching.** ``POST /v1/programs`` first looks for programs already synthesized from the
   same trace (same content) for the same scene and options, and answers with them
   (``"cache": "hit"``); identical requests arriving while one is being synthesized wait
@@ -40,17 +42,21 @@ How it holds up:
 - **Persistence.** Traces, programs and jobs live in ``<data>/nrp.sqlite3``
   (:mod:`api.store`); on start, jobs left unfinished by the previous server become
   ``interrupted``.
-- **Safety.** Queries run under ``kb/prolog/sandbox.pl`` (library(sandbox), time,
-  inference, stack and answer-size limits). Request bodies larger than ``max_body``
-  bytes get 413. Ids are made by the server and checked against a strict pattern before
-  use; no client string becomes a file path. With a token (``--token`` or
-  ``NRP_API_TOKEN``) every endpoint but health and the docs needs
-  ``Authorization: Bearer <token>`` (compared in constant time).
+- **Safety.** Queries run under ``kb/prolog/safe_query.pl`` (library(sandbox), narrowed:
+  read and compute only; time, inference, stack and answer-size limits) in the query
+  process, which cannot reach the server's knowledge base. Request bodies larger than
+  ``max_body`` bytes get 413; a connection that has not sent its request head within
+  ``header_timeout`` seconds is closed. Ids are made by the server and checked against
+  a strict pattern before use; no client string becomes a file path. With a token
+  (``--token`` or ``NRP_API_TOKEN``) every endpoint but ``/v1/health`` and the API docs
+  (``/docs``, ``/openapi.json``) needs ``Authorization: Bearer <token>`` (the scheme in
+  any case, the token compared in constant time), checked before the body is read.
 - **Errors** are JSON ``{"error": {"type", "message", ...}}``, with ``place`` naming the
   part of the request that is wrong where there is one (``"body.scene"``,
   ``"trace: states[3].supporter"``). Query errors add the Prolog ``stage``:
   ``parse`` and ``run`` errors are 400, a goal the sandbox refuses (``check``) 403, a goal
-  that exceeds a limit 422.
+  that exceeds a limit 422, a full query queue 429 (with ``Retry-After``), a query
+  process that is not answering 503.
 """
 
 from __future__ import annotations
@@ -59,31 +65,38 @@ import asyncio
 import hmac
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any, Literal
 
-from fastapi import APIRouter, Depends, FastAPI, Query, Request
+from fastapi import APIRouter, FastAPI, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, field_validator
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from uvicorn.protocols.http.h11_impl import H11Protocol
 
 from api import tasks
 from api.jobs import JobRunner
 from api.store import Store, check_id
 from api.workers import TaskCancelled, TaskFailed, WorkerCrashed, WorkerPool
+from kb.query_service import QueryBusy, QueryService, QueryServiceDown
 
-__all__ = ["ApiError", "ServerProcess", "create_app", "default_data_dir", "serve"]
+__all__ = ["ApiError", "HeaderDeadline", "ServerProcess", "create_app", "default_data_dir", "serve"]
 
 DEFAULT_MAX_BODY = 16 * 1024 * 1024
 MAX_GOAL_LENGTH = 10_000
+DEFAULT_HEADER_TIMEOUT = 10.0
+#: Paths answered without the token: liveness and the API's own description.
+OPEN_PATHS = frozenset({"/v1/health", "/docs", "/docs/oauth2-redirect", "/redoc", "/openapi.json"})
 
 
 def default_data_dir() -> Path:
@@ -136,6 +149,74 @@ class _BodyLimit:
         await self.app(scope, limited, send)
 
 
+class _TokenCheck:
+    """ASGI middleware: with a token set, every path but :data:`OPEN_PATHS` needs
+    ``Authorization: Bearer <token>`` (the scheme in any case, RFC 7235); checked before
+    anything of the request body is read, so a client without the token learns nothing
+    from how its body would have been parsed."""
+
+    def __init__(self, app: Any, token: str):
+        self.app = app
+        self.expected = token.encode("utf-8")
+
+    async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
+        if scope["type"] != "http" or scope["path"] in OPEN_PATHS or self._authorized(scope):
+            await self.app(scope, receive, send)
+            return
+        response = JSONResponse({"error": {"type": "unauthorized", "place": "header.authorization",
+                                           "message": "missing or wrong API token: send 'Authorization: Bearer <token>'"}},
+                                status_code=401, headers={"WWW-Authenticate": 'Bearer realm="nrp"'})
+        await response(scope, receive, send)
+
+    def _authorized(self, scope: dict) -> bool:
+        sent = b""
+        for name, value in scope["headers"]:
+            if name == b"authorization":
+                sent = value
+        scheme, _, credentials = sent.strip().partition(b" ")
+        return scheme.lower() == b"bearer" and hmac.compare_digest(credentials.strip(), self.expected)
+
+
+class HeaderDeadline(H11Protocol):
+    """uvicorn's h11 protocol with a deadline for each request head.
+
+    A connection that has not sent a complete request line and headers within
+    ``header_timeout`` seconds of connecting, or of the end of its previous response
+    (keep-alive), is closed, so slow clients cannot hold connections open (slowloris).
+    Used as ``uvicorn.Config(app, http=HeaderDeadline.with_timeout(10))``.
+    """
+
+    header_timeout = DEFAULT_HEADER_TIMEOUT
+
+    @classmethod
+    def with_timeout(cls, seconds: float) -> type["HeaderDeadline"]:
+        return type("HeaderDeadline", (cls,), {"header_timeout": float(seconds)})
+
+    def connection_made(self, transport: Any) -> None:  # type: ignore[override]
+        super().connection_made(transport)
+        self._deadline = self.loop.call_later(self.header_timeout, self._head_too_slow)
+
+    def data_received(self, data: bytes) -> None:
+        super().data_received(data)
+        waiting = self.cycle is None or self.cycle.response_complete
+        if waiting and self._deadline is None and not self.transport.is_closing():
+            self._deadline = self.loop.call_later(self.header_timeout, self._head_too_slow)
+        elif not waiting and self._deadline is not None:
+            self._deadline.cancel()
+            self._deadline = None
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if self._deadline is not None:
+            self._deadline.cancel()
+            self._deadline = None
+        super().connection_lost(exc)
+
+    def _head_too_slow(self) -> None:
+        self._deadline = None
+        if self.cycle is None or self.cycle.response_complete:
+            self.transport.close()
+
+
 def _too_large(limit: int) -> JSONResponse:
     return JSONResponse({"error": {"type": "body_too_large", "place": "body",
                                    "message": f"the request body is larger than the limit of {limit} bytes"}},
@@ -173,13 +254,21 @@ class QueryRequest(BaseModel):
     time_limit: float = Field(5.0, gt=0, le=30, description="seconds")
     inference_limit: int = Field(10_000_000, ge=1000, le=200_000_000)
 
+    @field_validator("goal")
+    @classmethod
+    def _no_nul(cls, goal: str) -> str:
+        if "\x00" in goal:
+            raise ValueError(f"the goal contains a NUL character (at {goal.index(chr(0))})")
+        return goal
+
 
 # --------------------------------------------------------------------- the app
 def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: str | None = None,
-               max_body: int = DEFAULT_MAX_BODY) -> FastAPI:
-    """The FastAPI application; the knowledge base, store and workers start with its lifespan.
+               max_body: int = DEFAULT_MAX_BODY, query_threads: int = 16, query_backlog: int = 64) -> FastAPI:
+    """The FastAPI application; the knowledge base, query service, store and workers start
+    with its lifespan.
 
-    ``token`` (default ``$NRP_API_TOKEN``) protects everything but health and the docs.
+    ``token`` (default ``$NRP_API_TOKEN``) protects everything but :data:`OPEN_PATHS`.
     """
     data = Path(data_dir) if data_dir is not None else default_data_dir()
     token = token if token is not None else (os.environ.get("NRP_API_TOKEN") or None)
@@ -198,10 +287,16 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
         state.scenes = list_scenes()
         for name in state.scenes:
             await run_in_threadpool(load_scene, state.kb, name)
+        snapshot_dir = Path(tempfile.mkdtemp(prefix="nrp-queries-"))
+        await run_in_threadpool(state.kb.save, snapshot_dir / "kb.snapshot")
+        state.queries = QueryService(snapshot_dir / "kb.snapshot", threads=query_threads, backlog=query_backlog)
+        await state.queries.start()
         state.inflight = {}
         try:
             yield
         finally:
+            await state.queries.close()
+            shutil.rmtree(snapshot_dir, ignore_errors=True)
             state.runner.close()
             state.kb.close()
             state.store.close()
@@ -209,25 +304,19 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
     app = FastAPI(title="nrp", version="1", lifespan=lifespan,
                   description="Knowledge-driven robot program synthesis: traces, programs, jobs, queries.")
     app.add_middleware(_BodyLimit, max_bytes=max_body)
+    if token is not None:
+        app.add_middleware(_TokenCheck, token=token)      # outermost: before the body is read
     _add_error_handlers(app, max_body)
 
-    async def require_token(request: Request) -> None:
-        if token is None:
-            return
-        sent = request.headers.get("authorization", "").encode("latin-1")
-        if not hmac.compare_digest(sent, f"Bearer {token}".encode("latin-1")):
-            raise ApiError(401, "unauthorized", "missing or wrong API token: send 'Authorization: Bearer <token>'",
-                           place="header.authorization")
-
     open_routes = APIRouter(prefix="/v1")
-    routes = APIRouter(prefix="/v1", dependencies=[Depends(require_token)])
+    routes = APIRouter(prefix="/v1")
 
     @open_routes.get("/health", tags=["service"])
     async def health(request: Request) -> dict[str, Any]:
         """Liveness: answered from the event loop, without the knowledge base or the workers."""
         state = request.app.state
         return {"status": "ok", "uptime": round(time.time() - state.started, 3), "workers": state.pool.status(),
-                "jobs_active": state.runner.running()}
+                "jobs_active": state.runner.running(), "queries": state.queries.status()}
 
     @routes.get("/scenes", tags=["service"])
     async def scenes(request: Request) -> dict[str, Any]:
@@ -386,7 +475,9 @@ _JSON_BODY = {"requestBody": {"required": True, "content": {"application/json": 
 def _add_error_handlers(app: FastAPI, max_body: int) -> None:
     @app.exception_handler(ApiError)
     async def api_error(request: Request, exc: ApiError) -> JSONResponse:
-        return JSONResponse({"error": exc.body}, status_code=exc.status)
+        retry = exc.body.get("retry_after")
+        headers = {"Retry-After": str(retry)} if retry is not None else None
+        return JSONResponse({"error": exc.body}, status_code=exc.status, headers=headers)
 
     @app.exception_handler(_BodyTooLarge)
     async def body_too_large(request: Request, exc: _BodyTooLarge) -> JSONResponse:
@@ -544,20 +635,15 @@ _LIMIT_ERRORS = {"time_limit_exceeded", "inference_limit_exceeded", "resource_er
 
 
 async def _safe_query(state: Any, body: QueryRequest) -> dict[str, Any]:
-    """Run the goal through ``safe_query:safe_answer_json/3`` on the server's KB."""
-    from kb.bridge import PrologError, QueryTimeout, quote_atom
-
-    options = (f"[max_answers({body.max_answers}), time_limit({float(body.time_limit)!r}), "
-               f"inference_limit({body.inference_limit})]")
-    goal = f"safe_query:safe_answer_json({quote_atom(body.goal)}, {options}, J)"
+    """Answer the goal in the query process (``kb/prolog/safe_query.pl``) and map its errors."""
     t0 = time.perf_counter()
     try:
-        answer = await run_in_threadpool(state.kb.query_one, goal, timeout=body.time_limit + 10)
-    except QueryTimeout:
-        raise ApiError(422, "time_limit_exceeded", "the goal ran out of time", stage="run", place="body.goal") from None
-    except PrologError as exc:  # the goal text could not even be quoted into the call
-        raise ApiError(400, exc.type, exc.message, stage="parse", place="body.goal") from None
-    reply = json.loads(answer["J"])
+        reply = await state.queries.ask(body.goal, max_answers=body.max_answers, time_limit=body.time_limit,
+                                        inference_limit=body.inference_limit)
+    except QueryBusy as exc:
+        raise ApiError(429, "busy", str(exc), place="body.goal", retry_after=1) from None
+    except QueryServiceDown as exc:
+        raise ApiError(503, "unavailable", str(exc), place="body.goal", retry_after=1) from None
     if "error" in reply:
         err = reply["error"]
         status = 403 if err.get("stage") == "check" else 422 if err.get("type") in _LIMIT_ERRORS else 400
@@ -568,13 +654,19 @@ async def _safe_query(state: Any, body: QueryRequest) -> dict[str, Any]:
 
 # --------------------------------------------------------------------- serving
 def serve(host: str = "127.0.0.1", port: int = 8000, *, data_dir: str | Path | None = None, workers: int = 2,
-          token: str | None = None, max_body: int = DEFAULT_MAX_BODY, access_log: bool = False) -> None:
+          token: str | None = None, max_body: int = DEFAULT_MAX_BODY, access_log: bool = False,
+          header_timeout: float = DEFAULT_HEADER_TIMEOUT, query_threads: int = 16, query_backlog: int = 64) -> None:
     """Run the service under uvicorn until interrupted (SIGINT/SIGTERM shut it down cleanly)."""
+    import resource
+
     import uvicorn
 
-    app = create_app(data_dir, workers=workers, token=token, max_body=max_body)
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)   # room for many connections
+    resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
+    app = create_app(data_dir, workers=workers, token=token, max_body=max_body, query_threads=query_threads,
+                     query_backlog=query_backlog)
     config = uvicorn.Config(app, host=host, port=port, access_log=access_log, log_level="info",
-                            timeout_graceful_shutdown=10)
+                            timeout_graceful_shutdown=10, http=HeaderDeadline.with_timeout(header_timeout))
     uvicorn.Server(config).run()
 
 
@@ -597,7 +689,8 @@ class ServerProcess:
     """
 
     def __init__(self, data_dir: str | Path, *, workers: int = 1, token: str | None = None,
-                 max_body: int | None = None, port: int | None = None):
+                 max_body: int | None = None, port: int | None = None, options: tuple[str, ...] = ()):
+        self.options = tuple(options)          # more ``nrp serve`` options, e.g. ("--header-timeout", "2")
         self.data_dir = Path(data_dir)
         self.workers = workers
         self.token = token
@@ -618,6 +711,7 @@ class ServerProcess:
                 "--workers", str(self.workers)]
         if self.max_body is not None:
             argv += ["--max-body", str(self.max_body)]
+        argv += self.options
         env = {k: v for k, v in os.environ.items() if k != "NRP_API_TOKEN"}
         if self.token:
             env["NRP_API_TOKEN"] = self.token

@@ -41,6 +41,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import queue
+import signal
 import threading
 import time
 import traceback
@@ -139,6 +140,24 @@ class Task:
     cancel_requested: bool = False
 
 
+def exit_description(process: Any, wait: float = 2.0) -> str:
+    """How a (just) finished process ended: ``exit code 3`` or ``killed by SIGKILL``.
+
+    Its pipe closes a moment before the process is reaped, so this waits up to ``wait``
+    seconds for the exit status.
+    """
+    process.join(wait)
+    code = process.exitcode
+    if code is None:
+        return "it closed its pipe but has not exited"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit code {code}"
+
+
 class _Worker:
     """One worker process and the parent's end of its pipe."""
 
@@ -156,7 +175,7 @@ class _Worker:
             kind, self.pid = self.conn.recv()
         except EOFError:
             self.kill()
-            raise WorkerCrashed(f"a worker process died while starting (exit code {self.process.exitcode})") from None
+            raise WorkerCrashed(f"a worker process died while starting ({exit_description(self.process)})") from None
 
     def alive(self) -> bool:
         return self.process.is_alive()
@@ -332,10 +351,10 @@ class WorkerPool:
                     raise EOFError
                 message = worker.conn.recv()
             except (EOFError, OSError):
-                code = worker.process.exitcode
+                how = exit_description(worker.process)
                 worker.kill()
                 self._workers[i] = None
-                self._finish(task, "failed", exc=WorkerCrashed(f"the worker process died (exit code {code})"))
+                self._finish(task, "failed", exc=WorkerCrashed(f"the worker process died ({how})"))
                 self._respawn(i)
                 return
             kind = message[0]

@@ -15,7 +15,8 @@ def test_plunit_suites_pass():
     if swipl is None:
         pytest.fail("swipl is not installed: run scripts/install.sh")
     goal = "load_test_files([]), (run_tests -> halt(0) ; halt(1))"
-    proc = subprocess.run([swipl, "-g", goal, "-t", "halt(2)", str(PROLOG_DIR / "nrp.pl")],
+    files = [str(PROLOG_DIR / name) for name in ("nrp.pl", "safe_query.pl")]
+    proc = subprocess.run([swipl, "-g", goal, "-t", "halt(2)", *files],
                           capture_output=True, text=True, timeout=300)
     output = proc.stdout + proc.stderr
     assert proc.returncode == 0, output

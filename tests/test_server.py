@@ -63,6 +63,45 @@ def test_health_is_open_and_everything_else_needs_the_token(server):
     assert "/v1/query" in httpx.get(server.url + "/openapi.json").json()["paths"]
 
 
+def test_the_token_is_checked_first_and_its_scheme_in_any_case(server):
+    """RFC 7235: the scheme is case-insensitive; without the token nothing of the body is parsed."""
+    for scheme in ("Bearer", "bearer", "BEARER"):
+        ok = httpx.get(server.url + "/v1/scenes", headers={"Authorization": f"{scheme} {TOKEN}"})
+        assert ok.status_code == 200, (scheme, ok.text)
+    for path in ("/v1/query", "/v1/traces"):
+        refused = httpx.post(server.url + path, content=b"{not json", headers={"content-type": "application/json"})
+        assert refused.status_code == 401 and refused.headers["www-authenticate"].startswith("Bearer")
+    refused = httpx.post(server.url + "/v1/query", json={"goal": "true"}, headers={"Authorization": f"Basic {TOKEN}"})
+    assert refused.status_code == 401
+
+
+def test_a_connection_that_is_slow_to_send_its_request_head_is_closed(tmp_path):
+    """Slowloris: partial headers are cut off after --header-timeout, also on a kept-alive connection."""
+    import socket
+
+    with ServerProcess(tmp_path, workers=1, options=("--header-timeout", "1")) as srv:
+        def closed_by_server(sock: socket.socket) -> bool:
+            sock.settimeout(10)
+            data = b""
+            try:
+                while chunk := sock.recv(65536):
+                    data += chunk
+            except TimeoutError:
+                return False
+            return True
+
+        with socket.create_connection(("127.0.0.1", srv.port)) as sock:
+            sock.sendall(b"GET /v1/health HTTP/1.1\r\nHost: x\r\n")          # never finished
+            assert closed_by_server(sock)
+        with socket.create_connection(("127.0.0.1", srv.port)) as sock:
+            sock.sendall(b"GET /v1/health HTTP/1.1\r\nHost: x\r\n\r\n")   # one full request, kept alive
+            sock.settimeout(10)
+            assert b"200 OK" in sock.recv(65536)
+            sock.sendall(b"GET /v1/health HTTP/1.1\r\nHo")                   # then a partial one
+            assert closed_by_server(sock)
+        assert httpx.get(srv.url + "/v1/health").status_code == 200
+
+
 def test_submitted_traces_are_validated_and_stored_once(api):
     first = post_trace(api)
     again = api.post("/v1/traces", content=HANG.read_bytes(), headers={"content-type": "application/json"})

@@ -1,6 +1,7 @@
 :- module(bridge,
     [ answer_json/4,         % +GoalText, +MaxAnswers, +TimeLimit, -Json
-      term_json/2            % +Term, -JsonDict
+      term_json/2,           % +Term, -JsonDict
+      error_dict/2           % +Error, -Dict
     ]).
 /** <module> The Prolog side of the Python bridge
 
@@ -76,6 +77,12 @@ term_json(T, _{functor: F, args: Args}) :-
     compound_name_arguments(T, Name, As),
     atom_string(Name, F),
     maplist(term_json, As, Args).
+
+%!  error_dict(+Error, -Dict) is det.
+%
+%   Dict is the JSON object of the exception term Error:
+%   `_{error: _{type: Type, message: Message, term: TermText}}` with the
+%   formal error's name, Prolog's own message and the term as printed.
 
 error_dict(Error, _{error: _{type: Type, message: Message, term: TermText}}) :-
     error_type(Error, Type),

@@ -25,7 +25,6 @@ the TF store (tf.pl) and the NEEM predicates (neem.pl).
 :- reexport(tasks).
 :- reexport(abstraction).
 :- reexport(grounding).
-:- use_module(sandbox, []).        % safe_query:safe_answer_json/3, for untrusted goals
 :- use_module(library(option)).
 :- use_module(library(error)).
 :- use_module(library(lists)).

@@ -1,6 +1,6 @@
-:- begin_tests(sandbox, [setup(nrp_load_ontologies)]).
+:- begin_tests(safe_query, [setup(nrp_load_ontologies)]).
 :- use_module(nrp).
-:- use_module(sandbox).
+:- use_module(safe_query).
 :- use_module(library(http/json)).
 
 answers(Text, Answers) :-
@@ -61,4 +61,36 @@ test(json_text, [true(Xs-T == [1, 2]-true)]) :-
     maplist([A, X]>>get_dict('X', A, X), Back.answers, Xs),
     T = Back.truncated.
 
-:- end_tests(sandbox).
+test(flags_operators_loading_and_new_modules_refused) :-
+    forall(member(G, ["set_prolog_flag(double_quotes, codes)", "op(700, xfx, ===>)",
+                      "use_module(library(pengines))", "[library(lists)]", "nrp_new_module:true",
+                      "findall(X, nrp_new_module:member(X, [1]), _)"]),
+           refused(G, "check", "permission_error")),
+    \+ current_module(nrp_new_module).
+
+test(arithmetic_answers_as_usual) :-
+    forall(member(Text-Var-Expected,
+                  [ "X is 2^100 mod 7 + max(3, 4.5)"-'X'-6.5,
+                    "maplist(is, [X, _], [1+1, 2*3])"-'X'-2,
+                    "foldl([E, A0, A]>>(A is A0 + E), [1, 2, 3], 0, X)"-'X'-6,
+                    "sum_list([1, 2*3, 4], X)"-'X'-11,
+                    "aggregate_all(max(E), member(E, [1, 2+3, 4]), X)"-'X'-5,
+                    "aggregate(sum(E), K^member(E-K, [1-a, 2-b]), X)"-'X'-3,
+                    "findall(E, limit(1+1, member(E, [a, b, c])), X)"-'X'-[a, b],
+                    "(3 < 2+2, 2*2 =:= 4, 1 =\\= 2 -> X = yes ; X = no)"-'X'-yes
+                  ]),
+           ( answers(Text, [A|_]),
+             get_dict(Var, A, Value),
+             (   Value == Expected -> true
+             ;   atom(Expected), atom_string(Expected, Value) -> true
+             ;   is_list(Expected), maplist([E1, V1]>>atom_string(E1, V1), Expected, Value)
+             ) )).
+
+test(a_long_product_is_cut_off_at_the_time_limit) :-
+    numlist(1, 3000, L),
+    foldl([_, A0, A]>>(A0 == "" -> A = "X" ; string_concat(A0, "*X", A)), L, "", Product),
+    string_concat("X is 7^20000, Y is ", Product, Goal),
+    safe_answers(Goal, [time_limit(1)], Dict),
+    Dict.error.type == "time_limit_exceeded".
+
+:- end_tests(safe_query).

@@ -1,0 +1,37 @@
+"""The worker pool reports how a worker process ended when it dies under a task."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+
+import pytest
+
+from api.workers import WorkerCrashed, WorkerPool, exit_description
+
+
+def _exit_with(code: int) -> None:
+    os._exit(code)
+
+
+def _die(ctx) -> None:          # a task that kills its own worker process
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def test_exit_description_names_the_code_or_the_signal():
+    ctx = multiprocessing.get_context("spawn")
+    proc = ctx.Process(target=_exit_with, args=(3,))
+    proc.start()
+    assert exit_description(proc, wait=30) == "exit code 3"
+    proc = ctx.Process(target=signal.pause)
+    proc.start()
+    proc.kill()
+    assert exit_description(proc, wait=30) == "killed by SIGKILL"
+
+
+def test_a_worker_killed_under_its_task_is_reported_with_its_signal():
+    with WorkerPool(size=1, warm=False) as pool:
+        task = pool.submit(_die)
+        with pytest.raises(WorkerCrashed, match="killed by SIGKILL"):
+            task.future.result(timeout=120)
