@@ -28,15 +28,18 @@ import torch
 from torch import Tensor
 
 from shadow.tensors import EOS, FORCE, GRIPPER, POS, QUAT, SUCCESS, WIDTH, WRENCH
+from sim.rotations import quaternion_angle
 
 __all__ = ["OBJECTIVES", "Objective", "parse_objective", "quaternion_distance"]
 
 
 def quaternion_distance(q1: Tensor, q2: Tensor) -> Tensor:
-    """Eq. 3.8, ``acos(2 <q1, q2>^2 - 1)`` of (..., 4) unit quaternions, computed as the equal
-    ``2 atan2(sqrt(1 - <q1, q2>^2), |<q1, q2>|)``, whose gradient is finite at 0."""
-    dot = (q1 * q2).sum(-1).abs().clamp(max=1.0)
-    return 2 * torch.atan2(torch.sqrt((1 - dot * dot).clamp(min=0.0) + 1e-12), dot)
+    """Eq. 3.8, ``acos(2 <q1, q2>^2 - 1)`` of (..., 4) unit quaternions, computed as
+    :func:`sim.rotations.quaternion_angle` does (exactly 0 for equal rotations, finite gradients)::
+
+        quaternion_distance(theta[:, 1:, QUAT], theta[:, :-1, QUAT])     # (B, L-1) rad
+    """
+    return quaternion_angle(q1, q2)
 
 
 def fail(theta: Tensor, dt: Tensor) -> Tensor:

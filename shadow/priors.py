@@ -36,6 +36,7 @@ import torch
 from torch import Tensor
 
 from shadow.tensors import GRIPPER, JOINTS, POS, QUAT, WIDTH
+from sim.rotations import quaternion_angle, sinc
 
 __all__ = ["PRIORS", "ROT_LENGTH", "along", "archimedean_spiral", "assemble", "circular", "joint_space", "linear",
            "mount_of", "quat_mul", "quat_rotate", "slerp", "trapezoid_progress"]
@@ -73,24 +74,23 @@ def _axis_angle(axis: Tensor, angle: Tensor) -> Tensor:
 
 
 def slerp(q0: Tensor, q1: Tensor, u: Tensor) -> Tensor:
-    """Spherical interpolation from ``q0`` (B, 4) to ``q1`` (B, 4) at fractions ``u`` (B, L): (B, L, 4)."""
+    """Spherical interpolation from ``q0`` (B, 4) to ``q1`` (B, 4) at fractions ``u`` (B, L): (B, L, 4).
+
+    The angle between the quaternions is ``2 atan2(|q1 - q0|, |q1 + q0|)`` (no ``acos``) and the
+    weights ``sin(a phi) / sin(phi) = a sinc(a phi) / sinc(phi)`` (:func:`sim.rotations.sinc`), so
+    values and gradients are exact and finite for equal quaternions too::
+
+        q = slerp(q0, q1, torch.linspace(0, 1, 5)[None])        # (1, 5, 4), q[:, 0] = q0, q[:, -1] = q1
+    """
     dot = (q0 * q1).sum(-1, keepdim=True)
     q1 = torch.where(dot < 0, -q1, q1)
-    dot = dot.abs().clamp(max=1.0 - 1e-7)
-    theta = torch.acos(dot)[:, None, :]                       # (B, 1, 1)
+    phi = 2 * torch.atan2(torch.linalg.vector_norm(q1 - q0, dim=-1, keepdim=True),
+                          torch.linalg.vector_norm(q1 + q0, dim=-1, keepdim=True))[:, None, :]   # (B, 1, 1), <= pi/2
     u = u[..., None]
-    small = theta < 1e-4
-    sin = torch.sin(theta).clamp(min=1e-12)
-    w0 = torch.where(small, 1 - u, torch.sin((1 - u) * theta) / sin)
-    w1 = torch.where(small, u, torch.sin(u * theta) / sin)
+    w0 = (1 - u) * sinc((1 - u) * phi) / sinc(phi)
+    w1 = u * sinc(u * phi) / sinc(phi)
     q = w0 * q0[:, None] + w1 * q1[:, None]
     return q / q.norm(dim=-1, keepdim=True)
-
-
-def _quat_angle(q0: Tensor, q1: Tensor) -> Tensor:
-    """(B,) rotation angle between unit quaternions (B, 4); smooth at 0."""
-    dot = (q0 * q1).sum(-1).abs().clamp(max=1.0)
-    return 2 * torch.atan2(torch.sqrt((1 - dot * dot).clamp(min=1e-12)), dot)
 
 
 # --------------------------------------------------------------------------- time scaling
@@ -176,7 +176,7 @@ def linear(start: Tensor, goal: Tensor, vel: Tensor, acc: Tensor, steps: int, dt
     q0 = start[:, 3:] / start[:, 3:].norm(dim=-1, keepdim=True)
     q1 = goal[:, 3:] / goal[:, 3:].norm(dim=-1, keepdim=True)
     dist = torch.sqrt((dp * dp).sum(-1) + 1e-18)
-    length = torch.maximum(dist, _quat_angle(q0, q1) * ROT_LENGTH)
+    length = torch.maximum(dist, quaternion_angle(q0, q1) * ROT_LENGTH)
     s, eos = trapezoid_progress(length, vel, acc, steps, dt)
     u = s / length[:, None].clamp(min=1e-9)
     pos = start[:, None, :3] + u[..., None] * dp[:, None]

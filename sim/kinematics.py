@@ -53,6 +53,7 @@ import torch
 from pytorch_kinematics.transforms import rotation_conversions as rc
 
 from sim import robot as R
+from sim.rotations import matrix_to_quaternion, matrix_to_rotvec
 
 __all__ = ["IKResult", "Kinematics", "one_thread", "pose7_to_matrix", "matrix_to_pose7", "pose_error"]
 
@@ -123,24 +124,29 @@ def pose7_to_matrix(pose: torch.Tensor) -> torch.Tensor:
 
 
 def matrix_to_pose7(T: torch.Tensor) -> torch.Tensor:
-    """(B, 4, 4) -> (B, 7) ``[x, y, z, qx, qy, qz, qw]`` (qw >= 0)."""
+    """(B, 4, 4) -> (B, 7) ``[x, y, z, qx, qy, qz, qw]`` (qw >= 0).
+
+    Gradient-safe at every orientation, axis-aligned ones included (Shepperd's method,
+    :func:`sim.rotations.matrix_to_quaternion`)::
+
+        T = torch.eye(4, dtype=torch.float64).requires_grad_(True)
+        matrix_to_pose7(T)[6].backward()          # T.grad is finite
+    """
     T = torch.as_tensor(T)
-    q = rc.standardize_quaternion(rc.matrix_to_quaternion(T[..., :3, :3]))
+    q = matrix_to_quaternion(T[..., :3, :3])
     return torch.cat([T[..., :3, 3], rc.wxyz_to_xyzw(q)], dim=-1)
-
-
-def _rotvec(Rm: torch.Tensor) -> torch.Tensor:
-    """(N, 3, 3) rotation -> (N, 3) rotation vector (log map)."""
-    return rc.quaternion_to_axis_angle(rc.standardize_quaternion(rc.matrix_to_quaternion(Rm)))
 
 
 def pose_error(T_target: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
     """(N, 6) error ``[p_t - p, rotvec(R_t R^T)]`` in the mount frame.
 
-    Matches the Jacobian convention: for small errors ``err ~ J dq``.
+    Matches the Jacobian convention: for small errors ``err ~ J dq``.  The rotation vector is
+    :func:`sim.rotations.matrix_to_rotvec` (finite gradients at 0 and 180 degrees)::
+
+        err = pose_error(kin.fk(q_goal), kin.fk(q))       # (N, 6)
     """
     dp = T_target[..., :3, 3] - T[..., :3, 3]
-    dr = _rotvec(T_target[..., :3, :3] @ T[..., :3, :3].transpose(-1, -2))
+    dr = matrix_to_rotvec(T_target[..., :3, :3] @ T[..., :3, :3].transpose(-1, -2))
     return torch.cat([dp, dr], dim=-1)
 
 
