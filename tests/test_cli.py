@@ -46,6 +46,32 @@ def test_import_soma_rejects_a_folder_without_the_files(tmp_path):
     assert "missing SOMA.owl, DUL.owl" in proc.stderr
 
 
+def test_query_with_every_argument_open():
+    proc = run("query", "--json", "--max", "5", "subclass_of(X, Y)")
+    assert proc.returncode == 0, proc.stderr
+    answers = json.loads(proc.stdout)
+    assert len(answers["answers"]) == 5 and answers["truncated"] is True
+    assert all(set(a) == {"X", "Y"} and a["X"].startswith("http") for a in answers["answers"])
+    proc = run("query", "aggregate_all(count, is_class(_), N)")
+    assert proc.returncode == 0 and "1 answer" in proc.stdout, proc.stderr
+
+
+def test_import_soma_loads_the_real_soma_and_dul(tmp_path):
+    from conftest import SOMA_DIR, require_shared
+
+    require_shared(SOMA_DIR / "SOMA.owl")
+    env = {"XDG_CONFIG_HOME": str(tmp_path), "NRP_SOMA_DIR": ""}   # not the user's settings
+    proc = run("kb", "import-soma", str(SOMA_DIR), env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert "SOMA and" in proc.stdout and "classes; nrp now uses them" in proc.stdout
+    assert json.loads((tmp_path / "nrp" / "config.json").read_text())["soma_dir"] == str(SOMA_DIR.resolve())
+    proc = run("query", "subclass_of(soma:'PreferenceOrder', C)", env=env)     # a class only the real SOMA has
+    assert proc.returncode == 0, proc.stderr
+    proc = run("query", "--max", "3", "subclass_of(X, Y)", env=env)
+    assert proc.returncode == 0 and "3 answers" in proc.stdout, proc.stderr
+
+
 def test_console_answers_a_goal_on_stdin():
     proc = subprocess.run(["swipl", "-q", str(ROOT / "kb/prolog/console.pl")], input="subclass_of(shop:'ShelfMountingBar', nrp:'Peg').\n",
                           capture_output=True, text=True, timeout=60)

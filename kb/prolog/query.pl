@@ -51,6 +51,9 @@ unknown property given to holds/3 raises `existence_error(property, IRI)`.
 :- use_module(library(apply)).
 :- use_module(library(lists)).
 :- use_module(library(error)).
+% Imported, not autoloaded: only a meta-predicate known at compile time has its goal
+% arguments expanded, so rdf(C, rdf:type, owl:'Class') inside distinct/2 gets full IRIs.
+:- use_module(library(solution_sequences), [distinct/2]).
 
 :- rdf_register_prefix(soma, 'http://www.ease-crc.org/ont/SOMA.owl#', [keep(true)]).
 :- rdf_register_prefix(dul, 'http://www.ontologydesignpatterns.org/ont/dul/DUL.owl#', [keep(true)]).

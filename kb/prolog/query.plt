@@ -101,4 +101,60 @@ test(kb_call_list, [setup(setup), cleanup(kb_unload(test))]) :-
     kb_call([instance_of(X, shop:'Table'), X \== foo]),
     X == 'http://w3id.org/nrp/robot#t0'.
 
+% Every argument left open: these enumerate (nrp kb import-soma counts is_class(_)).
+test(is_class_enumerates, [setup(setup)]) :-
+    findall(C, is_class(C), Cs),
+    rdf_global_id(shop:'HealingSalve', Salve),
+    rdf_global_id(soma:'Grasping', Grasping),
+    memberchk(Salve, Cs),
+    memberchk(Grasping, Cs),
+    \+ ( member(C, Cs), \+ atom(C) ),
+    sort(Cs, Unique), length(Cs, N), length(Unique, N).
+
+test(subclass_of_both_unbound, [setup(setup)]) :-
+    findall(C-S, subclass_of(C, S), Pairs),
+    rdf_global_id(shop:'ShelfMountingBar', Bar),
+    rdf_global_id(nrp:'Peg', Peg),
+    memberchk(Bar-Peg, Pairs),
+    memberchk(Bar-Bar, Pairs).
+
+test(instance_of_both_unbound, [setup(setup), cleanup(kb_unload(test))]) :-
+    with_graph(test, kb_project(instance_of(nrp:t0, shop:'Table'))),
+    findall(I-C, instance_of(I, C), Pairs),
+    rdf_global_id(nrp:t0, T0),
+    rdf_global_id(shop:'Table', Table),
+    memberchk(T0-Table, Pairs).
+
+test(is_individual_unbound, [setup(setup), cleanup(kb_unload(test))]) :-
+    with_graph(test, kb_project(instance_of(nrp:t0, shop:'Table'))),
+    findall(I, is_individual(I), Is),
+    rdf_global_id(nrp:t0, T0),
+    memberchk(T0, Is).
+
+% No triple-store goal of the KB's modules is left with a Prefix:Local argument after
+% loading (that happens inside a meta-call the compiler does not know, e.g. an autoloaded
+% distinct/2, and rdf11 rejects such an object at run time).
+test(rdf_goals_have_expanded_iris, [true(Unexpanded == [])]) :-
+    findall(M:Name/Arity-Goal,
+            ( member(M, [query, graphs, tf, neem, conditions, tasks, abstraction, grounding, bridge]),
+              current_predicate(M:Name/Arity),
+              functor(Head, Name, Arity),
+              \+ predicate_property(M:Head, imported_from(_)),
+              \+ predicate_property(M:Head, foreign),
+              catch(clause(M:Head, Body), _, fail),
+              sub_term(Goal, Body),
+              compound(Goal),
+              triple_goal(Goal),
+              Goal =.. [_|Args],
+              member(Arg, Args),
+              nonvar(Arg), Arg = P:L, atom(P), atom(L)
+            ),
+            Unexpanded0),
+    sort(Unexpanded0, Unexpanded).
+
+triple_goal(Goal) :-
+    functor(Goal, Name, Arity),
+    memberchk(Name/Arity, [rdf/3, rdf/4, rdf_has/3, rdf_has/4, rdf_reachable/3, rdf_reachable/5,
+                           rdf_assert/3, rdf_assert/4, rdf_retractall/3, rdf_retractall/4]).
+
 :- end_tests(query).
