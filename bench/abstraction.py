@@ -9,26 +9,26 @@ other trace ids) with all 60 NEEMs in the knowledge base.
 
 from __future__ import annotations
 
+import argparse
 import glob
 import json
 import statistics
-import sys
 import time
 from collections import defaultdict
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+from kb.bridge import KnowledgeBase
+from synth import neem
+from synth.abstraction import abstract
+from synth.trace import load_trace
 
-from kb.bridge import KnowledgeBase  # noqa: E402
-from synth import neem  # noqa: E402
-from synth.abstraction import abstract  # noqa: E402
-from synth.trace import load_trace  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 CAP = 10_000  # candidates counted per demo at most
 
 
 def main() -> None:
+    argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter).parse_args()
     paths = sorted(glob.glob(str(ROOT / "examples/demos/*.json")))
     with KnowledgeBase() as kb:
         known = neem.known_class_checker(kb)

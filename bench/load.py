@@ -38,12 +38,10 @@ from collections import defaultdict
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
-sys.path.insert(0, str(ROOT))
 
-import httpx  # noqa: E402
+import httpx
 
-from api.server import ServerProcess  # noqa: E402
+from api.server import ServerProcess
 
 GOALS = [
     "subclass_of(shop:'HealingSalve', C)",

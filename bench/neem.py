@@ -7,22 +7,21 @@ to 30 Hz over 10 s (5 frames), so the figures do not depend on the recorder.
 
 from __future__ import annotations
 
+import argparse
 import json
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+from kb.bridge import KnowledgeBase
+from synth import neem
+from synth.tf import TFStore
+from synth.trace import read_trace
 
-from kb.bridge import KnowledgeBase  # noqa: E402
-from synth import neem  # noqa: E402
-from synth.tf import TFStore  # noqa: E402
-from synth.trace import read_trace  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def synthetic_demo(i: int, seconds: float = 10.0, rate: float = 30.0) -> dict:
@@ -46,6 +45,7 @@ def synthetic_demo(i: int, seconds: float = 10.0, rate: float = 30.0) -> dict:
 
 
 def main() -> None:
+    argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter).parse_args()
     with tempfile.TemporaryDirectory() as tmp, KnowledgeBase() as kb:
         paths = []
         for i in range(60):

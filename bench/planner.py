@@ -18,19 +18,15 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import sys
 import time
-from pathlib import Path
 
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]  # bench/sim.py
+import numpy as np
+import torch
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-
-from shadow.planner import ArmModel, Planner, PlannerConfig, straight_line  # noqa: E402
-from shadow.sdf import scene_sdf  # noqa: E402
-from sim import household as H  # noqa: E402
-from sim.control import Controller  # noqa: E402
+from shadow.planner import ArmModel, Planner, PlannerConfig, straight_line
+from shadow.sdf import scene_sdf
+from sim import household as H
+from sim.control import Controller
 
 BOUNDS = ([-0.45, -0.65, -0.1], [1.05, 1.05, 1.1])
 

@@ -35,16 +35,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 BOX = {"peg/search.path_increment": (0.0005, 0.005), "peg/search.vel": (0.005, 0.05),
        "peg/search.acc": (0.05, 0.5)}

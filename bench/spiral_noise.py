@@ -13,19 +13,15 @@ a finite ``--repeats``). Prints the per-set success rates and the ceiling.
 from __future__ import annotations
 
 import argparse
-import sys
 from collections import defaultdict
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from bench.spi_spiral import BOX  # noqa: E402
-from shadow.data import SEARCH_PARAMS, HoleDistribution, collect, peg_search_program, sample_values  # noqa: E402
+from spi_spiral import BOX  # this folder is first on sys.path
+from shadow.data import SEARCH_PARAMS, HoleDistribution, collect, peg_search_program, sample_values
 
 
 def main() -> None:

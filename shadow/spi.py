@@ -41,7 +41,7 @@ from synth.program import Program, diff, to_text
 __all__ = ["ONE_THREAD_STARTS", "SPIResult", "invert", "optimize", "prune"]
 
 #: Up to this many starts, SPI runs torch on one thread: its small batches are bound by the
-#: GRUs' step-by-step latency, not by arithmetic (bench/shadow.py, 200 iterations of 16 starts,
+#: GRUs' step-by-step latency, not by arithmetic (bench/shadow_programs.py, 200 iterations of 16 starts,
 #: runs at about the same time: 7.1 vs 7.9 s and 9.1 vs 10.6 s on one vs two threads).
 ONE_THREAD_STARTS = 64
 

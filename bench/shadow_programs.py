@@ -1,6 +1,6 @@
 """Speed of shadow programs: forward pass, SPI iterations, training throughput.
 
-    .venv/bin/python bench/shadow.py [--threads 1] [--batch 256] [--steps 500] [--strides 1,10]
+    .venv/bin/python bench/shadow_programs.py [--threads 1] [--batch 256] [--steps 500] [--strides 1,10]
 
 Prints, for a spiral-search shadow skill as its prior alone and with neural adapters of two
 sizes (the seed's 4 x 128 GRUs and the 3 x 64 of bench/spi_spiral.py), each at the temporal
@@ -19,17 +19,13 @@ Times are the best of ``--repeats`` runs after one warm-up run (torch's one-off 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
+import numpy as np
+import torch
 
 
 def best_of(fn, repeats: int) -> float:

@@ -1,6 +1,6 @@
 """Synthesis benchmark and the seed's "Plan succ." column.
 
-Run: .venv/bin/python bench/synth.py [--plan-succ] [--scenes lab supermarket] [--demos STEM ...]
+Run: .venv/bin/python bench/synthesis.py [--plan-succ] [--scenes lab supermarket] [--demos STEM ...]
 Prints the time to the first valid program for one demo per scenario in each scene (IK and
 collision checks included, IK cache cleared before each), with the time per stage; with --plan-succ, for every demo in
 examples/demos/ and each scene, how many candidate task sequences ground to a program,
@@ -12,18 +12,16 @@ from __future__ import annotations
 import argparse
 import glob
 import statistics
-import sys
 import time
 from collections import defaultdict
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
-from kb.bridge import KnowledgeBase  # noqa: E402
-from sim.scene import load_scene  # noqa: E402
-from synth.synthesis import synthesize  # noqa: E402
-from synth.world import clear_ik_cache  # noqa: E402
+from kb.bridge import KnowledgeBase
+from sim.scene import load_scene
+from synth.synthesis import synthesize
+from synth.world import clear_ik_cache
 
 FIRST = ["hang_healingsalve_00", "unhang_healingsalve_00", "place_healingsalve_00"]
 

@@ -1,6 +1,6 @@
 """Knowledge-base benchmarks: load time, holds/3 and instance_of/2 rates, Python round trip.
 
-Run: .venv/bin/python bench/kb.py [--soma-dir ../shared/ontologies/soma]
+Run: .venv/bin/python bench/knowledge_base.py [--soma-dir ../shared/ontologies/soma]
 Prints one line per figure with its target.
 """
 
@@ -9,12 +9,8 @@ from __future__ import annotations
 import argparse
 import statistics
 import subprocess
-import sys
 import time
 from pathlib import Path
-
-# This file is bench/kb.py: keep its folder off the path so `kb` is the package.
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 from kb.bridge import PROLOG_DIR, KnowledgeBase
 

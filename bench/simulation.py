@@ -1,6 +1,6 @@
 """Simulation speed while executing a source program in the MuJoCo physics (sim.execute).
 
-    .venv/bin/python bench/sim.py [--program tests/data/sim/lab_hang.json] [--runs 3] [--seeds 0 1 2]
+    .venv/bin/python bench/simulation.py [--program tests/data/sim/lab_hang.json] [--runs 3] [--seeds 0 1 2]
 
 Prints, per run, the real-time factor (simulated seconds per wall-clock second) of the whole
 execution and per skill type: simulated and wall time, real-time factor. Also the bare
@@ -12,18 +12,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 from collections import defaultdict
 from pathlib import Path
 
 import mujoco
 
-# bench/kb.py would shadow the kb package when this file runs as a script
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 
 def step_rate(model: mujoco.MjModel, data: mujoco.MjData, seconds: float = 2.0) -> float:
