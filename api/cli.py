@@ -24,7 +24,9 @@ Usage::
     nrp optimize program.json --trajectories --scene lab -o optimized.json   # SPI-DP over planned motions
 
 Each subcommand is a small function ``cmd_<name>(args) -> int`` (the exit
-code); errors that users can fix print one line to stderr and exit 2.
+code); errors that users can fix print one line to stderr and exit 2. Output
+files must go into existing folders (checked before a command runs, see
+:func:`check_outputs`); output folders are created.
 """
 
 from __future__ import annotations
@@ -685,6 +687,50 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 # ----------------------------------------------------------------------- main
+def _output_file(parser: argparse.ArgumentParser, *flags: str, **kwargs) -> None:
+    """Add an option naming a file the command writes; :func:`check_outputs` makes sure its
+    folder exists before the command runs (nrp writes files, it never creates their folders)::
+
+        _output_file(p, "-o", "--output", required=True, help="demo.json")
+    """
+    action = parser.add_argument(*flags, **kwargs)
+    parser.set_defaults(output_files=[*(parser.get_default("output_files") or []), (action.dest, flags[0])])
+
+
+def _output_folder(parser: argparse.ArgumentParser, *flags: str, **kwargs) -> None:
+    """Add an option naming a folder the command creates (with its parents) and writes into;
+    :func:`check_outputs` refuses a path that is a file::
+
+        _output_folder(p, "-o", "--output", required=True, help="folder for program.json")
+    """
+    action = parser.add_argument(*flags, **kwargs)
+    parser.set_defaults(output_folders=[*(parser.get_default("output_folders") or []), (action.dest, flags[0])])
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """Raise :class:`UsageError` naming the place if an output file's folder is missing (or is a
+    file) or an output folder is a file, before any work is done::
+
+        check_outputs(build_parser().parse_args(["record", "--scenario", "hang", "-o", "no/such/demo.json"]))
+        # UsageError: -o no/such/demo.json: the folder no/such does not exist
+    """
+    for dest, flag in getattr(args, "output_files", None) or []:
+        value = getattr(args, dest, None)
+        if value is None:
+            continue
+        folder = Path(value).parent
+        if not folder.exists():
+            raise UsageError(f"{flag} {value}: the folder {folder} does not exist")
+        if not folder.is_dir():
+            raise UsageError(f"{flag} {value}: {folder} is not a folder")
+        if Path(value).is_dir():
+            raise UsageError(f"{flag} {value}: is a folder, expected a file name")
+    for dest, flag in getattr(args, "output_folders", None) or []:
+        value = getattr(args, dest, None)
+        if value is not None and Path(value).exists() and not Path(value).is_dir():
+            raise UsageError(f"{flag} {value}: is a file, expected a folder")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="nrp", description="Knowledge-driven robot program synthesis.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -721,7 +767,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("synth", help="synthesize a robot program for a scene from a demonstration")
     p.add_argument("trace", help="an nrp-trace/1 file")
     p.add_argument("--scene", required=True, help="a scene name (lab, supermarket) or a path to its .xml/.ttl")
-    p.add_argument("-o", "--output", required=True, help="folder for program.json, program.txt and the report")
+    _output_folder(p, "-o", "--output", required=True, help="folder for program.json, program.txt and the report")
     p.add_argument("--all", action="store_true", help="ground every candidate task sequence, not just the first")
     p.add_argument("--plan", choices=["straight", "dgpmp2"], default="straight",
                    help="dgpmp2: plan the move_to_point motions with DGPMP2-ND (in the physics) and write their "
@@ -735,7 +781,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("program", help="a program.json (nrp-program/1)")
     p.add_argument("--scene", required=True, help="a scene name (lab, supermarket) or a path to its .xml/.ttl")
     p.add_argument("--perturb", type=int, metavar="SEED", help="perturb the bars and products with this seed")
-    p.add_argument("--render", metavar="PNG", help="write an image of the final state (offscreen, OSMesa)")
+    _output_file(p, "--render", metavar="PNG", help="write an image of the final state (offscreen, OSMesa)")
     p.add_argument("--goal", metavar="REL:OBJ:TARGET",
                    help="e.g. hangs_on:HealingSalve_0:ShelfMountingBar_0 (default: inferred from the program)")
     p.set_defaults(func=cmd_run)
@@ -743,7 +789,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="synthesize and execute every demonstration of a folder: table, CSV, plot")
     p.add_argument("folder", help="a folder of nrp-trace/1 files (its top level only)")
     p.add_argument("--scene", required=True, help="a scene name (lab, supermarket) or a path to its .xml/.ttl")
-    p.add_argument("-o", "--output", default="eval_out", help="folder for eval.csv and eval.png (default eval_out)")
+    _output_folder(p, "-o", "--output", default="eval_out", help="folder for eval.csv and eval.png (default eval_out)")
     p.add_argument("--perturb-seeds", type=int, default=0,
                    help="each program runs unperturbed and once per seed 0..N-1 (default 0: unperturbed only)")
     p.add_argument("--max-candidates", type=int, default=4,
@@ -755,18 +801,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--interrupt", action="store_true", help="the first support is interrupted and resumed")
     p.add_argument("--glitch", action="store_true", help="the product slips, touches the floor, is picked up again")
-    p.add_argument("-o", "--output", required=True, help="demo.json or demo.json.gz")
+    _output_file(p, "-o", "--output", required=True, help="demo.json or demo.json.gz (its folder must exist)")
     p.set_defaults(func=cmd_record)
 
     neem = sub.add_parser("neem", help="demonstrations as NEEMs").add_subparsers(dest="neem_command",
                                                                                required=True, metavar="ACTION")
     p = neem.add_parser("export", help="write the NEEM of a trace as Turtle (.ttl) or JSON-LD (.jsonld)")
     p.add_argument("trace", help="an nrp-trace/1 file (.json or .json.gz)")
-    p.add_argument("-o", "--output", required=True, help="neem.ttl or neem.jsonld")
+    _output_file(p, "-o", "--output", required=True, help="neem.ttl or neem.jsonld")
     p.set_defaults(func=cmd_neem_export)
     p = neem.add_parser("ingest", help="check traces and build their NEEMs; bad ones are reported, not fatal")
     p.add_argument("traces", nargs="+", help="nrp-trace/1 files")
-    p.add_argument("--save", help="save a snapshot of the resulting knowledge base to this file")
+    _output_file(p, "--save", help="save a snapshot of the resulting knowledge base to this file")
     p.set_defaults(func=cmd_neem_ingest)
 
     shadow = sub.add_parser("shadow", help="shadow skills: collect executions, train, evaluate").add_subparsers(
@@ -782,12 +828,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hole offset scatter X,Y in m (default 0.00025,0.00025)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1, help="processes executing in parallel (default 1)")
-    p.add_argument("-o", "--output", required=True, help="the trajectories file (.npz)")
+    _output_file(p, "-o", "--output", required=True, help="the trajectories file (.npz)")
     p.set_defaults(func=cmd_shadow_collect)
     p = shadow.add_parser("train", help="train a shadow skill per skill of a trajectories file, or (--adapter) "
                                         "a program-level adapter")
     p.add_argument("data", help="an nrp-trajectories/1 file (nrp shadow collect)")
-    p.add_argument("-o", "--output", required=True,
+    _output_folder(p, "-o", "--output", required=True,
                    help="folder for the checkpoints <skill_type>.pt (with --adapter: <PROGRAM>.<SCOPE>.adapter.pt; its "
                         "skill checkpoints make the shadow program)")
     p.add_argument("--adapter", metavar="SCOPE",
@@ -814,7 +860,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("models", help="a checkpoint (.pt) or a folder of them (its *.adapter.pt are evaluated on whole "
                                   "executions if the data records its program)")
     p.add_argument("data", help="an nrp-trajectories/1 file")
-    p.add_argument("--plot", metavar="PNG", help="plot prior / predicted / executed paths of the first executions")
+    _output_file(p, "--plot", metavar="PNG", help="plot prior / predicted / executed paths of the first executions")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_shadow_eval)
 
@@ -822,7 +868,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("program", help="an nrp-program/1 file")
     p.add_argument("--objective", default="fail+cycle",
                    help="weighted sum of fail, cycle, path, wrench, contact, e.g. 'fail+0.02*cycle' (default fail+cycle)")
-    p.add_argument("-o", "--output", required=True, help="the optimised program (.json; a .txt is written beside it)")
+    _output_file(p, "-o", "--output", required=True, help="the optimised program (.json; a .txt is written beside it)")
     p.add_argument("--models", help="folder of shadow-skill checkpoints (default $NRP_SHADOW_MODELS or "
                                     "~/.cache/nrp/shadow if it exists)")
     p.add_argument("--iterations", type=int, default=200)
@@ -830,7 +876,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--freeze", nargs="+", default=[], metavar="PATH", help="parameters, skills or subprograms kept fixed")
     p.add_argument("--lr", type=float, default=0.01, help="Adam step in domain-scaled units (default 0.01)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--plot", metavar="PNG", help="plot the objective per iteration and the prior / predicted paths")
+    _output_file(p, "--plot", metavar="PNG", help="plot the objective per iteration and the prior / predicted paths")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--trajectories", action="store_true",
                    help="SPI-DP: optimise the goals of the planned motions (move_to_point) together with their "
@@ -842,7 +888,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("batch", help="convert every trace of a folder into a program (parallel, resumable)")
     p.add_argument("folder", help="a folder of nrp-trace/1 files (*.json, *.json.gz)")
     p.add_argument("--scene", required=True, help="scene name (see sim/scenes/)")
-    p.add_argument("-o", "--output", required=True, help="result folder: one subfolder per trace, errors.json")
+    _output_folder(p, "-o", "--output", required=True, help="result folder: one subfolder per trace, errors.json")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--simulate", action="store_true", help="also execute the programs in MuJoCo (Table 4.1/4.2)")
     p.add_argument("--perturb-seeds", type=int, default=0, help="with --simulate: perturbed runs per program")
@@ -868,6 +914,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
     try:
+        check_outputs(args)
         return func(args)
     except UsageError as exc:
         print(f"nrp: {exc}", file=sys.stderr)

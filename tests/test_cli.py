@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 NRP = [sys.executable, "-m", "api.cli"]
 ROOT = Path(__file__).resolve().parents[1]
@@ -101,3 +102,59 @@ def test_optimize_trajectories_runs_spi_dp_over_the_planned_motions(tmp_path):
 def test_optimize_names_a_missing_program(tmp_path):
     proc = run("optimize", "no/such/program.json", "-o", str(tmp_path / "o.json"))
     assert proc.returncode == 2 and "no/such/program.json" in proc.stderr
+
+
+# --------------------------------------------------------------------------- output paths
+
+
+def test_record_refuses_a_missing_output_folder(tmp_path):
+    target = tmp_path / "no" / "such" / "demo.json"
+    proc = run("record", "--scenario", "hang", "-o", str(target))
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == f"nrp: -o {target}: the folder {target.parent} does not exist"
+    assert not (tmp_path / "no").exists()
+
+
+FILE_OUTPUTS = [
+    ("record", "--scenario", "hang", "-o", "{out}"),
+    ("neem", "export", "examples/demos/hang_healingsalve_00.json", "-o", "{out}"),
+    ("neem", "ingest", "examples/demos/hang_healingsalve_00.json", "--save", "{out}"),
+    ("run", "tests/data/sim/lab_hang.json", "--scene", "lab", "--render", "{out}"),
+    ("shadow", "collect", "-n", "2", "-o", "{out}"),
+    ("shadow", "eval", "models", "data.npz", "--plot", "{out}"),
+    ("optimize", "program.json", "-o", "{out}"),
+    ("optimize", "program.json", "-o", "{ok}", "--plot", "{out}"),
+]
+
+
+@pytest.mark.parametrize("argv", FILE_OUTPUTS, ids=lambda a: " ".join(a[:2]) + " " + a[-2])
+def test_output_files_need_an_existing_folder(argv, tmp_path, capsys):
+    from api.cli import main
+
+    missing = tmp_path / "missing" / "out.file"
+    args = [a.format(out=missing, ok=tmp_path / "ok.json") for a in argv]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err == f"nrp: {argv[-2]} {missing}: the folder {missing.parent} does not exist\n"
+    assert not missing.parent.exists()
+
+
+@pytest.mark.parametrize("command", [["synth", "examples/demos/hang_healingsalve_00.json", "--scene", "lab"],
+                                     ["eval", "examples/demos", "--scene", "lab"],
+                                     ["batch", "examples/demos", "--scene", "lab"],
+                                     ["shadow", "train", "data.npz"]], ids=lambda c: c[0])
+def test_output_folders_are_made_but_not_over_a_file(command, tmp_path, capsys):
+    from api.cli import main
+
+    a_file = tmp_path / "taken"
+    a_file.write_text("")
+    assert main([*command, "-o", str(a_file)]) == 2
+    assert capsys.readouterr().err == f"nrp: -o {a_file}: is a file, expected a folder\n"
+
+
+def test_an_output_file_may_not_be_a_folder(tmp_path, capsys):
+    from api.cli import main
+
+    assert main(["neem", "export", "examples/demos/hang_healingsalve_00.json", "-o", str(tmp_path)]) == 2
+    assert capsys.readouterr().err == f"nrp: -o {tmp_path}: is a folder, expected a file name\n"
+
