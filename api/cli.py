@@ -46,6 +46,20 @@ class UsageError(Exception):
     """A mistake the user can fix; printed as one line, exit status 2."""
 
 
+class Interrupted(Exception):
+    """Ctrl-C in a long run: the message (one line) says what was kept and how to resume; exit 130."""
+
+
+def resume_command(args: argparse.Namespace) -> str:
+    """The command line that ran ``args`` (rerunning it resumes an interrupted run)::
+
+        resume_command(args)        # "nrp shadow collect -n 1000 -o out/spiral.npz"
+    """
+    import shlex
+
+    return shlex.join(["nrp", *args.argv])
+
+
 # ---------------------------------------------------------------- query / console
 def cmd_query(args: argparse.Namespace) -> int:
     from kb.bridge import KnowledgeBase
@@ -290,10 +304,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    """``nrp eval``: each demonstration's row is saved as it is done in ``OUT/eval.partial.json``
+    (:class:`sim.evaluate.Checkpoint`); after Ctrl-C the same command resumes from there."""
     import time
 
     from kb.bridge import KnowledgeBase
-    from sim.evaluate import evaluate_demos, plot, table, write_csv
+    from sim.evaluate import Checkpoint, evaluate_demos, plot, table, write_csv
     from sim.scene import SceneError, load_scene
 
     folder = Path(args.folder)
@@ -301,23 +317,38 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise UsageError(f"{folder}: no demonstrations (*.json) at its top level")
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
+    checkpoint = Checkpoint(out / "eval.partial.json", folder, {
+        "folder": str(folder.resolve()), "scene": args.scene, "perturb_seeds": args.perturb_seeds,
+        "max_candidates": args.max_candidates})
+    done = checkpoint.load()
+    total = len(list(folder.glob("*.json")))
+    if done:
+        print(f"resuming: {len(done)} of {total} demos done in {checkpoint.path}", flush=True)
     t0 = time.perf_counter()
 
     def progress(row) -> None:
+        checkpoint.add(row)
         print(f"{row.demo:<32} cands {row.candidates:>3} (tried {row.considered}), grounded {row.grounded}, "
               f"task {row.task_successes}/{row.executions}  [{row.synth_time:.1f} s + {row.exec_time:.1f} s]",
               flush=True)
 
-    with KnowledgeBase() as kb:
-        try:
-            scene = load_scene(kb, args.scene)
-        except SceneError as exc:
-            raise UsageError(str(exc)) from None
-        rows = evaluate_demos(kb, folder, scene, perturb_seeds=args.perturb_seeds,
-                              max_candidates=args.max_candidates, progress=progress)
+    try:
+        with KnowledgeBase() as kb:
+            try:
+                scene = load_scene(kb, args.scene)
+            except SceneError as exc:
+                raise UsageError(str(exc)) from None
+            rows = evaluate_demos(kb, folder, scene, perturb_seeds=args.perturb_seeds,
+                                  max_candidates=args.max_candidates, progress=progress, done=done)
+    except KeyboardInterrupt:
+        kept = checkpoint.count()
+        raise Interrupted(f"interrupted: kept the results of {kept} of {total} demos in {checkpoint.path}; "
+                          f"resume with: {resume_command(args)}" if kept else
+                          f"interrupted before the first demo was done; rerun: {resume_command(args)}") from None
     wall = time.perf_counter() - t0
     write_csv(rows, out / "eval.csv")
     plot(rows, out / "eval.png", title=f"{folder.name} in scene {args.scene}")
+    checkpoint.clear()
     print()
     print(table(rows))
     print(f"\n{len(rows)} demos in {wall:.0f} s; wrote {out / 'eval.csv'} and {out / 'eval.png'}")
@@ -381,7 +412,9 @@ def _boxes(items: Sequence[str]) -> dict[str, tuple[float, float]]:
 
 
 def cmd_shadow_collect(args: argparse.Namespace) -> int:
-    from shadow.data import HoleDistribution, collect, peg_search_program, save_executions
+    """``nrp shadow collect``: executions are saved as they finish in ``OUTPUT.partial/``
+    (:class:`shadow.data.Checkpoint`); after Ctrl-C the same command resumes from there."""
+    from shadow.data import SEARCH_PARAMS, Checkpoint, HoleDistribution, collect, peg_search_program, save_executions
     from synth.program import Program, ProgramError
 
     try:
@@ -389,17 +422,32 @@ def cmd_shadow_collect(args: argparse.Namespace) -> int:
     except (OSError, ProgramError) as exc:
         raise UsageError(f"{args.program}: {exc}") from None
     holes = HoleDistribution(_pair(args.hole_mean, "--hole-mean"), _pair(args.hole_sigma, "--hole-sigma"))
-    vary = args.vary or None
+    vary, box = list(args.vary or SEARCH_PARAMS), _boxes(args.box)
+    out = Path(args.output)
+    checkpoint = Checkpoint(out.with_name(out.name + ".partial"), {
+        "program": program.to_json(), "n": args.n, "seed": args.seed, "vary": vary, "box": box,
+        "hole_mean": list(holes.mean), "hole_sigma": list(holes.sigma)}, program)
+    try:
+        done = checkpoint.load()
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if done:
+        print(f"resuming: {len(done)} of {args.n} executions done in {checkpoint.folder}")
     bar, advance = _progress_bar("executions", args.n)
     try:
         with bar:
-            kwargs = {"vary": vary} if vary else {}
-            runs = collect(program, args.n, box=_boxes(args.box), holes=holes, seed=args.seed, workers=args.workers,
-                           progress=lambda done, n: advance(done), **kwargs)
+            runs = collect(program, args.n, vary=vary, box=box, holes=holes, seed=args.seed, workers=args.workers,
+                           done=done, finished=checkpoint.add, progress=lambda done, n: advance(done))
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    out = save_executions(args.output, runs, program=program.to_json(), cell="peg", seed=args.seed,
-                          hole_mean=list(holes.mean), hole_sigma=list(holes.sigma), box=_boxes(args.box))
+    except KeyboardInterrupt:
+        kept = checkpoint.count()
+        raise Interrupted(f"interrupted: kept {kept} of {args.n} executions in {checkpoint.folder}; "
+                          f"resume with: {resume_command(args)}" if kept else
+                          f"interrupted before the first execution finished; rerun: {resume_command(args)}") from None
+    out = save_executions(out, runs, program=program.to_json(), cell="peg", seed=args.seed,
+                          hole_mean=list(holes.mean), hole_sigma=list(holes.sigma), box=box)
+    checkpoint.clear()
     ok = sum(r.success for r in runs)
     print(f"wrote {out}: {len(runs)} executions of {program.name} ({ok} succeeded), "
           f"{sum(len(r.results) for r in runs)} skill trajectories")
@@ -911,7 +959,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv
     func: Callable[[argparse.Namespace], int] = args.func
     try:
         check_outputs(args)
@@ -919,6 +969,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as exc:
         print(f"nrp: {exc}", file=sys.stderr)
         return 2
+    except Interrupted as exc:
+        print(f"nrp: {exc}", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print("nrp: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

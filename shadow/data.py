@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
@@ -46,7 +45,7 @@ from synth.program import NRP, SKILL_TYPES, Program, Skill, Subprogram
 if TYPE_CHECKING:
     from shadow.program import ShadowProgram
 
-__all__ = ["Execution", "HoleDistribution", "ProgramDataset", "SkillDataset", "collect", "data_hash", "execute",
+__all__ = ["Checkpoint", "Execution", "HoleDistribution", "ProgramDataset", "SkillDataset", "collect", "data_hash", "execute",
            "load_executions", "peg_search_program", "sample_values", "save_executions", "summarize", "worker_pool"]
 
 #: The parameters the experiment varies by default (the spiral's shape and speed).
@@ -170,32 +169,51 @@ def execute(cell, program: Program, offset: Sequence[float]) -> list[SkillResult
     return results
 
 
-def _run_chunk(job: tuple[dict, list[dict], list[list[float]]]) -> list[tuple[dict, list[float], list[dict]]]:
-    """Worker: execute a program for each (values, offset); results as plain dicts."""
+_WORKER_CELL = None     # a worker process's peg cell, built by its first execution
+
+
+def _ignore_sigint() -> None:
+    """Pool initializer: workers ignore Ctrl-C (the terminal sends it to the whole process
+    group); the parent stops them, so an interrupt prints no worker tracebacks."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_one(job: tuple[int, dict, dict, list[float]]) -> tuple[int, list[dict]]:
+    """Worker: execute the program of ``job = (index, program, values, offset)`` in this
+    process's peg cell; returns ``(index, skill results as plain dicts)``."""
+    global _WORKER_CELL
     from sim.cells import PegCell
 
-    program_json, values_list, offsets = job
-    program = Program.from_json(program_json)
-    cell = PegCell()
-    out = []
-    for values, offset in zip(values_list, offsets):
-        results = execute(cell, program.with_values(values), offset)
-        out.append((values, offset, [r.__dict__ for r in results]))
-    return out
+    index, program_json, values, offset = job
+    if _WORKER_CELL is None:
+        _WORKER_CELL = PegCell()
+    results = execute(_WORKER_CELL, Program.from_json(program_json).with_values(values), offset)
+    return index, [r.__dict__ for r in results]
 
 
 def collect(program: Program, n: int, *, vary: Sequence[str] = SEARCH_PARAMS,
             box: Mapping[str, tuple[float, float]] | None = None, holes: HoleDistribution = HoleDistribution(),
             seed: int = 0, workers: int = 1, values: Sequence[Mapping[str, Any]] | None = None,
-            progress: Callable[[int, int], None] | None = None, cell=None, pool=None) -> list[Execution]:
-    """``n`` executions of ``program`` in the peg cell (module docs).
+            progress: Callable[[int, int], None] | None = None, cell=None, pool=None,
+            done: Mapping[int, Execution] | None = None,
+            finished: Callable[[int, Execution], None] | None = None) -> list[Execution]:
+    """``n`` executions of ``program`` in the peg cell (module docs), in order.
 
     ``values`` gives the varied parameters of each execution explicitly (then ``vary`` and
-    ``box`` are unused); ``workers`` > 1 runs chunks in that many processes (each builds its
-    own cell); ``progress(done, n)`` is called as executions finish; ``cell`` reuses a
+    ``box`` are unused); ``workers`` > 1 runs executions in that many processes (each builds its
+    own cell once); ``progress(done, n)`` is called as executions finish; ``cell`` reuses a
     :class:`sim.cells.PegCell` in this process (with one worker); ``pool`` reuses a
     ``multiprocessing`` pool of ``workers`` processes (:func:`worker_pool`) across many calls,
     saving each call the workers' start-up (seconds: they import torch and MuJoCo).
+
+    Resuming: the parameters and hole offsets of all ``n`` executions are drawn from ``seed``
+    first, so execution ``i`` is the same whichever others ran. ``done`` maps indices to
+    executions finished before (they are not run again) and ``finished(i, execution)`` is called
+    for each new one as it finishes (:class:`Checkpoint` saves them)::
+
+        runs = collect(program, 200, done=checkpoint.load(), finished=checkpoint.add)
     """
     if n < 1:
         raise ValueError(f"collect: n must be >= 1, got {n}")
@@ -206,40 +224,43 @@ def collect(program: Program, n: int, *, vary: Sequence[str] = SEARCH_PARAMS,
     elif len(values) != n:
         raise ValueError(f"collect: {len(values)} value sets for {n} executions")
     jobs_values = [dict(v) for v in values]
-    chunk = max(1, min(50, math.ceil(n / max(workers, 1) / 4)))
-    jobs = [(program.to_json(), jobs_values[i:i + chunk], offsets[i:i + chunk].tolist()) for i in range(0, n, chunk)]
-    runs: list[Execution] = []
+    runs: dict[int, Execution] = dict(done or {})
+    if any(not 0 <= i < n for i in runs):
+        raise ValueError(f"collect: finished executions {sorted(i for i in runs if not 0 <= i < n)} outside 0..{n - 1}")
+    skills = len(list(program.skills()))
 
-    def take(part):
-        for vals, offset, results in part:
-            runs.append(Execution(vals, np.asarray(offset), [SkillResult(**r) for r in results],
-                                  complete=len(results) == len(list(program.skills()))))
+    def take(i: int, results: list[SkillResult]) -> None:
+        runs[i] = Execution(jobs_values[i], np.asarray(offsets[i]), results, complete=len(results) == skills)
+        if finished is not None:
+            finished(i, runs[i])
         if progress is not None:
             progress(len(runs), n)
 
+    todo = [i for i in range(n) if i not in runs]
     if workers <= 1:
         from sim.cells import PegCell
 
         cell = cell or PegCell()
-        for vals, offset in zip(jobs_values, offsets):
-            results = execute(cell, program.with_values(vals), offset)
-            runs.append(Execution(vals, offset, results, complete=len(results) == len(list(program.skills()))))
-            if progress is not None:
-                progress(len(runs), n)
-        return runs
+        for i in todo:
+            take(i, execute(cell, program.with_values(jobs_values[i]), offsets[i]))
+        return [runs[i] for i in range(n)]
+    jobs = [(i, program.to_json(), jobs_values[i], offsets[i].tolist()) for i in todo]
+
+    def run_on(p) -> None:
+        for i, results in p.imap_unordered(_run_one, jobs):
+            take(i, [SkillResult(**r) for r in results])
+
     if pool is not None:
-        for part in pool.imap(_run_chunk, jobs):
-            take(part)
-        return runs
-    with worker_pool(workers) as own:
-        for part in own.imap(_run_chunk, jobs):
-            take(part)
-    return runs
+        run_on(pool)
+    else:
+        with worker_pool(workers) as own:
+            run_on(own)
+    return [runs[i] for i in range(n)]
 
 
 def worker_pool(workers: int):
-    """A pool of ``workers`` fresh (spawned) processes for :func:`collect`'s ``pool``; use it as a
-    context manager::
+    """A pool of ``workers`` fresh (spawned) processes for :func:`collect`'s ``pool``, which
+    ignore Ctrl-C (the parent handles it); use it as a context manager::
 
         with worker_pool(2) as pool:
             for generation in range(20):
@@ -247,7 +268,7 @@ def worker_pool(workers: int):
     """
     import multiprocessing as mp
 
-    return mp.get_context("spawn").Pool(workers)
+    return mp.get_context("spawn").Pool(workers, initializer=_ignore_sigint)
 
 
 def save_executions(path: str | Path, runs: Sequence[Execution], **meta: Any) -> Path:
@@ -282,6 +303,55 @@ def load_executions(path: str | Path, program: Program) -> list[Execution]:
         runs.append(Execution(dict(values[e]) if values else {}, np.asarray(batch.meta["hole_offset"][picked[0]]),
                               results, complete=len(picked) == skills))
     return runs
+
+
+class Checkpoint:
+    """The finished executions of one :func:`collect` run, one file each in ``folder``, saved as
+    they finish, so that an interrupted run resumes where it stopped.
+
+    ``settings`` (JSON-able: the program, ``n``, seed, what is varied, the holes) is written to
+    ``folder/settings.json`` by the first :meth:`load`; a later :meth:`load` with other settings
+    raises ``ValueError`` (those executions belong to another run)::
+
+        checkpoint = Checkpoint(Path("out/spiral.npz.partial"), settings, program)
+        runs = collect(program, n, seed=seed, done=checkpoint.load(), finished=checkpoint.add)
+        save_executions("out/spiral.npz", runs)
+        checkpoint.clear()
+    """
+
+    def __init__(self, folder: str | Path, settings: Mapping[str, Any], program: Program) -> None:
+        self.folder, self.program = Path(folder), program
+        self.settings = json.loads(json.dumps(dict(settings)))
+
+    def load(self) -> dict[int, Execution]:
+        """The executions finished so far, by index (creates the folder on first use)."""
+        manifest = self.folder / "settings.json"
+        if manifest.exists():
+            saved = json.loads(manifest.read_text(encoding="utf-8"))
+            if saved != self.settings:
+                other = sorted(k for k in set(saved) | set(self.settings) if saved.get(k) != self.settings.get(k))
+                raise ValueError(f"{self.folder}: holds executions of a run with other settings "
+                                 f"({', '.join(other)}); rerun that command or delete the folder")
+        else:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            manifest.write_text(json.dumps(self.settings, indent=1) + "\n", encoding="utf-8")
+        return {int(p.stem): load_executions(p, self.program)[0]
+                for p in sorted(self.folder.glob("*.npz")) if p.stem.isdigit()}
+
+    def add(self, index: int, run: Execution) -> None:
+        """Save execution ``index`` (atomically: an interrupted write leaves no half file)."""
+        tmp = save_executions(self.folder / f"{index:06d}.part.npz", [run])
+        tmp.replace(self.folder / f"{index:06d}.npz")
+
+    def count(self) -> int:
+        """How many executions are saved."""
+        return sum(1 for p in self.folder.glob("*.npz") if p.stem.isdigit())
+
+    def clear(self) -> None:
+        """Delete the folder (once the whole run is saved elsewhere)."""
+        import shutil
+
+        shutil.rmtree(self.folder, ignore_errors=True)
 
 
 def data_hash(batch: TrajectoryBatch) -> str:

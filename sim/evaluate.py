@@ -41,7 +41,7 @@ from typing import Any, Iterable, Mapping
 
 import mujoco
 
-__all__ = ["GOAL_TASKS", "DemoResult", "evaluate_demo", "evaluate_demos", "goal_for", "parse_goal", "plot", "render",
+__all__ = ["GOAL_TASKS", "Checkpoint", "DemoResult", "evaluate_demo", "evaluate_demos", "goal_for", "parse_goal", "plot", "render",
            "summarize", "table", "variant_of", "write_csv"]
 
 NRP = "http://w3id.org/nrp/robot#"
@@ -205,15 +205,79 @@ def evaluate_demo(kb, path: str | Path, scene, *, perturb_seeds: int = 0, max_ca
 
 
 def evaluate_demos(kb, folder: str | Path, scene, *, perturb_seeds: int = 0, max_candidates: int = 4,
-                   progress=None) -> list[DemoResult]:
-    """:func:`evaluate_demo` for every ``*.json`` at the top level of ``folder`` (sorted)."""
+                   progress=None, done: Mapping[str, DemoResult] | None = None) -> list[DemoResult]:
+    """:func:`evaluate_demo` for every ``*.json`` at the top level of ``folder`` (sorted).
+
+    ``done`` maps demo file names to rows evaluated before (:class:`Checkpoint`), which are
+    kept instead of evaluated again; ``progress(row)`` is called for each new row as it is done::
+
+        rows = evaluate_demos(kb, "examples/demos", scene, done=checkpoint.load(), progress=checkpoint.add)
+    """
     rows = []
     for path in sorted(Path(folder).glob("*.json")):
+        if done and path.name in done:
+            rows.append(done[path.name])
+            continue
         row = evaluate_demo(kb, path, scene, perturb_seeds=perturb_seeds, max_candidates=max_candidates)
         rows.append(row)
         if progress:
             progress(row)
     return rows
+
+
+class Checkpoint:
+    """The rows of one :func:`evaluate_demos` run, saved after each demonstration in a JSON file
+    (``OUT/eval.partial.json``), so that an interrupted evaluation resumes where it stopped.
+
+    A row is reused only for a demonstration file of the same name and content (sha256) under
+    the same ``settings`` (the folder, scene, seeds, candidates); others are evaluated again::
+
+        checkpoint = Checkpoint(Path("eval_out/eval.partial.json"), folder, settings)
+        rows = evaluate_demos(kb, folder, scene, done=checkpoint.load(), progress=checkpoint.add)
+        checkpoint.clear()
+    """
+
+    def __init__(self, path: str | Path, folder: str | Path, settings: Mapping[str, Any]) -> None:
+        import json
+
+        self.path, self.folder = Path(path), Path(folder)
+        self.settings = json.loads(json.dumps(dict(settings)))
+        self._rows: dict[str, dict[str, Any]] = {}
+
+    def _digest(self, name: str) -> str:
+        import hashlib
+
+        return hashlib.sha256((self.folder / name).read_bytes()).hexdigest()
+
+    def load(self) -> dict[str, DemoResult]:
+        """The rows saved by an earlier run with these settings whose demonstrations are unchanged."""
+        import json
+
+        if not self.path.exists():
+            return {}
+        saved = json.loads(self.path.read_text(encoding="utf-8"))
+        if saved.get("settings") != self.settings:
+            return {}
+        self._rows = {name: entry for name, entry in saved.get("rows", {}).items()
+                      if (self.folder / name).is_file() and entry.get("sha256") == self._digest(name)}
+        return {name: DemoResult(**entry["row"]) for name, entry in self._rows.items()}
+
+    def add(self, row: DemoResult) -> None:
+        """Save one more row (the file is replaced atomically)."""
+        import json
+
+        self._rows[row.demo] = {"sha256": self._digest(row.demo), "row": asdict(row)}
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text(json.dumps({"settings": self.settings, "rows": self._rows}, indent=1) + "\n", encoding="utf-8")
+        tmp.replace(self.path)
+
+    def count(self) -> int:
+        """How many rows are saved."""
+        return len(self._rows)
+
+    def clear(self) -> None:
+        """Delete the file (once the evaluation's results are written)."""
+        self.path.unlink(missing_ok=True)
 
 
 def summarize(rows: Iterable[DemoResult]) -> list[dict[str, Any]]:
