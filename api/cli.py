@@ -3,8 +3,8 @@
 Usage::
 
     nrp query "subclass_of(shop:'HealingSalve', C)"      # a table of answers
-    nrp query --json "instance_of(X, shop:'Product')"
-    nrp console                                          # SWI-Prolog toplevel with the KB
+    nrp query --json "instance_of(X, shop:'Product')"   # the products of every scene (--scene lab: one)
+    nrp console                                          # SWI-Prolog toplevel with the KB and the scenes
     nrp kb check                                         # HermiT consistency check
     nrp kb import-soma ~/soma                            # use the real SOMA + DUL
     nrp record --scenario hang --seed 7 -o demo.json     # a MuJoCo demonstration
@@ -61,10 +61,39 @@ def resume_command(args: argparse.Namespace) -> str:
 
 
 # ---------------------------------------------------------------- query / console
+def _scene_options(parser: argparse.ArgumentParser) -> None:
+    """``--scene NAME`` (repeatable) and ``--no-scenes``: which scene maps a KB command loads."""
+    parser.add_argument("--scene", action="append", metavar="NAME",
+                        help="load this scene's map (a name in sim/scenes/ or a path to its .xml/.ttl) into graph "
+                             "scene/<name>; repeatable (default: every scene)")
+    parser.add_argument("--no-scenes", action="store_true", help="load no scene map")
+
+
+def load_scenes(kb, args: argparse.Namespace) -> list:
+    """Load the scene maps :func:`_scene_options` selected into ``kb`` (each checked against its
+    MJCF and the KB, see :func:`sim.scene.load_scene`) and return the scenes::
+
+        with KnowledgeBase() as kb:
+            load_scenes(kb, args)           # every scene of sim/scenes/ unless --scene / --no-scenes
+    """
+    from sim.scene import SceneError, list_scenes, load_scene
+
+    if args.no_scenes and args.scene:
+        raise UsageError("--scene and --no-scenes: give one or the other")
+    scenes = []
+    for name in [] if args.no_scenes else (args.scene or list_scenes()):
+        try:
+            scenes.append(load_scene(kb, name))
+        except SceneError as exc:
+            raise UsageError(str(exc)) from None
+    return scenes
+
+
 def cmd_query(args: argparse.Namespace) -> int:
     from kb.bridge import KnowledgeBase
 
     with KnowledgeBase(timeout=args.timeout) as kb:
+        load_scenes(kb, args)
         try:
             answers, truncated = kb.query_page(args.goal, max_answers=args.max)
         except PrologError as exc:
@@ -110,10 +139,16 @@ def print_answers(answers: list[dict], truncated: bool, *, full_iris: bool = Fal
 
 
 def cmd_console(args: argparse.Namespace) -> int:
+    """``nrp console``: SWI-Prolog's toplevel on ``console.pl``, given the checked scene maps as
+    ``scene/<name>=<file.ttl>`` arguments (console.pl loads them)."""
+    from kb.bridge import KnowledgeBase
+
     swipl = shutil.which("swipl")
     if swipl is None:
         raise UsageError("swipl is not on PATH: run scripts/install.sh")
-    argv = [swipl, "-q", str(PROLOG_DIR / "console.pl")]
+    with KnowledgeBase() as kb:
+        scenes = load_scenes(kb, args)
+    argv = [swipl, "-q", str(PROLOG_DIR / "console.pl"), *(f"{s.graph}={s.ttl_path.resolve()}" for s in scenes)]
     soma = args.soma_dir or soma_dir_setting()
     env = dict(os.environ)
     if soma:
@@ -789,10 +824,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max", type=int, default=100, help="at most this many answers (default 100)")
     p.add_argument("--timeout", type=float, default=10.0, help="time limit in seconds (default 10)")
     p.add_argument("--full-iris", action="store_true", help="print full IRIs instead of CURIEs")
+    _scene_options(p)
     p.set_defaults(func=cmd_query)
 
     p = sub.add_parser("console", help="open the SWI-Prolog toplevel with the knowledge base loaded")
     p.add_argument("--soma-dir", help="load the real SOMA.owl and DUL.owl from this folder")
+    _scene_options(p)
     p.set_defaults(func=cmd_console)
 
     kb = sub.add_parser("kb", help="knowledge-base maintenance").add_subparsers(dest="kb_command",

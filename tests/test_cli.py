@@ -73,6 +73,41 @@ def test_import_soma_loads_the_real_soma_and_dul(tmp_path):
     assert proc.returncode == 0 and "3 answers" in proc.stdout, proc.stderr
 
 
+LAB, SUPERMARKET = "http://w3id.org/nrp/scene/lab#", "http://w3id.org/nrp/scene/supermarket#"
+
+
+def test_query_answers_over_the_scene_maps():
+    proc = run("query", "--json", "instance_of(X, shop:'Product')")              # README's example
+    assert proc.returncode == 0, proc.stderr
+    products = {a["X"] for a in json.loads(proc.stdout)["answers"]}
+    assert LAB + "HealingSalve_0" in products and SUPERMARKET + "BatteryPack_0" in products
+    proc = run("query", "--json", "--scene", "lab", "instance_of(X, shop:'Product')")
+    assert {a["X"] for a in json.loads(proc.stdout)["answers"]} == {LAB + "HealingSalve_0"}
+    proc = run("query", "--json", "--scene", "lab", "--scene", "supermarket", "instance_of(X, shop:'Product')")
+    assert {a["X"] for a in json.loads(proc.stdout)["answers"]} == products
+    proc = run("query", "--json", "--no-scenes", "instance_of(X, shop:'Product')")
+    assert proc.returncode == 1 and json.loads(proc.stdout)["answers"] == []
+    proc = run("query", "--scene", "lab", "--no-scenes", "true")
+    assert proc.returncode == 2 and proc.stderr == "nrp: --scene and --no-scenes: give one or the other\n"
+    proc = run("query", "--scene", "nowhere", "true")
+    assert proc.returncode == 2 and "nowhere.xml: no such file" in proc.stderr
+
+
+def console(*args: str, goal: str) -> subprocess.CompletedProcess:
+    return subprocess.run([*NRP, "console", *args], input=goal + "\n", capture_output=True, text=True, cwd=ROOT,
+                          timeout=120)
+
+
+def test_console_loads_the_scene_maps():
+    proc = console(goal=f"instance_of('{SUPERMARKET}BatteryPack_0', shop:'Product').")
+    assert "scene/lab-" in proc.stdout and "scene/supermarket-" in proc.stdout
+    assert "true." in proc.stdout, proc.stdout + proc.stderr
+    proc = console("--scene", "lab", goal=f"instance_of('{LAB}HealingSalve_0', shop:'Product').")
+    assert "scene/lab-" in proc.stdout and "scene/supermarket" not in proc.stdout and "true." in proc.stdout
+    proc = console("--no-scenes", goal="kb_loaded(G, _), sub_atom(G, 0, _, _, 'scene/').")
+    assert "scene/" not in proc.stdout.split("\n", 1)[0] and "false." in proc.stdout
+
+
 def test_console_answers_a_goal_on_stdin():
     proc = subprocess.run(["swipl", "-q", str(ROOT / "kb/prolog/console.pl")], input="subclass_of(shop:'ShelfMountingBar', nrp:'Peg').\n",
                           capture_output=True, text=True, timeout=60)

@@ -1,21 +1,45 @@
-/*  The nrp Prolog console: `nrp console` runs `swipl -q console.pl`.
+/*  The nrp Prolog console: `nrp console` runs `swipl -q console.pl [Graph=File ...]`.
 
     Loads the knowledge base and the bundled ontologies (or the real SOMA
-    and DUL when NRP_SOMA_DIR is set), prints a banner, and leaves you at
-    SWI-Prolog's own toplevel, with its history and line editing.
+    and DUL when NRP_SOMA_DIR is set), then each scene map given on the
+    command line as `scene/<name>=<file.ttl>` (nrp console passes every
+    scene it checked), prints a banner, and leaves you at SWI-Prolog's own
+    toplevel, with its history and line editing.
 */
 
 :- use_module(library(semweb/rdf11)).
+:- use_module(library(apply)).
 :- use_module(nrp).
 
 :- initialization(console_start).
+
+%!  console_start is det.
+%
+%   Load the ontologies and the scene maps of the command line, print the banner.
 
 console_start :-
     (   getenv('NRP_SOMA_DIR', Dir)
     ->  nrp_load_ontologies([soma_dir(Dir)])
     ;   nrp_load_ontologies
     ),
+    current_prolog_flag(argv, Argv),
+    maplist(graph_file, Argv, Pairs),
+    kb_load_all(Pairs),
     banner.
+
+%!  graph_file(+Arg, -Pair) is det.
+%
+%   Pair is `File-Graph` of a command-line argument `Graph=File`.
+%
+%   @error domain_error(graph_file_argument, Arg) if Arg has no `=`.
+
+graph_file(Arg, File-Graph) :-
+    (   sub_atom(Arg, Before, _, After, '=')
+    ->  sub_atom(Arg, 0, Before, _, Graph),
+        sub_atom(Arg, _, After, 0, File)
+    ;   domain_error(graph_file_argument, Arg)
+    ),
+    !.
 
 banner :-
     findall(G-N, kb_loaded(G, N), Graphs),
