@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # One-command set-up of nrp on a fresh Debian/Ubuntu machine:
-#   system packages (SWI-Prolog with semweb/plunit, OSMesa for offscreen rendering, Java for HermiT)
+#   system packages (SWI-Prolog with semweb/plunit, and swi-prolog-nox for library(editline):
+#   line editing and history in `nrp console`; OSMesa for offscreen rendering, Java for HermiT)
 #   then a virtualenv in .venv with the pinned Python packages and nrp itself (editable).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-APT_PACKAGES=(swi-prolog-core swi-prolog-core-packages libosmesa6)
+APT_PACKAGES=(swi-prolog-core swi-prolog-core-packages swi-prolog-nox libosmesa6)
 command -v java >/dev/null 2>&1 || APT_PACKAGES+=(default-jre-headless)
 missing=()
 for p in "${APT_PACKAGES[@]}"; do

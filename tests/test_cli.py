@@ -193,3 +193,76 @@ def test_an_output_file_may_not_be_a_folder(tmp_path, capsys):
     assert main(["neem", "export", "examples/demos/hang_healingsalve_00.json", "-o", str(tmp_path)]) == 2
     assert capsys.readouterr().err == f"nrp: -o {tmp_path}: is a folder, expected a file name\n"
 
+
+
+# --------------------------------------------------------------------------- console on a terminal
+
+
+def _read_until(fd: int, done, limit: float = 120.0) -> bytes:
+    """Read the pseudo-terminal until ``done(text)`` (or EOF, or ``limit`` s as a safety net)."""
+    import select
+    import time
+
+    text, end = b"", time.monotonic() + limit
+    while not done(text) and time.monotonic() < end:
+        ready, _, _ = select.select([fd], [], [], 0.5)
+        if ready:
+            try:
+                chunk = os.read(fd, 4096)
+            except OSError:            # the child closed the terminal
+                break
+            if not chunk:
+                break
+            text += chunk
+    return text
+
+
+def _wait_for_raw_mode(fd: int, limit: float = 120.0) -> bool:
+    """Wait until the terminal leaves canonical (cooked) mode: a line editor reads keys itself."""
+    import termios
+    import time
+
+    end = time.monotonic() + limit
+    while time.monotonic() < end:
+        if not termios.tcgetattr(fd)[3] & termios.ICANON:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_console_on_a_terminal_has_line_editing_and_history(tmp_path):
+    """The Up arrow recalls the previous goal (editline), instead of reaching Prolog as ``^[[A``."""
+    import pty
+    import shutil
+
+    probe = subprocess.run(["swipl", "-g", "exists_source(library(editline)) -> halt(0) ; halt(1)"],
+                           capture_output=True, timeout=60)
+    if shutil.which("swipl") is None or probe.returncode != 0:
+        pytest.skip("SWI-Prolog's library(editline) is missing (Debian package swi-prolog-nox): run scripts/install.sh")
+    env = {**os.environ, "TERM": "xterm", "XDG_CONFIG_HOME": str(tmp_path), "HOME": str(tmp_path)}
+    pid, fd = pty.fork()
+    if pid == 0:                                                   # the child: nrp console on the terminal
+        os.chdir(ROOT)
+        os.execve(sys.executable, [*NRP, "console", "--no-scenes"], env)
+    try:
+        banner = _read_until(fd, lambda t: b"?- " in t)
+        assert b"nrp knowledge base" in banner and b"no line editing" not in banner, banner
+        assert _wait_for_raw_mode(fd), "the console reads lines in the terminal's cooked mode: no line editing"
+        os.write(fd, b'format("v~w~n", [42]).\r')
+        prompt_after_answer = lambda t: b"true." in t and t.split(b"true.")[-1].rstrip().endswith(b"?-")  # noqa: E731
+        first = _read_until(fd, prompt_after_answer)              # editline reads the next line now
+        assert first.count(b"v42") == 1, first
+        assert _wait_for_raw_mode(fd)
+        os.write(fd, b"\x1b[A\r")                                   # Up arrow, Enter: the same goal again
+        again = _read_until(fd, lambda t: b"true." in t or b"rror" in t)
+        assert again.count(b"v42") == 1 and b"true." in again, again
+        assert b"^[[A" not in again and b"rror" not in again
+        os.write(fd, b"halt.\r")
+        _read_until(fd, lambda t: False, limit=30)                 # until the console exits
+    finally:
+        try:
+            os.kill(pid, 9)
+        except ProcessLookupError:
+            pass
+        os.waitpid(pid, 0)
+        os.close(fd)

@@ -4,7 +4,8 @@
     and DUL when NRP_SOMA_DIR is set), then each scene map given on the
     command line as `scene/<name>=<file.ttl>` (nrp console passes every
     scene it checked), prints a banner, and leaves you at SWI-Prolog's own
-    toplevel, with its history and line editing.
+    toplevel, with its history and line editing (library(editline), from
+    Debian's swi-prolog-nox; the banner says so if it is missing).
 */
 
 :- use_module(library(semweb/rdf11)).
@@ -25,7 +26,21 @@ console_start :-
     current_prolog_flag(argv, Argv),
     maplist(graph_file, Argv, Pairs),
     kb_load_all(Pairs),
-    banner.
+    banner,
+    line_editing_hint.
+
+%!  line_editing_hint is det.
+%
+%   On a terminal without library(editline) (Debian: package swi-prolog-nox), say how to get
+%   line editing and history; SWI-Prolog's toplevel uses editline by itself when it is there.
+
+line_editing_hint :-
+    (   stream_property(user_input, tty(true)),
+        \+ exists_source(library(editline)),
+        \+ exists_source(library(readline))
+    ->  format("  (no line editing or history: install swi-prolog-nox, see scripts/install.sh)~n")
+    ;   true
+    ).
 
 %!  graph_file(+Arg, -Pair) is det.
 %
