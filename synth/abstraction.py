@@ -27,16 +27,30 @@ from synth.neem import neem_namespace
 
 @dataclass(frozen=True)
 class Parameter:
-    """A task parameter: the ``role`` (CURIE) and the demonstrated object that filled it (trace id)."""
+    """A task parameter: the ``role`` (CURIE) and the demonstrated object that filled it (trace
+    id), ``None`` if no condition bound it (printed as ``_``)."""
 
     role: str
-    filler: str
+    filler: str | None
+
+    def __str__(self) -> str:
+        return f"{self.role}={'_' if self.filler is None else self.filler}"
 
 
 @dataclass(frozen=True)
 class ProofStep:
     """One condition that held: ``held`` in a situation (with its trace states), ``absent`` in
-    every situation of the scope, a ``fact`` about a parameter, or a ``measured`` TF value."""
+    every situation of the scope (a ``none(...)`` condition), a ``fact`` about a parameter, or a
+    ``measured`` TF value.
+
+    ``condition`` is the condition as the condition language writes it (``kb/prolog/conditions.pl``:
+    negations as ``none(R)`` and ``not_a(X, C)``, an unbound role as ``_``); ``negated``,
+    ``relation`` and ``args`` are the same machine-readable: whether it is a negation, the
+    relation (or fact) name under it, and its arguments (names, numbers, ``None`` for unbound)::
+
+        ProofStep("absent", "none(grasped(Salve_0, _))", "initial", negated=True, relation="grasped",
+                  args=("Salve_0", None))
+    """
 
     kind: str
     condition: str
@@ -44,12 +58,15 @@ class ProofStep:
     situation: str | None = None
     trace_states: tuple[str, ...] = ()
     value: float | None = None
+    negated: bool = False
+    relation: str | None = None
+    args: tuple[Any, ...] = ()
 
     def __str__(self) -> str:
         if self.kind == "held":
             return f"{self.scope}: {self.condition} in {self.situation} (trace states {', '.join(self.trace_states)})"
         if self.kind == "absent":
-            return f"{self.scope}: {self.condition} in no situation"
+            return f"{self.scope}: {self.condition}: in no situation"
         if self.kind == "measured":
             return f"{self.condition}: measured {self.value:.3f} m"
         return self.condition
@@ -71,11 +88,15 @@ class TaskCandidate:
 
 @dataclass(frozen=True)
 class Reason:
-    """Why ``task_type`` does not fit: ``condition`` failed in ``scope`` (``initial``/``runtime``/``terminal``)."""
+    """Why ``task_type`` does not fit: ``condition`` failed in ``scope`` (``initial``/``runtime``/``terminal``);
+    ``negated``, ``relation`` and ``args`` as in :class:`ProofStep`."""
 
     task_type: str
     scope: str
     condition: str
+    negated: bool = False
+    relation: str | None = None
+    args: tuple[Any, ...] = ()
 
     def __str__(self) -> str:
         when = {"initial": "at the start", "runtime": "throughout", "terminal": "at the end",
@@ -125,7 +146,7 @@ class Abstraction:
         for i, cand in enumerate(self.candidates[:limit], start=1):
             lines.append(f"candidate {i}: " + ", ".join(t.type for t in cand))
             for t in cand:
-                params = ", ".join(f"{p.role}={p.filler}" for p in t.parameters)
+                params = ", ".join(str(p) for p in t.parameters)
                 lines.append(f"  {t.type} by {t.action} [{t.start:.2f}-{t.end:.2f} s] ({params})")
                 lines.extend(f"      {step}" for step in t.proof)
         if self.truncated:
@@ -145,7 +166,10 @@ class _Names:
         return iri[len(self.ns):] if iri.startswith(self.ns) else curie(iri)
 
     def term(self, value: Any) -> str:
-        """Render a JSON term from the bridge (``{"functor", "args"}``) as Prolog-like text."""
+        """Render a JSON term from the bridge (``{"functor", "args"}``) as Prolog-like text; an
+        unbound variable (JSON null) is ``_``."""
+        if value is None:
+            return "_"
         if isinstance(value, dict):
             return f"{value['functor']}({', '.join(self.term(a) for a in value['args'])})"
         if isinstance(value, list):
@@ -154,17 +178,43 @@ class _Names:
             return self.name(value) if "://" in value else value
         return repr(value)
 
+    def value(self, value: Any) -> Any:
+        """A JSON term's argument as data: ``None`` if unbound, numbers as they are, names for
+        IRIs, text for compound terms."""
+        if value is None or isinstance(value, (int, float)):
+            return value
+        return self.term(value)
+
+    def condition(self, cond: Any, negated: bool = False) -> dict[str, Any]:
+        """``condition``, ``negated``, ``relation`` and ``args`` of a condition term; ``negated``
+        wraps a relation that held in no situation (an ``absent`` step) in ``none(...)``.
+
+        >>> _Names("t").condition({"functor": "grasped", "args": ["x", None]}, negated=True)
+        {'condition': 'none(grasped(x, _))', 'negated': True, 'relation': 'grasped', 'args': ('x', None)}
+        """
+        text = self.term(cond)
+        if negated:
+            text = f"none({text})"
+        elif isinstance(cond, dict) and cond["functor"] in ("none", "not_a"):
+            negated = True
+            cond = cond["args"][0] if cond["functor"] == "none" else {"functor": "is_a", "args": cond["args"]}
+        if isinstance(cond, dict):
+            return {"condition": text, "negated": negated, "relation": cond["functor"],
+                    "args": tuple(self.value(a) for a in cond["args"])}
+        return {"condition": text, "negated": negated, "relation": text, "args": ()}
+
 
 def _proof_step(names: _Names, step: dict) -> ProofStep:
     kind, args = step["functor"], step["args"]
     if kind == "held":
         scope, cond, situation, states = args
-        return ProofStep("held", names.term(cond), scope, names.name(situation), tuple(states))
+        return ProofStep("held", scope=scope, situation=names.name(situation), trace_states=tuple(states),
+                         **names.condition(cond))
     if kind == "absent":
-        return ProofStep("absent", names.term(args[1]), args[0])
+        return ProofStep("absent", scope=args[0], **names.condition(args[1], negated=True))
     if kind == "measured":
-        return ProofStep("measured", names.term(args[0]), value=float(args[1]))
-    return ProofStep("fact", names.term(args[0]))
+        return ProofStep("measured", value=float(args[1]), **names.condition(args[0]))
+    return ProofStep("fact", **names.condition(args[0]))
 
 
 def abstract(kb: KnowledgeBase, trace_id: str, *, max_candidates: int = 100,
@@ -189,7 +239,7 @@ def abstract(kb: KnowledgeBase, trace_id: str, *, max_candidates: int = 100,
             span = kb.query_one(f"has_time_interval({quote_atom(action)}, B, E)")
             result.failure = Failure(
                 names.name(action), span["B"], span["E"],
-                tuple(Reason(names.name(r["args"][0]), r["args"][2], names.term(r["args"][3])) for r in reasons))
+                tuple(Reason(names.name(r["args"][0]), r["args"][2], **names.condition(r["args"][3])) for r in reasons))
             return result
         sequence = []
         for task in term["args"][0]:
@@ -205,5 +255,5 @@ def _task_candidate(kb: KnowledgeBase, names: _Names, task: str) -> TaskCandidat
     task_type, action, start, end, params, proof = info
     return TaskCandidate(
         task=task, type=curie(task_type), action=names.name(action), start=start, end=end,
-        parameters=tuple(Parameter(curie(p["args"][0]), names.name(p["args"][1])) for p in params),
+        parameters=tuple(Parameter(curie(p["args"][0]), names.value(p["args"][1])) for p in params),
         proof=tuple(_proof_step(names, step) for step in proof))

@@ -253,3 +253,42 @@ def test_abstract_command(tmp_path):
                           cwd=ROOT, timeout=120)
     assert proc.returncode == 1
     assert "no consistent interpretation" in proc.stdout
+
+
+def nrp_abstract(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "api.cli", "abstract", *args], capture_output=True, text=True,
+                          cwd=ROOT, timeout=120)
+
+
+def test_abstract_prints_negations_and_unbound_roles():
+    """``none(R)`` conditions keep their ``none``, an unbound role is ``_`` (text) or null (JSON)."""
+    demo = str(DEMOS / "hang_healingsalve_00.json")
+    text = nrp_abstract(demo, "--max", "1").stdout
+    assert "initial: none(grasped(HealingSalve_0, Avatar_0_RightHand)): in no situation" in text
+    assert "terminal: none(supported(HealingSalve_0, _)): in no situation" in text
+    assert "None" not in text
+    out = json.loads(nrp_abstract(demo, "--max", "1", "--json").stdout)
+    steps = [step for task in out["candidates"][0] for step in task["proof"]]
+    absent = [s for s in steps if s["kind"] == "absent"]
+    assert absent and all(s["negated"] is True and s["condition"].startswith("none(") for s in absent)
+    assert {"kind": "absent", "condition": "none(supported(HealingSalve_0, _))", "scope": "terminal",
+            "situation": None, "trace_states": [], "value": None, "negated": True, "relation": "supported",
+            "args": ["HealingSalve_0", None]} in steps
+    held = [s for s in steps if s["kind"] == "held"]
+    assert held and all(s["negated"] is False and None not in s["args"] for s in held)
+    assert all(p["filler"] is not None for task in out["candidates"][0] for p in task["parameters"])
+
+    glitch = glob.glob(str(DEMOS / "special" / "hang_glitch_*.json"))[0]
+    text = nrp_abstract(glitch).stdout
+    assert "soon(touching_other(HealingSalve_0, Avatar_0_RightHand, _), 0.2) does not hold" in text
+    assert "None" not in text
+    reasons = json.loads(nrp_abstract(glitch, "--json").stdout)["failure"]["reasons"]
+    grasping = next(r for r in reasons if r["task_type"] == "soma:Grasping")
+    assert grasping["condition"] == "grasped(_, _)" and grasping["args"] == [None, None]
+    assert grasping["negated"] is False and grasping["relation"] == "grasped"
+    inserting = next(r for r in reasons if r["task_type"] == "nrp:InsertHoleOntoPeg")
+    assert inserting["args"] == ["HealingSalve_0", None]
+    retracting = next(r for r in reasons if r["task_type"] == "soma:Retracting")       # a none(...) that failed
+    assert retracting == {"task_type": "soma:Retracting", "scope": "initial",
+                          "condition": "none(grasped(_, Avatar_0_RightHand))", "negated": True,
+                          "relation": "grasped", "args": [None, "Avatar_0_RightHand"]}

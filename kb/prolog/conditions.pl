@@ -162,8 +162,7 @@ diagnosing(Act, Type, Goal) :-
 
 note_failure(N, Phase, Scope, Cond) :-
     (   nb_current(nrp_diagnose, Act-Type), Act \== []
-    ->  copy_term(Cond, Shown),
-        numbervars(Shown, 0, _, [singletons(true)]),
+    ->  copy_term(Cond, Shown),            % unbound roles stay variables (JSON null)
         phase_rank(Phase, R), scope_rank(Scope, SR),
         Progress is SR * 1000 + R * 100 + N,   % pre < run < post, then binding < check
         (   nb_current(nrp_failure, Failures) -> true ; Failures = [] ),
