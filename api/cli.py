@@ -3,8 +3,8 @@
 Usage::
 
     nrp query "subclass_of(shop:'HealingSalve', C)"      # a table of answers
-    nrp query --json "instance_of(X, shop:'Product')"
-    nrp console                                          # SWI-Prolog toplevel with the KB
+    nrp query --json "instance_of(X, shop:'Product')"   # the products of every scene (--scene lab: one)
+    nrp console                                          # SWI-Prolog toplevel with the KB and the scenes
     nrp kb check                                         # HermiT consistency check
     nrp kb import-soma ~/soma                            # use the real SOMA + DUL
     nrp record --scenario hang --seed 7 -o demo.json     # a MuJoCo demonstration
@@ -24,7 +24,9 @@ Usage::
     nrp optimize program.json --trajectories --scene lab -o optimized.json   # SPI-DP over planned motions
 
 Each subcommand is a small function ``cmd_<name>(args) -> int`` (the exit
-code); errors that users can fix print one line to stderr and exit 2.
+code); errors that users can fix print one line to stderr and exit 2. Output
+files must go into existing folders (checked before a command runs, see
+:func:`check_outputs`); output folders are created.
 """
 
 from __future__ import annotations
@@ -44,11 +46,54 @@ class UsageError(Exception):
     """A mistake the user can fix; printed as one line, exit status 2."""
 
 
+class Interrupted(Exception):
+    """Ctrl-C in a long run: the message (one line) says what was kept and how to resume; exit 130."""
+
+
+def resume_command(args: argparse.Namespace) -> str:
+    """The command line that ran ``args`` (rerunning it resumes an interrupted run)::
+
+        resume_command(args)        # "nrp shadow collect -n 1000 -o out/spiral.npz"
+    """
+    import shlex
+
+    return shlex.join(["nrp", *args.argv])
+
+
 # ---------------------------------------------------------------- query / console
+def _scene_options(parser: argparse.ArgumentParser) -> None:
+    """``--scene NAME`` (repeatable) and ``--no-scenes``: which scene maps a KB command loads."""
+    parser.add_argument("--scene", action="append", metavar="NAME",
+                        help="load this scene's map (a name in sim/scenes/ or a path to its .xml/.ttl) into graph "
+                             "scene/<name>; repeatable (default: every scene)")
+    parser.add_argument("--no-scenes", action="store_true", help="load no scene map")
+
+
+def load_scenes(kb, args: argparse.Namespace) -> list:
+    """Load the scene maps :func:`_scene_options` selected into ``kb`` (each checked against its
+    MJCF and the KB, see :func:`sim.scene.load_scene`) and return the scenes::
+
+        with KnowledgeBase() as kb:
+            load_scenes(kb, args)           # every scene of sim/scenes/ unless --scene / --no-scenes
+    """
+    from sim.scene import SceneError, list_scenes, load_scene
+
+    if args.no_scenes and args.scene:
+        raise UsageError("--scene and --no-scenes: give one or the other")
+    scenes = []
+    for name in [] if args.no_scenes else (args.scene or list_scenes()):
+        try:
+            scenes.append(load_scene(kb, name))
+        except SceneError as exc:
+            raise UsageError(str(exc)) from None
+    return scenes
+
+
 def cmd_query(args: argparse.Namespace) -> int:
     from kb.bridge import KnowledgeBase
 
     with KnowledgeBase(timeout=args.timeout) as kb:
+        load_scenes(kb, args)
         try:
             answers, truncated = kb.query_page(args.goal, max_answers=args.max)
         except PrologError as exc:
@@ -94,10 +139,16 @@ def print_answers(answers: list[dict], truncated: bool, *, full_iris: bool = Fal
 
 
 def cmd_console(args: argparse.Namespace) -> int:
+    """``nrp console``: SWI-Prolog's toplevel on ``console.pl``, given the checked scene maps as
+    ``scene/<name>=<file.ttl>`` arguments (console.pl loads them)."""
+    from kb.bridge import KnowledgeBase
+
     swipl = shutil.which("swipl")
     if swipl is None:
         raise UsageError("swipl is not on PATH: run scripts/install.sh")
-    argv = [swipl, "-q", str(PROLOG_DIR / "console.pl")]
+    with KnowledgeBase() as kb:
+        scenes = load_scenes(kb, args)
+    argv = [swipl, "-q", str(PROLOG_DIR / "console.pl"), *(f"{s.graph}={s.ttl_path.resolve()}" for s in scenes)]
     soma = args.soma_dir or soma_dir_setting()
     env = dict(os.environ)
     if soma:
@@ -288,10 +339,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    """``nrp eval``: each demonstration's row is saved as it is done in ``OUT/eval.partial.json``
+    (:class:`sim.evaluate.Checkpoint`); after Ctrl-C the same command resumes from there."""
     import time
 
     from kb.bridge import KnowledgeBase
-    from sim.evaluate import evaluate_demos, plot, table, write_csv
+    from sim.evaluate import Checkpoint, evaluate_demos, plot, table, write_csv
     from sim.scene import SceneError, load_scene
 
     folder = Path(args.folder)
@@ -299,23 +352,38 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise UsageError(f"{folder}: no demonstrations (*.json) at its top level")
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
+    checkpoint = Checkpoint(out / "eval.partial.json", folder, {
+        "folder": str(folder.resolve()), "scene": args.scene, "perturb_seeds": args.perturb_seeds,
+        "max_candidates": args.max_candidates})
+    done = checkpoint.load()
+    total = len(list(folder.glob("*.json")))
+    if done:
+        print(f"resuming: {len(done)} of {total} demos done in {checkpoint.path}", flush=True)
     t0 = time.perf_counter()
 
     def progress(row) -> None:
+        checkpoint.add(row)
         print(f"{row.demo:<32} cands {row.candidates:>3} (tried {row.considered}), grounded {row.grounded}, "
               f"task {row.task_successes}/{row.executions}  [{row.synth_time:.1f} s + {row.exec_time:.1f} s]",
               flush=True)
 
-    with KnowledgeBase() as kb:
-        try:
-            scene = load_scene(kb, args.scene)
-        except SceneError as exc:
-            raise UsageError(str(exc)) from None
-        rows = evaluate_demos(kb, folder, scene, perturb_seeds=args.perturb_seeds,
-                              max_candidates=args.max_candidates, progress=progress)
+    try:
+        with KnowledgeBase() as kb:
+            try:
+                scene = load_scene(kb, args.scene)
+            except SceneError as exc:
+                raise UsageError(str(exc)) from None
+            rows = evaluate_demos(kb, folder, scene, perturb_seeds=args.perturb_seeds,
+                                  max_candidates=args.max_candidates, progress=progress, done=done)
+    except KeyboardInterrupt:
+        kept = checkpoint.count()
+        raise Interrupted(f"interrupted: kept the results of {kept} of {total} demos in {checkpoint.path}; "
+                          f"resume with: {resume_command(args)}" if kept else
+                          f"interrupted before the first demo was done; rerun: {resume_command(args)}") from None
     wall = time.perf_counter() - t0
     write_csv(rows, out / "eval.csv")
     plot(rows, out / "eval.png", title=f"{folder.name} in scene {args.scene}")
+    checkpoint.clear()
     print()
     print(table(rows))
     print(f"\n{len(rows)} demos in {wall:.0f} s; wrote {out / 'eval.csv'} and {out / 'eval.png'}")
@@ -379,7 +447,9 @@ def _boxes(items: Sequence[str]) -> dict[str, tuple[float, float]]:
 
 
 def cmd_shadow_collect(args: argparse.Namespace) -> int:
-    from shadow.data import HoleDistribution, collect, peg_search_program, save_executions
+    """``nrp shadow collect``: executions are saved as they finish in ``OUTPUT.partial/``
+    (:class:`shadow.data.Checkpoint`); after Ctrl-C the same command resumes from there."""
+    from shadow.data import SEARCH_PARAMS, Checkpoint, HoleDistribution, collect, peg_search_program, save_executions
     from synth.program import Program, ProgramError
 
     try:
@@ -387,17 +457,32 @@ def cmd_shadow_collect(args: argparse.Namespace) -> int:
     except (OSError, ProgramError) as exc:
         raise UsageError(f"{args.program}: {exc}") from None
     holes = HoleDistribution(_pair(args.hole_mean, "--hole-mean"), _pair(args.hole_sigma, "--hole-sigma"))
-    vary = args.vary or None
+    vary, box = list(args.vary or SEARCH_PARAMS), _boxes(args.box)
+    out = Path(args.output)
+    checkpoint = Checkpoint(out.with_name(out.name + ".partial"), {
+        "program": program.to_json(), "n": args.n, "seed": args.seed, "vary": vary, "box": box,
+        "hole_mean": list(holes.mean), "hole_sigma": list(holes.sigma)}, program)
+    try:
+        done = checkpoint.load()
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if done:
+        print(f"resuming: {len(done)} of {args.n} executions done in {checkpoint.folder}")
     bar, advance = _progress_bar("executions", args.n)
     try:
         with bar:
-            kwargs = {"vary": vary} if vary else {}
-            runs = collect(program, args.n, box=_boxes(args.box), holes=holes, seed=args.seed, workers=args.workers,
-                           progress=lambda done, n: advance(done), **kwargs)
+            runs = collect(program, args.n, vary=vary, box=box, holes=holes, seed=args.seed, workers=args.workers,
+                           done=done, finished=checkpoint.add, progress=lambda done, n: advance(done))
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    out = save_executions(args.output, runs, program=program.to_json(), cell="peg", seed=args.seed,
-                          hole_mean=list(holes.mean), hole_sigma=list(holes.sigma), box=_boxes(args.box))
+    except KeyboardInterrupt:
+        kept = checkpoint.count()
+        raise Interrupted(f"interrupted: kept {kept} of {args.n} executions in {checkpoint.folder}; "
+                          f"resume with: {resume_command(args)}" if kept else
+                          f"interrupted before the first execution finished; rerun: {resume_command(args)}") from None
+    out = save_executions(out, runs, program=program.to_json(), cell="peg", seed=args.seed,
+                          hole_mean=list(holes.mean), hole_sigma=list(holes.sigma), box=box)
+    checkpoint.clear()
     ok = sum(r.success for r in runs)
     print(f"wrote {out}: {len(runs)} executions of {program.name} ({ok} succeeded), "
           f"{sum(len(r.results) for r in runs)} skill trajectories")
@@ -688,6 +773,50 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 # ----------------------------------------------------------------------- main
+def _output_file(parser: argparse.ArgumentParser, *flags: str, **kwargs) -> None:
+    """Add an option naming a file the command writes; :func:`check_outputs` makes sure its
+    folder exists before the command runs (nrp writes files, it never creates their folders)::
+
+        _output_file(p, "-o", "--output", required=True, help="demo.json")
+    """
+    action = parser.add_argument(*flags, **kwargs)
+    parser.set_defaults(output_files=[*(parser.get_default("output_files") or []), (action.dest, flags[0])])
+
+
+def _output_folder(parser: argparse.ArgumentParser, *flags: str, **kwargs) -> None:
+    """Add an option naming a folder the command creates (with its parents) and writes into;
+    :func:`check_outputs` refuses a path that is a file::
+
+        _output_folder(p, "-o", "--output", required=True, help="folder for program.json")
+    """
+    action = parser.add_argument(*flags, **kwargs)
+    parser.set_defaults(output_folders=[*(parser.get_default("output_folders") or []), (action.dest, flags[0])])
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """Raise :class:`UsageError` naming the place if an output file's folder is missing (or is a
+    file) or an output folder is a file, before any work is done::
+
+        check_outputs(build_parser().parse_args(["record", "--scenario", "hang", "-o", "no/such/demo.json"]))
+        # UsageError: -o no/such/demo.json: the folder no/such does not exist
+    """
+    for dest, flag in getattr(args, "output_files", None) or []:
+        value = getattr(args, dest, None)
+        if value is None:
+            continue
+        folder = Path(value).parent
+        if not folder.exists():
+            raise UsageError(f"{flag} {value}: the folder {folder} does not exist")
+        if not folder.is_dir():
+            raise UsageError(f"{flag} {value}: {folder} is not a folder")
+        if Path(value).is_dir():
+            raise UsageError(f"{flag} {value}: is a folder, expected a file name")
+    for dest, flag in getattr(args, "output_folders", None) or []:
+        value = getattr(args, dest, None)
+        if value is not None and Path(value).exists() and not Path(value).is_dir():
+            raise UsageError(f"{flag} {value}: is a file, expected a folder")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="nrp", description="Knowledge-driven robot program synthesis.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -698,10 +827,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max", type=int, default=100, help="at most this many answers (default 100)")
     p.add_argument("--timeout", type=float, default=10.0, help="time limit in seconds (default 10)")
     p.add_argument("--full-iris", action="store_true", help="print full IRIs instead of CURIEs")
+    _scene_options(p)
     p.set_defaults(func=cmd_query)
 
     p = sub.add_parser("console", help="open the SWI-Prolog toplevel with the knowledge base loaded")
     p.add_argument("--soma-dir", help="load the real SOMA.owl and DUL.owl from this folder")
+    _scene_options(p)
     p.set_defaults(func=cmd_console)
 
     kb = sub.add_parser("kb", help="knowledge-base maintenance").add_subparsers(dest="kb_command",
@@ -724,7 +855,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("synth", help="synthesize a robot program for a scene from a demonstration")
     p.add_argument("trace", help="an nrp-trace/1 file")
     p.add_argument("--scene", required=True, help="a scene name (lab, supermarket) or a path to its .xml/.ttl")
-    p.add_argument("-o", "--output", required=True, help="folder for program.json, program.txt and the report")
+    _output_folder(p, "-o", "--output", required=True, help="folder for program.json, program.txt and the report")
     p.add_argument("--all", action="store_true", help="ground every candidate task sequence, not just the first")
     p.add_argument("--plan", choices=["straight", "dgpmp2"], default="straight",
                    help="dgpmp2: plan the move_to_point motions with DGPMP2-ND (in the physics) and write their "
@@ -738,7 +869,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("program", help="a program.json (nrp-program/1)")
     p.add_argument("--scene", required=True, help="a scene name (lab, supermarket) or a path to its .xml/.ttl")
     p.add_argument("--perturb", type=int, metavar="SEED", help="perturb the bars and products with this seed")
-    p.add_argument("--render", metavar="PNG", help="write an image of the final state (offscreen, OSMesa)")
+    _output_file(p, "--render", metavar="PNG", help="write an image of the final state (offscreen, OSMesa)")
     p.add_argument("--goal", metavar="REL:OBJ:TARGET",
                    help="e.g. hangs_on:HealingSalve_0:ShelfMountingBar_0 (default: inferred from the program)")
     p.set_defaults(func=cmd_run)
@@ -746,7 +877,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="synthesize and execute every demonstration of a folder: table, CSV, plot")
     p.add_argument("folder", help="a folder of nrp-trace/1 files (its top level only)")
     p.add_argument("--scene", required=True, help="a scene name (lab, supermarket) or a path to its .xml/.ttl")
-    p.add_argument("-o", "--output", default="eval_out", help="folder for eval.csv and eval.png (default eval_out)")
+    _output_folder(p, "-o", "--output", default="eval_out", help="folder for eval.csv and eval.png (default eval_out)")
     p.add_argument("--perturb-seeds", type=int, default=0,
                    help="each program runs unperturbed and once per seed 0..N-1 (default 0: unperturbed only)")
     p.add_argument("--max-candidates", type=int, default=4,
@@ -758,18 +889,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--interrupt", action="store_true", help="the first support is interrupted and resumed")
     p.add_argument("--glitch", action="store_true", help="the product slips, touches the floor, is picked up again")
-    p.add_argument("-o", "--output", required=True, help="demo.json or demo.json.gz")
+    _output_file(p, "-o", "--output", required=True, help="demo.json or demo.json.gz (its folder must exist)")
     p.set_defaults(func=cmd_record)
 
     neem = sub.add_parser("neem", help="demonstrations as NEEMs").add_subparsers(dest="neem_command",
                                                                                required=True, metavar="ACTION")
     p = neem.add_parser("export", help="write the NEEM of a trace as Turtle (.ttl) or JSON-LD (.jsonld)")
     p.add_argument("trace", help="an nrp-trace/1 file (.json or .json.gz)")
-    p.add_argument("-o", "--output", required=True, help="neem.ttl or neem.jsonld")
+    _output_file(p, "-o", "--output", required=True, help="neem.ttl or neem.jsonld")
     p.set_defaults(func=cmd_neem_export)
     p = neem.add_parser("ingest", help="check traces and build their NEEMs; bad ones are reported, not fatal")
     p.add_argument("traces", nargs="+", help="nrp-trace/1 files")
-    p.add_argument("--save", help="save a snapshot of the resulting knowledge base to this file")
+    _output_file(p, "--save", help="save a snapshot of the resulting knowledge base to this file")
     p.set_defaults(func=cmd_neem_ingest)
 
     shadow = sub.add_parser("shadow", help="shadow skills: collect executions, train, evaluate").add_subparsers(
@@ -785,12 +916,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hole offset scatter X,Y in m (default 0.00025,0.00025)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1, help="processes executing in parallel (default 1)")
-    p.add_argument("-o", "--output", required=True, help="the trajectories file (.npz)")
+    _output_file(p, "-o", "--output", required=True, help="the trajectories file (.npz)")
     p.set_defaults(func=cmd_shadow_collect)
     p = shadow.add_parser("train", help="train a shadow skill per skill of a trajectories file, or (--adapter) "
                                         "a program-level adapter")
     p.add_argument("data", help="an nrp-trajectories/1 file (nrp shadow collect)")
-    p.add_argument("-o", "--output", required=True,
+    _output_folder(p, "-o", "--output", required=True,
                    help="folder for the checkpoints <skill_type>.pt (with --adapter: <PROGRAM>.<SCOPE>.adapter.pt; its "
                         "skill checkpoints make the shadow program)")
     p.add_argument("--adapter", metavar="SCOPE",
@@ -817,7 +948,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("models", help="a checkpoint (.pt) or a folder of them (its *.adapter.pt are evaluated on whole "
                                   "executions if the data records its program)")
     p.add_argument("data", help="an nrp-trajectories/1 file")
-    p.add_argument("--plot", metavar="PNG", help="plot prior / predicted / executed paths of the first executions")
+    _output_file(p, "--plot", metavar="PNG", help="plot prior / predicted / executed paths of the first executions")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_shadow_eval)
 
@@ -825,7 +956,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("program", help="an nrp-program/1 file")
     p.add_argument("--objective", default="fail+cycle",
                    help="weighted sum of fail, cycle, path, wrench, contact, e.g. 'fail+0.02*cycle' (default fail+cycle)")
-    p.add_argument("-o", "--output", required=True, help="the optimised program (.json; a .txt is written beside it)")
+    _output_file(p, "-o", "--output", required=True, help="the optimised program (.json; a .txt is written beside it)")
     p.add_argument("--models", help="folder of shadow-skill checkpoints (default $NRP_SHADOW_MODELS or "
                                     "~/.cache/nrp/shadow if it exists)")
     p.add_argument("--iterations", type=int, default=200)
@@ -833,7 +964,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--freeze", nargs="+", default=[], metavar="PATH", help="parameters, skills or subprograms kept fixed")
     p.add_argument("--lr", type=float, default=0.01, help="Adam step in domain-scaled units (default 0.01)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--plot", metavar="PNG", help="plot the objective per iteration and the prior / predicted paths")
+    _output_file(p, "--plot", metavar="PNG", help="plot the objective per iteration and the prior / predicted paths")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--trajectories", action="store_true",
                    help="SPI-DP: optimise the goals of the planned motions (move_to_point) together with their "
@@ -845,7 +976,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("batch", help="convert every trace of a folder into a program (parallel, resumable)")
     p.add_argument("folder", help="a folder of nrp-trace/1 files (*.json, *.json.gz)")
     p.add_argument("--scene", required=True, help="scene name (see sim/scenes/)")
-    p.add_argument("-o", "--output", required=True, help="result folder: one subfolder per trace, errors.json")
+    _output_folder(p, "-o", "--output", required=True, help="result folder: one subfolder per trace, errors.json")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--simulate", action="store_true", help="also execute the programs in MuJoCo (Table 4.1/4.2)")
     p.add_argument("--perturb-seeds", type=int, default=0, help="with --simulate: perturbed runs per program")
@@ -873,13 +1004,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv
     func: Callable[[argparse.Namespace], int] = args.func
     try:
+        check_outputs(args)
         return func(args)
     except UsageError as exc:
         print(f"nrp: {exc}", file=sys.stderr)
         return 2
+    except Interrupted as exc:
+        print(f"nrp: {exc}", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print("nrp: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":
