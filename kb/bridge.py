@@ -33,6 +33,7 @@ import atexit
 import json
 import os
 import queue
+import re
 import threading
 from concurrent.futures import Future
 from pathlib import Path
@@ -75,9 +76,26 @@ class QueryTimeout(PrologError):
     """A goal did not finish within its time limit."""
 
 
+# Characters that quote_atom writes as \xHEX\ escapes: every control character (C0, DEL,
+# C1) and the Unicode line and paragraph separators.
+_ATOM_ESCAPED = re.compile(r"[\x00-\x1f\x7f-\x9f\u2028\u2029]")
+_SURROGATE = re.compile(r"[\ud800-\udfff]")
+
+
 def quote_atom(text: str) -> str:
-    """Return ``text`` as a quoted Prolog atom: ``quote_atom("it's")`` is ``'it\\'s'``."""
-    return "'" + text.replace("\\", "\\\\").replace("'", "\\'").replace("\n", "\\n") + "'"
+    """Return ``text`` as a quoted Prolog atom that reads back as exactly ``text``.
+
+    ``quote_atom("it's")`` is ``'it\\'s'``; backslashes and quotes are escaped, and every
+    control character (and U+2028, U+2029) becomes a hexadecimal escape (``"a\\rb"`` gives
+    ``'a\\xd\\b'``), so the goal text holds no control character at all (pyswip passes it
+    as a NUL-terminated C string). Other characters, non-BMP ones included, stay as they are.
+
+    Raises ``ValueError`` for a lone surrogate (``"\\ud800"``): no Prolog atom holds one.
+    """
+    if bad := _SURROGATE.search(text):
+        raise ValueError(f"lone surrogate U+{ord(bad[0]):04X} at index {bad.start()} cannot be a Prolog atom")
+    escaped = text.replace("\\", "\\\\").replace("'", "\\'")
+    return "'" + _ATOM_ESCAPED.sub(lambda m: f"\\x{ord(m[0]):x}\\", escaped) + "'"
 
 
 def curie(iri: str) -> str:

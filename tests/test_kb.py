@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from kb.bridge import KnowledgeBase, PrologError, QueryTimeout, curie, expand
+from kb.bridge import KnowledgeBase, PrologError, QueryTimeout, curie, expand, quote_atom
 
 SHOP = "http://w3id.org/nrp/shop#"
 NRP = "http://w3id.org/nrp/robot#"
@@ -134,3 +134,38 @@ def test_curie_helpers():
     assert curie("http://example.org/x") == "http://example.org/x"
     with pytest.raises(ValueError, match="unknown prefix"):
         expand("foo:Bar")
+
+
+# Every character quote_atom must escape, and the awkward ones it must leave alone.
+CONTROL = "".join(map(chr, [*range(0x20), 0x7F, *range(0x80, 0xA0)]))
+AWKWARD_ATOMS = [
+    "", CONTROL, *CONTROL, "it's", "\"quoted\"", "back\\slash\\", "\\", "'", "\\'", "'\\",
+    "a\x00b", "line\r\nbreak", "\\x41\\", "\\n", "0'a", "\u2028\u2029", "\ufeff\ufffe\uffff",
+    "\U0001F600\U0001F9EA\U0010FFFD", "Ωmega ünïcödé 漢字", "'), halt, ('", "' . X = '",
+    "x" * 100_000,
+]
+
+
+@pytest.mark.parametrize("text", AWKWARD_ATOMS, ids=lambda t: repr(t)[:30])
+def test_quote_atom_round_trips_through_prolog(kb, text):
+    """Any string (of Unicode scalar values) comes back from Prolog unchanged, as one atom."""
+    quoted = quote_atom(text)
+    assert not any(ch in CONTROL for ch in quoted)  # the goal text holds no control character
+    answer = kb.query_one(f"X = {quoted}, atom(X), atom_length(X, N), atom_codes(X, C)")
+    assert answer["X"] == text
+    assert answer["N"] == len(text)
+    assert answer["C"] == [ord(ch) for ch in text]
+
+
+def test_quote_atom_inside_a_quoted_goal(kb):
+    """The bridge quotes the whole goal once more: what a goal quotes survives both readings."""
+    text = CONTROL + "'\\\"\U0001F600"
+    goal = f"atom_codes({quote_atom(text)}, C)"
+    assert kb.query_one(goal)["C"] == [ord(ch) for ch in text]
+    twice = f"term_string(G, {quote_atom(goal)}, [variable_names(B)]), call(G), memberchk('C'=C, B)"
+    assert kb.query_one(twice)["C"] == [ord(ch) for ch in text]
+
+
+def test_quote_atom_refuses_a_lone_surrogate():
+    with pytest.raises(ValueError, match=r"lone surrogate U\+D800 at index 1"):
+        quote_atom("a\ud800b")
