@@ -92,10 +92,12 @@ def quote_atom(text: str) -> str:
 
     Raises ``ValueError`` for a lone surrogate (``"\\ud800"``): no Prolog atom holds one.
     """
-    if bad := _SURROGATE.search(text):
+    if not text.isascii() and (bad := _SURROGATE.search(text)):
         raise ValueError(f"lone surrogate U+{ord(bad[0]):04X} at index {bad.start()} cannot be a Prolog atom")
     escaped = text.replace("\\", "\\\\").replace("'", "\\'")
-    return "'" + _ATOM_ESCAPED.sub(lambda m: f"\\x{ord(m[0]):x}\\", escaped) + "'"
+    if not escaped.isprintable():  # every character of _ATOM_ESCAPED is unprintable
+        escaped = _ATOM_ESCAPED.sub(lambda m: f"\\x{ord(m[0]):x}\\", escaped)
+    return "'" + escaped + "'"
 
 
 def curie(iri: str) -> str:

@@ -34,13 +34,17 @@ Usage::
 
 from __future__ import annotations
 
+import json
 import math
+import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Iterable, NamedTuple, Sequence
 
-from kb.bridge import PREFIXES, KnowledgeBase, PrologError, quote_atom
+import numpy as np
+
+from kb.bridge import PREFIXES, KnowledgeBase, PrologError, expand, quote_atom
 from synth.trace import Trace, TraceError, read_trace
 
 NEEM_NS = "http://w3id.org/nrp/neem/"
@@ -129,6 +133,265 @@ def situation_sets(trace: Trace, segment: Segment) -> tuple[list[str], list[str]
         if (end == math.inf and s.start <= segment.end) if last else (s.start <= segment.end < end):
             terminal.append(s.id)
     return initial, runtime, terminal
+
+
+# -------------------------------------------------------------- names and IRIs
+# RFC 3987 ifragment: the ASCII characters a fragment may hold as they are (unreserved,
+# sub-delims, ":", "@", "/", "?"), and ucschar, the non-ASCII ones.
+_FRAGMENT_ASCII = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789"
+                            "-._~!$&'()*+,;=:@/?")
+_UCSCHAR = ((0xA0, 0xD7FF), (0xF900, 0xFDCF), (0xFDF0, 0xFFEF),
+            *((plane << 16, (plane << 16) + 0xFFFD) for plane in range(1, 14)), (0xE1000, 0xEFFFD))
+_BIDI_FORMATTING = frozenset("\u200e\u200f\u202a\u202b\u202c\u202d\u202e")  # RFC 3987, 4.1: never in an IRI
+_PLAIN_LOCAL = re.compile(r"[A-Za-z0-9_.-]*")
+
+
+def _fragment_char(ch: str) -> bool:
+    if ch < "\x80":
+        return ch in _FRAGMENT_ASCII
+    code = ord(ch)
+    return ch not in _BIDI_FORMATTING and any(lo <= code <= hi for lo, hi in _UCSCHAR)
+
+
+def iri_local(text: str) -> str:
+    """``text`` as the local part (fragment) of an IRI: ``iri_local("Box (7)")`` is ``'Box%20(7)'``.
+
+    The characters an RFC 3987 fragment may hold stay as they are; every other one (spaces,
+    control characters, ``#``, ``<``, ``"``, ``\\`` ...) and ``%`` itself are percent-encoded
+    as UTF-8, so different texts give different names and ``urllib.parse.unquote`` gives
+    the text back. The trace ids of the bundled demos (``[A-Za-z0-9_.-]``) are unchanged.
+    """
+    if _PLAIN_LOCAL.fullmatch(text):
+        return text
+    return "".join(ch if _fragment_char(ch) else "".join(f"%{b:02X}" for b in ch.encode("utf-8"))
+                   for ch in text)
+
+
+def trace_local(trace_id: str, iri: str) -> str | None:
+    """The trace id (or generated name) of a NEEM individual of ``trace_id``; ``None`` if not one."""
+    from urllib.parse import unquote
+
+    ns = neem_namespace(trace_id)
+    return unquote(iri[len(ns):]) if iri.startswith(ns) else None
+
+
+def individual(trace_id: str, id: str) -> str:
+    """The IRI of the NEEM individual of the trace ``trace_id`` made for the thing ``id``."""
+    return neem_namespace(trace_id) + iri_local(id)
+
+
+class _Names:
+    """The local names of a NEEM's individuals.
+
+    A thing of the trace is named by its id (:func:`iri_local`); what the NEEM adds is named
+    after its owner, ``<id>_<suffix>`` (``st3_situation``), or is a generated name
+    (``Episode``, ``Task``, ``Action_4`` for anonymous actions). Ids can make two of these
+    meet (an object called ``Episode``, a state ``a1`` beside an object ``a1_time``); then
+    the NEEM is named again with ``escaped`` names: separators become ``%5F`` and generated
+    names start with ``%2D``, which no id's :func:`iri_local` holds, so no two meet. The
+    things named by ids keep their names either way.
+    """
+
+    def __init__(self, escaped: bool = False):
+        self.escaped = escaped
+        self.owners: dict[str, tuple[bool, str, str]] = {}
+        self.clash = False
+
+    def __call__(self, base: str, suffix: str = "", generated: bool = False) -> str:
+        if self.escaped:
+            local = ("%2D" if generated else "") + iri_local(base) + (f"%5F{suffix}" if suffix else "")
+        else:
+            local = iri_local(base) + (f"_{suffix}" if suffix else "")
+        key = (generated, base, suffix)
+        if self.owners.setdefault(local, key) != key:
+            self.clash = True
+        return local
+
+
+# ------------------------------------------------------------------- triples
+class Literal(NamedTuple):
+    """An RDF literal: its lexical form and datatype IRI (``None``: a plain string)."""
+
+    lexical: str
+    datatype: str | None = None
+
+
+#: ``(subject IRI, predicate IRI, object IRI or Literal)``
+Triple = tuple[str, str, "str | Literal"]
+
+_XSD = PREFIXES["xsd"]
+
+
+def _iri(term: str) -> str:
+    """A CURIE of a known prefix (``dul:hasPart``), or ``a`` for ``rdf:type``, as a full IRI."""
+    return PREFIXES["rdf"] + "type" if term == "a" else expand(term)
+
+
+def literal(value: object) -> Literal:
+    """A Python value as the NEEM writes it: ``bool`` as ``xsd:boolean``, numbers as
+    ``xsd:double`` (``repr`` of the float), anything else as a plain string."""
+    if isinstance(value, bool):
+        return Literal("true" if value else "false", _XSD + "boolean")
+    if isinstance(value, (int, float)):
+        return Literal(repr(float(value)), _XSD + "double")
+    return Literal(str(value))
+
+
+def _number_list(values: Iterable[float]) -> Literal:
+    return Literal(" ".join(repr(float(v)) for v in values))
+
+
+class _Triples:
+    """Collects a NEEM's triples; ``node`` names its individuals (see :class:`_Names`)."""
+
+    def __init__(self, trace: Trace, names: _Names):
+        self.ns = neem_namespace(trace.id)
+        self.names = names
+        self.triples: list[Triple] = []
+
+    def node(self, base: str, suffix: str = "", generated: bool = False) -> str:
+        return self.ns + self.names(base, suffix, generated)
+
+    def add(self, subject: str, predicate: str, obj: str | Literal) -> None:
+        self.triples.append((subject, _iri(predicate), obj))
+
+
+def neem_triples(trace: Trace) -> list[Triple]:
+    """The NEEM of ``trace`` as triples with full IRIs (steps 1-6 of the module docstring)."""
+    triples = _Triples(trace, _Names())
+    _build(trace, triples)
+    if triples.names.clash:
+        triples = _Triples(trace, _Names(escaped=True))
+        _build(trace, triples)
+        assert not triples.names.clash, "escaped NEEM names are unique by construction"
+    return triples.triples
+
+
+def _build(trace: Trace, w: _Triples) -> None:
+    node, add = w.node, w.add
+    # 1. semantic map
+    for agent in trace.agents:
+        add(node(agent.id), "a", agent.type_iri)
+        add(node(agent.id), "nrp:hasTraceId", literal(agent.id))
+        for part in agent.parts:
+            add(node(part.id), "a", part.type_iri)
+            add(node(agent.id), "dul:hasPart", node(part.id))
+            add(node(part.id), "nrp:hasFrameName", literal(part.frame))
+            add(node(part.id), "nrp:hasTraceId", literal(part.id))
+    for obj in trace.objects:
+        add(node(obj.id), "a", obj.type_iri)
+        add(node(obj.id), "nrp:hasFrameName", literal(obj.frame))
+        add(node(obj.id), "nrp:hasTraceId", literal(obj.id))
+        if obj.size is not None:
+            add(node(obj.id), "nrp:hasSize", _number_list(obj.size))
+        for feature in obj.features:
+            add(node(feature.id), "a", feature.type_iri)
+            add(node(obj.id), FEATURE_PROPERTIES.get(feature.type_iri, "nrp:hasFeature"), node(feature.id))
+            add(node(feature.id), "nrp:hasRelativePose", _number_list(feature.pose))
+            add(node(feature.id), "nrp:hasTraceId", literal(feature.id))
+
+    # 2. the episode and its top-level task
+    episode, task = node("Episode", generated=True), node("Task", generated=True)
+    add(episode, "a", _iri("nrp:Episode"))
+    add(episode, "nrp:hasTraceId", literal(trace.id))
+    add(task, "a", trace.task or _iri("dul:Task"))
+    add(episode, "dul:executesTask", task)
+    _interval(w, ("Episode", True), 0.0, trace.duration)
+
+    # 3. states, situations, relation descriptions and bindings
+    for state in trace.states:
+        state_type, relation, roles = STATE_TYPES[state.type]
+        s = node(state.id)
+        add(s, "a", _iri("soma:State"))
+        add(s, "nrp:hasTraceId", literal(state.id))
+        add(node(state.id, "type"), "a", _iri(state_type))
+        add(s, "dul:isClassifiedBy", node(state.id, "type"))
+        _interval(w, (state.id, False), state.start, trace.duration if state.end is None else state.end)
+        situation, description = node(state.id, "situation"), node(state.id, "relation")
+        add(situation, "a", _iri("dul:Situation"))
+        add(situation, "nrp:manifestsIn", s)
+        add(situation, "dul:satisfies", description)
+        add(description, "a", _iri(relation))
+        fillers = list(state.roles["objects"]) if state.type == "contact" else [state.roles[k] for k, _ in roles]
+        for i, ((_, role_class), filler) in enumerate(zip(roles, fillers), start=1):
+            binding, role = node(state.id, f"binding{i}"), node(state.id, f"role{i}")
+            add(description, "soma:hasBinding", binding)
+            add(binding, "a", _iri("soma:RoleFillerBinding"))
+            add(binding, "soma:hasBindingRole", role)
+            add(binding, "soma:hasBindingFiller", node(filler))
+            add(role, "a", _iri(role_class))
+            add(s, "dul:hasParticipant", node(filler))
+
+    # 4.-6. actions (recorded and anonymous) and their situation transitions
+    for segment in timeline(trace):
+        generated = segment.trace_id is None
+        a = node(segment.local, generated=generated)
+        add(a, "a", segment.type_iri or _iri("dul:Action"))
+        add(episode, "dul:hasConstituent", a)
+        if generated:
+            add(a, "nrp:isAnonymous", literal(True))
+        else:
+            add(a, "nrp:hasTraceId", literal(segment.trace_id))
+        if segment.agent:
+            add(a, "dul:hasParticipant", node(segment.agent))
+        for obj in segment.objects:
+            add(a, "dul:hasParticipant", node(obj))
+        _interval(w, (segment.local, generated), segment.start, segment.end)
+        transition = node(segment.local, "transition", generated)
+        add(transition, "a", _iri("soma:SituationTransition"))
+        add(transition, "nrp:manifestsIn", a)
+        for prop, states in zip(("soma:hasInitialSituation", "nrp:hasRuntimeSituation", "soma:hasTerminalSituation"),
+                                situation_sets(trace, segment)):
+            for sid in states:
+                add(transition, prop, node(sid, "situation"))
+
+
+def _interval(w: _Triples, owner: tuple[str, bool], start: float, end: float) -> None:
+    """Give the event ``owner`` (its base name, and whether generated) a ``dul:TimeInterval``."""
+    base, generated = owner
+    event, time = w.node(base, generated=generated), w.node(base, "time", generated)
+    w.add(event, "dul:hasTimeInterval", time)
+    w.add(time, "a", _iri("dul:TimeInterval"))
+    w.add(time, "soma:hasIntervalBegin", literal(start))
+    w.add(time, "soma:hasIntervalEnd", literal(end))
+
+
+def tf_tracks(trace: Trace) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """``(thing IRI, t (N,), pose (N, 7))`` for every agent part and object: its frame's track."""
+    owners = [(p.id, p.frame) for a in trace.agents for p in a.parts] + [(o.id, o.frame) for o in trace.objects]
+    return [(individual(trace.id, thing), trace.tf[frame].t, trace.tf[frame].pose) for thing, frame in owners]
+
+
+def neem_document(trace: Trace) -> str:
+    """The NEEM of ``trace`` as one JSON document for ``neem_load_json/2`` (``kb/prolog/neem.pl``)::
+
+        {"iris": [IRI, ...],
+         "triples": [[S, P, O], ...],
+         "tracks": [{"thing": I, "t": [T0, ...], "pose": [X0, Y0, Z0, QX0, QY0, QZ0, QW0, X1, ...]}, ...]}
+
+    Every IRI is written once, in ``iris``; ``S``, ``P``, an IRI ``O``, ``I`` and a
+    literal's ``type`` are indices into it. A literal ``O`` is ``{"literal": Lexical}`` (a
+    plain string) or ``{"literal": Lexical, "type": DatatypeIndex}``. Written by
+    :func:`json.dumps`, so any text is escaped as JSON; non-ASCII characters are written as
+    themselves (UTF-8) rather than as ``\\u`` escapes, because SWI-Prolog 9.0's
+    ``library(http/json)`` reads the escaped surrogate pair of a character beyond U+FFFF
+    as two codes.
+    """
+    iris: dict[str, int] = {}
+
+    def index(iri: str) -> int:
+        return iris.setdefault(iri, len(iris))
+
+    def obj(o: str | Literal) -> object:
+        if not isinstance(o, Literal):
+            return index(o)
+        return {"literal": o.lexical} if o.datatype is None else {"literal": o.lexical, "type": index(o.datatype)}
+
+    triples = [[index(s), index(p), obj(o)] for s, p, o in neem_triples(trace)]
+    tracks = [{"thing": index(thing), "t": t.tolist(), "pose": pose.ravel().tolist()}
+              for thing, t, pose in tf_tracks(trace)]
+    document = {"iris": list(iris), "triples": triples, "tracks": tracks}
+    return json.dumps(document, ensure_ascii=False, allow_nan=False, separators=(",", ":"))
 
 
 # ------------------------------------------------------------------------ Turtle
@@ -297,6 +560,14 @@ def ingest(kb: KnowledgeBase, trace: Trace | str | Path) -> str:
     if not isinstance(trace, Trace):
         trace = read_trace(trace, known_class=known_class_checker(kb))
     graph = neem_graph(trace.id)
+    kb.query(f"neem_load_json({quote_atom(neem_document(trace))}, {quote_atom(graph)})",
+             timeout=max(kb.timeout, 60.0))
+    return graph
+
+
+def ingest_turtle(kb: KnowledgeBase, trace: Trace) -> str:
+    """The old way of :func:`ingest`, through Turtle and Prolog text files (being replaced)."""
+    graph = neem_graph(trace.id)
     with tempfile.TemporaryDirectory(prefix="nrp-neem-") as tmp:
         ttl, tf = Path(tmp) / "neem.ttl", Path(tmp) / "tf.pl"
         ttl.write_text(neem_turtle(trace), encoding="utf-8")
@@ -331,18 +602,28 @@ def unload(kb: KnowledgeBase, trace_id: str) -> None:
     kb.query(f"neem_unload({quote_atom(neem_graph(trace_id))})")
 
 
-def export(trace: Trace, path: str | Path) -> Path:
-    """Write the NEEM of ``trace`` as Turtle (``.ttl``) or JSON-LD (``.jsonld``/``.json``) with rdflib."""
+def rdf_graph(trace: Trace):
+    """The NEEM of ``trace`` as an ``rdflib.Graph``: the triples of :func:`neem_triples`."""
     import rdflib
 
+    graph = rdflib.Graph()
+    for prefix, ns in PREFIXES.items():
+        graph.bind(prefix, ns)
+    graph.bind("neem", neem_namespace(trace.id))
+    for s, p, o in neem_triples(trace):
+        if isinstance(o, Literal):
+            value = rdflib.Literal(o.lexical, datatype=None if o.datatype is None else rdflib.URIRef(o.datatype))
+        else:
+            value = rdflib.URIRef(o)
+        graph.add((rdflib.URIRef(s), rdflib.URIRef(p), value))
+    return graph
+
+
+def export(trace: Trace, path: str | Path) -> Path:
+    """Write the NEEM of ``trace`` as Turtle (``.ttl``) or JSON-LD (``.jsonld``/``.json``) with rdflib."""
     path = Path(path)
     fmt = {".ttl": "turtle", ".jsonld": "json-ld", ".json": "json-ld"}.get(path.suffix)
     if fmt is None:
         raise ValueError(f"{path}: unknown NEEM file type {path.suffix!r}; use .ttl or .jsonld")
-    graph = rdflib.Graph()
-    graph.parse(data=neem_turtle(trace), format="turtle")
-    for prefix, ns in PREFIXES.items():
-        graph.bind(prefix, ns)
-    graph.bind("neem", neem_namespace(trace.id))
-    graph.serialize(path, format=fmt, encoding="utf-8")
+    rdf_graph(trace).serialize(path, format=fmt, encoding="utf-8")
     return path

@@ -16,9 +16,14 @@ from synth import neem
 from synth.tf import TFStore
 from synth.trace import TraceError, load_trace, read_trace
 
-from conftest import DATA
+from conftest import DATA, ROOT
 
 HANG = DATA / "traces" / "valid_hang.json"
+DEMOS = sorted((ROOT / "examples" / "demos").rglob("*.json"))
+GOLDEN = {HANG: DATA / "neem" / "valid_hang.nt",
+          ROOT / "examples/demos/hang_healingsalve_00.json": DATA / "neem" / "hang_healingsalve_00.nt",
+          ROOT / "examples/demos/special/hang_interrupted_hangingdummy_00.json":
+              DATA / "neem" / "hang_interrupted_hangingdummy_00.nt"}
 NS = "http://w3id.org/nrp/neem/hang_demo_001#"
 
 
@@ -216,3 +221,39 @@ def test_recorded_hang_demo_becomes_the_expected_neem(clean_kb):
     order = [sorted(relations("initial", a)) for a in actions]
     first_grasp = next(i for i, r in enumerate(order) if "grasped" in r)
     assert all("supported by ShelfMountingBar" not in r for r in order[:first_grasp + 1])
+
+
+def ntriples(graph: rdflib.Graph) -> list[str]:
+    return sorted(set(graph.serialize(format="nt", encoding="utf-8").decode().splitlines()) - {""})
+
+
+@pytest.mark.parametrize("path", [HANG, *DEMOS], ids=lambda p: p.stem)
+def test_triples_are_those_of_the_turtle_builder(path):
+    """While both exist: the triples built as data are exactly those of the Turtle text."""
+    trace = read_trace(path)
+    old = rdflib.Graph().parse(data=neem.neem_turtle(trace), format="turtle")
+    triples = neem.neem_triples(trace)
+    assert len(set(triples)) == len(triples)
+    assert set(neem.rdf_graph(trace)) == set(old) and len(old) == len(triples)
+
+
+@pytest.mark.parametrize("path", [HANG, *DEMOS], ids=lambda p: p.stem)
+def test_json_ingest_stores_what_the_turtle_ingest_stored(clean_kb, path):
+    """While both exist: the same rdf_db terms (literal forms included) and the same TF tracks."""
+    kb, trace = clean_kb, read_trace(path)
+    graph = neem.neem_graph(trace.id)
+    stored = (f"findall(S-P-O, rdf_db:rdf(S, P, O, {graph!r}), T0), msort(T0, T), "
+              "findall(X-G-Ts-Ps, tf:track(X, G, Ts, Ps), K0), msort(K0, K)")
+    neem.ingest_turtle(kb, trace)
+    old = kb.query_one(stored)
+    neem.ingest(kb, trace)
+    new = kb.query_one(stored)
+    assert new["T"] == old["T"] and len(new["T"]) == kb.graphs()[graph]
+    assert new["K"] == old["K"] and len(new["K"]) == sum(len(a.parts) for a in trace.agents) + len(trace.objects)
+
+
+@pytest.mark.parametrize("path", list(GOLDEN), ids=lambda p: p.stem)
+def test_triples_match_the_recorded_neem(path):
+    """The N-Triples recorded from the Turtle builder before it was replaced."""
+    golden = GOLDEN[path].read_text().splitlines()
+    assert ntriples(neem.rdf_graph(read_trace(path))) == golden

@@ -1,5 +1,6 @@
 :- module(neem,
     [ neem_load/3,                 % +TurtleFile, +TfFile, +Graph
+      neem_load_json/2,            % +Json, +Graph
       neem_unload/1,               % +Graph
       neem_episode/2,              % ?TraceId, ?Episode
       neem_actions/2,              % +Episode, -Actions
@@ -30,6 +31,10 @@ to 4.6, so that task definitions can be written over them:
 :- use_module(graphs).
 :- use_module(tf).
 :- use_module(library(semweb/rdf11)).
+:- use_module(library(semweb/rdf_db), []).
+:- use_module(library(http/json)).
+:- use_module(library(error)).
+:- use_module(library(apply)).
 :- use_module(library(lists)).
 :- use_module(library(pairs)).
 
@@ -48,6 +53,85 @@ neem_load(TurtleFile, TfFile, Graph) :-
             tf_unload(Graph),
             forall(member(Old, OldTracks), assertz(tf:Old)),
             throw(Error) )).
+
+%!  neem_load_json(+Json, +Graph) is det.
+%
+%   Replace the NEEM in Graph by the one in Json, the text of one JSON
+%   document as Python's `synth.neem.neem_document/1` writes it:
+%
+%   ```
+%   {"iris": [IRI, ...],
+%    "triples": [[S, P, O], ...],
+%    "tracks": [{"thing": I, "t": [T0, ...],
+%                "pose": [X0, Y0, Z0, QX0, QY0, QZ0, QW0, X1, ...]}, ...]}
+%   ```
+%
+%   S, P, an IRI O and a track's thing I are indices (from 0) into `iris`;
+%   a literal O is `{"literal": Lexical}` (a plain string) or
+%   `{"literal": Lexical, "type": DatatypeIndex}`. Triples are stored as
+%   they are (rdf_db's `literal(Lexical)` and `literal(type(Type,
+%   Lexical))`), tracks in the TF store. All or nothing: the whole document
+%   is checked first, the triples replace Graph in one rdf_transaction/1
+%   and the tracks replace Graph's with tf_replace/3; on any error the
+%   knowledge base, triples and tracks, is unchanged.
+%
+%   @error syntax_error(json(_)) if Json is not JSON.
+%   @error domain_error(neem_document, _) if it is not such a document.
+
+neem_load_json(Json, Graph) :-
+    must_be(atom, Graph),
+    atom_json_term(Json, Document, []),
+    neem_document(Document, Triples, Tracks),
+    tf_replace(Graph, Tracks,
+               rdf_transaction(( kb_unload(Graph),
+                                 forall(member(rdf(S, P, O), Triples),
+                                        rdf_db:rdf_assert(S, P, O, Graph)) ))).
+
+%   neem_document(+JsonTerm, -Triples, -Tracks): the rdf(S, P, O) terms and
+%   track/3 terms of a document read by atom_json_term/3.
+neem_document(json(Keys), Triples, Tracks) :-
+    memberchk(iris=IriList, Keys), is_list(IriList), maplist(atom, IriList),
+    memberchk(triples=TripleList, Keys), is_list(TripleList),
+    memberchk(tracks=TrackList, Keys), is_list(TrackList),
+    !,
+    Iris =.. [iris|IriList],
+    maplist(document_triple(Iris), TripleList, Triples),
+    maplist(document_track(Iris), TrackList, Tracks).
+neem_document(_, _, _) :-
+    domain_error(neem_document, 'an object with the lists "iris", "triples" and "tracks"').
+
+document_triple(Iris, Triple, rdf(S, P, O)) :-
+    (   Triple = [SI, PI, O0],
+        document_iri(Iris, SI, S), document_iri(Iris, PI, P),
+        document_object(Iris, O0, O)
+    ->  true
+    ;   domain_error(neem_document, triple(Triple))
+    ).
+
+document_object(Iris, Index, IRI) :-
+    integer(Index), !,
+    document_iri(Iris, Index, IRI).
+document_object(Iris, json(Keys), Literal) :-
+    memberchk(literal=Lexical, Keys), atom(Lexical),
+    (   memberchk(type=TI, Keys)
+    ->  document_iri(Iris, TI, Type), Literal = literal(type(Type, Lexical))
+    ;   Literal = literal(Lexical)
+    ).
+
+document_iri(Iris, Index, IRI) :-
+    integer(Index), Index >= 0,
+    Arg is Index + 1,
+    arg(Arg, Iris, IRI).
+
+document_track(Iris, Track, track(Thing, Times, Poses)) :-
+    (   Track = json(Keys),
+        memberchk(thing=TI, Keys), document_iri(Iris, TI, Thing),
+        memberchk(t=Ts, Keys), is_list(Ts),
+        memberchk(pose=Ps, Keys), is_list(Ps)
+    ->  compound_name_arguments(Times, t, Ts),
+        compound_name_arguments(Poses, p, Ps)
+    ;   domain_error(neem_document, track(Track))
+    ).
 
 %!  neem_unload(+Graph) is det.
 %

@@ -1,5 +1,6 @@
 :- module(tf,
     [ tf_load/2,             % +File, +Graph
+      tf_replace/3,          % +Graph, +Tracks, :Then
       tf_unload/1,           % +Graph
       tf_pose/3,             % +Thing, +Time, -Pose
       tf_track/2             % ?Thing, -Samples
@@ -17,7 +18,12 @@ Tracks are stored as compound terms, so a lookup is a binary search over
 */
 
 :- use_module(library(error)).
+:- use_module(library(apply)).
+:- use_module(library(lists)).
+:- use_module(library(ordsets)).
 :- use_module(query, [kb_iri/2]).
+
+:- meta_predicate tf_replace(+, +, 0).
 
 :- dynamic track/4.              % track(Thing, Graph, Times, Poses)
 
@@ -35,6 +41,54 @@ tf_load(File, Graph) :-
     forall(member(track(Thing, Times, Poses), Tracks),
            ( retractall(track(Thing, _, _, _)),
              assertz(track(Thing, Graph, Times, Poses)) )).
+
+%!  tf_replace(+Graph, +Tracks, :Then) is semidet.
+%
+%   Make Tracks, a list of `track(Thing, t(T0, ...), p(X0, Y0, Z0, QX0,
+%   QY0, QZ0, QW0, ...))`, the tracks of Graph, replacing every earlier
+%   track of Graph and of the same things, then call Then once. All or
+%   nothing: every track is checked before anything changes, and if the
+%   replacement or Then raises or fails, the store is restored to what it
+%   was and the error is raised again (or tf_replace/3 fails).
+%
+%   @error domain_error(tf_track, Track) for a malformed track.
+
+tf_replace(Graph, Tracks, Then) :-
+    must_be(atom, Graph),
+    must_be(list, Tracks),
+    maplist(check_track, Tracks),
+    findall(Thing, member(track(Thing, _, _), Tracks), Things0),
+    sort(Things0, Things),
+    findall(track(T, G, Ts, Ps),
+            ( track(T, G, Ts, Ps), ( G == Graph -> true ; ord_memberchk(T, Things) ) ),
+            Old),
+    catch(( replace_tracks(Graph, Things, Tracks), once(Then) -> Done = true ; Done = false ),
+          Error, true),
+    (   Done == true, var(Error)
+    ->  true
+    ;   replace_tracks(Graph, Things, []),
+        forall(member(Track, Old), assertz(Track)),
+        (   nonvar(Error) -> throw(Error) ; fail )
+    ).
+
+check_track(Track) :-
+    (   Track = track(Thing, Times, Poses),
+        atom(Thing), compound(Times), compound(Poses),
+        compound_name_arity(Times, t, N), N > 0,
+        compound_name_arity(Poses, p, M), M =:= 7 * N,
+        Times =.. [_|Ts], maplist(number, Ts),
+        Poses =.. [_|Ps], maplist(number, Ps)
+    ->  true
+    ;   domain_error(tf_track, Track)
+    ).
+
+%   replace_tracks(+Graph, +Things, +Tracks): drop the tracks of Graph and of
+%   Things, then store Tracks as Graph's.
+replace_tracks(Graph, Things, Tracks) :-
+    retractall(track(_, Graph, _, _)),
+    forall(member(Thing, Things), retractall(track(Thing, _, _, _))),
+    forall(member(track(Thing, Times, Poses), Tracks),
+           assertz(track(Thing, Graph, Times, Poses))).
 
 read_tracks(In, Tracks) :-
     read_term(In, Term, []),
