@@ -19,7 +19,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
-from kb.bridge import KnowledgeBase  # noqa: E402
+from kb.bridge import KnowledgeBase, quote_atom  # noqa: E402
 from synth import neem  # noqa: E402
 from synth.tf import TFStore  # noqa: E402
 from synth.trace import read_trace  # noqa: E402
@@ -55,35 +55,22 @@ def main() -> None:
         trace = read_trace(paths[0])
         frames, samples = len(trace.tf), len(next(iter(trace.tf.values())).t)
         known = neem.known_class_checker(kb)
-        paths_ = {"json": neem.ingest, "turtle": neem.ingest_turtle}  # while both ways exist
-        one: dict[str, list[float]] = {name: [] for name in paths_}
+        one = []
         for _ in range(10):
-            for name, ingest in paths_.items():
-                t0 = time.perf_counter()
-                ingest(kb, read_trace(paths[0], known_class=known))
-                one[name].append(time.perf_counter() - t0)
-        for name in paths_:
-            print(f"one demo ({frames} frames x {samples} samples) via {name:6s}: read+validate+build "
-                  f"{statistics.median(one[name]) * 1e3:6.1f} ms median (target < 100 ms)")
-        print(f"  json / turtle: {statistics.median(one['json']) / statistics.median(one['turtle']):.2f}")
-        batch = dict.fromkeys(paths_, 0.0)
-        for path in paths:  # interleaved, so that both ways replace a NEEM of the same id
-            for name, ingest in paths_.items():
-                t0 = time.perf_counter()
-                ingest(kb, read_trace(path, known_class=known))
-                batch[name] += time.perf_counter() - t0
-        for name in paths_:
-            print(f"60 demos via {name:6s}: {batch[name]:6.2f} s (target < 10 s)")
-        print(f"  json / turtle: {batch['json'] / batch['turtle']:.2f}")
+            t0 = time.perf_counter()
+            neem.ingest(kb, read_trace(paths[0], known_class=known))
+            one.append(time.perf_counter() - t0)
+        print(f"one demo ({frames} frames x {samples} samples): read+validate+build "
+              f"{statistics.median(one) * 1e3:6.1f} ms median (target < 100 ms)")
         t0 = time.perf_counter()
         graphs, errors = neem.ingest_batch(kb, paths)
         assert len(graphs) == 60 and not errors
-        print(f"60 demos (ingest_batch): {time.perf_counter() - t0:6.2f} s (target < 10 s)")
+        print(f"60 demos: {time.perf_counter() - t0:6.2f} s (target < 10 s)")
 
-        thing = neem.neem_namespace(trace.id) + trace.objects[0].id
+        thing = neem.individual(trace.id, trace.objects[0].id)
         n = 20000
         r = kb.query_one(f"numlist(1, {n}, Is), statistics(cputime, T0), "
-                         f"forall(member(I, Is), (T is I mod 300 / 30.0, tf_pose('{thing}', T, _))), "
+                         f"forall(member(I, Is), (T is I mod 300 / 30.0, tf_pose({quote_atom(thing)}, T, _))), "
                          "statistics(cputime, T1), Rate is %d / (T1 - T0)" % n)
         print(f"TF lookups from Prolog: {r['Rate']:10,.0f} /s")
         store = TFStore()

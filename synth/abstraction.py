@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from kb.bridge import KnowledgeBase, curie, quote_atom
-from synth.neem import neem_namespace
+from synth.neem import trace_local
 
 
 @dataclass(frozen=True)
@@ -137,12 +137,13 @@ class _Names:
     """Shortens IRIs for display: NEEM individuals to their trace ids, ontology terms to CURIEs."""
 
     def __init__(self, trace_id: str):
-        self.ns = neem_namespace(trace_id)
+        self.trace_id = trace_id
 
     def name(self, iri: Any) -> str:
         if not isinstance(iri, str):
             return self.term(iri)
-        return iri[len(self.ns):] if iri.startswith(self.ns) else curie(iri)
+        local = trace_local(self.trace_id, iri)
+        return curie(iri) if local is None else local
 
     def term(self, value: Any) -> str:
         """Render a JSON term from the bridge (``{"functor", "args"}``) as Prolog-like text."""

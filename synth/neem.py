@@ -2,7 +2,8 @@
 
 A NEEM is built in the seed's six steps (section 4.1.3) and lives in its own named
 graph ``neem/<trace id>``; its individuals are named ``http://w3id.org/nrp/neem/<id>#<local>``
-after the ids in the trace:
+after the ids in the trace (:func:`iri_local`: what an IRI fragment cannot hold is
+percent-encoded, so any id gives a valid IRI; see :class:`_Names` for ids that would clash):
 
 1. the semantic map: the agents, their parts, the objects and their features, each with
    ``nrp:hasFrameName`` (its TF frame) and ``nrp:hasTraceId``;
@@ -25,9 +26,17 @@ end of the recording) and an action ``[a0, a1]``: initial if ``s.start <= a0 < s
 terminal if ``s.start <= a1 < s.end`` (at the end of the recording: if ``s.end`` is
 infinite); runtime if ``s.start <= a0`` and ``a1 <= s.end``.
 
+The NEEM is built as data, triples with full IRIs and typed literals
+(:func:`neem_triples`), and reaches the knowledge base as one JSON document
+(:func:`neem_document`, read by ``neem_load_json/2`` in ``kb/prolog/neem.pl``), never as
+Turtle or Prolog text, so no id, name or frame can change what is stored. Its poses go to
+the TF store (``kb/prolog/tf.pl``) in the same document. :func:`export` writes the same
+triples as Turtle or JSON-LD.
+
 Usage::
 
-    from synth.neem import ingest, ingest_batch, neem_turtle
+    from synth.neem import ingest, ingest_batch, neem_triples
+    neem_triples(trace)                              # [(subject, predicate, object), ...]
     graph = ingest(kb, trace)                        # 'neem/<id>'; all or nothing
     ingested, errors = ingest_batch(kb, paths)       # bad traces reported, the rest kept
 """
@@ -37,7 +46,6 @@ from __future__ import annotations
 import json
 import math
 import re
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, NamedTuple, Sequence
@@ -136,34 +144,26 @@ def situation_sets(trace: Trace, segment: Segment) -> tuple[list[str], list[str]
 
 
 # -------------------------------------------------------------- names and IRIs
-# RFC 3987 ifragment: the ASCII characters a fragment may hold as they are (unreserved,
-# sub-delims, ":", "@", "/", "?"), and ucschar, the non-ASCII ones.
+# The characters an IRI fragment holds as they are (RFC 3987 ifragment, ASCII part:
+# unreserved, sub-delims, ":", "@", "/", "?"); iri_local percent-encodes all others.
 _FRAGMENT_ASCII = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789"
                             "-._~!$&'()*+,;=:@/?")
-_UCSCHAR = ((0xA0, 0xD7FF), (0xF900, 0xFDCF), (0xFDF0, 0xFFEF),
-            *((plane << 16, (plane << 16) + 0xFFFD) for plane in range(1, 14)), (0xE1000, 0xEFFFD))
-_BIDI_FORMATTING = frozenset("\u200e\u200f\u202a\u202b\u202c\u202d\u202e")  # RFC 3987, 4.1: never in an IRI
 _PLAIN_LOCAL = re.compile(r"[A-Za-z0-9_.-]*")
-
-
-def _fragment_char(ch: str) -> bool:
-    if ch < "\x80":
-        return ch in _FRAGMENT_ASCII
-    code = ord(ch)
-    return ch not in _BIDI_FORMATTING and any(lo <= code <= hi for lo, hi in _UCSCHAR)
 
 
 def iri_local(text: str) -> str:
     """``text`` as the local part (fragment) of an IRI: ``iri_local("Box (7)")`` is ``'Box%20(7)'``.
 
-    The characters an RFC 3987 fragment may hold stay as they are; every other one (spaces,
-    control characters, ``#``, ``<``, ``"``, ``\\`` ...) and ``%`` itself are percent-encoded
-    as UTF-8, so different texts give different names and ``urllib.parse.unquote`` gives
-    the text back. The trace ids of the bundled demos (``[A-Za-z0-9_.-]``) are unchanged.
+    The ASCII characters an RFC 3987 fragment may hold stay as they are; every other one
+    (spaces, control characters, ``#``, ``<``, ``"``, ``\\``, ``%`` itself, and all
+    non-ASCII text, so that no reader has to agree on Unicode whitespace or format
+    characters) is percent-encoded as UTF-8. Different texts give different names, and
+    ``urllib.parse.unquote`` gives the text back. The ids of the bundled demos
+    (``[A-Za-z0-9_.-]``) are unchanged.
     """
     if _PLAIN_LOCAL.fullmatch(text):
         return text
-    return "".join(ch if _fragment_char(ch) else "".join(f"%{b:02X}" for b in ch.encode("utf-8"))
+    return "".join(ch if ch in _FRAGMENT_ASCII else "".join(f"%{b:02X}" for b in ch.encode("utf-8"))
                    for ch in text)
 
 
@@ -394,149 +394,6 @@ def neem_document(trace: Trace) -> str:
     return json.dumps(document, ensure_ascii=False, allow_nan=False, separators=(",", ":"))
 
 
-# ------------------------------------------------------------------------ Turtle
-def _literal(value: object) -> str:
-    if isinstance(value, bool):
-        return '"true"^^xsd:boolean' if value else '"false"^^xsd:boolean'
-    if isinstance(value, (int, float)):
-        return f'"{float(value)!r}"^^xsd:double'
-    text = str(value).replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
-    return f'"{text}"'
-
-
-def _numbers(values: Iterable[float]) -> str:
-    return _literal(" ".join(repr(float(v)) for v in values))
-
-
-class _Writer:
-    def __init__(self, trace: Trace):
-        self.ns = neem_namespace(trace.id)
-        self.lines: list[str] = []
-
-    def node(self, local: str) -> str:
-        return f"<{self.ns}{local}>"
-
-    def add(self, subject: str, predicate: str, obj: str) -> None:
-        self.lines.append(f"{subject} {predicate} {obj} .")
-
-
-def neem_turtle(trace: Trace) -> str:
-    """The NEEM of ``trace`` as Turtle text (steps 1-6 of the module docstring)."""
-    w = _Writer(trace)
-    n, add = w.node, w.add
-    iri = lambda t: f"<{t}>"  # noqa: E731 - a one-line helper reads best here
-    ids: dict[str, str] = {}
-
-    # 1. semantic map
-    for agent in trace.agents:
-        ids[agent.id] = n(agent.id)
-        add(n(agent.id), "a", iri(agent.type_iri))
-        add(n(agent.id), "nrp:hasTraceId", _literal(agent.id))
-        for part in agent.parts:
-            ids[part.id] = n(part.id)
-            add(n(part.id), "a", iri(part.type_iri))
-            add(n(agent.id), "dul:hasPart", n(part.id))
-            add(n(part.id), "nrp:hasFrameName", _literal(part.frame))
-            add(n(part.id), "nrp:hasTraceId", _literal(part.id))
-    for obj in trace.objects:
-        ids[obj.id] = n(obj.id)
-        add(n(obj.id), "a", iri(obj.type_iri))
-        add(n(obj.id), "nrp:hasFrameName", _literal(obj.frame))
-        add(n(obj.id), "nrp:hasTraceId", _literal(obj.id))
-        if obj.size is not None:
-            add(n(obj.id), "nrp:hasSize", _numbers(obj.size))
-        for feature in obj.features:
-            ids[feature.id] = n(feature.id)
-            add(n(feature.id), "a", iri(feature.type_iri))
-            add(n(obj.id), FEATURE_PROPERTIES.get(feature.type_iri, "nrp:hasFeature"), n(feature.id))
-            add(n(feature.id), "nrp:hasRelativePose", _numbers(feature.pose))
-            add(n(feature.id), "nrp:hasTraceId", _literal(feature.id))
-
-    # 2. the episode and its top-level task
-    episode, task = n("Episode"), n("Task")
-    add(episode, "a", "nrp:Episode")
-    add(episode, "nrp:hasTraceId", _literal(trace.id))
-    add(task, "a", iri(trace.task) if trace.task else "dul:Task")
-    add(episode, "dul:executesTask", task)
-    interval(w, "Episode", 0.0, trace.duration)
-
-    # 3. states, situations, relation descriptions and bindings
-    for state in trace.states:
-        state_type, relation, roles = STATE_TYPES[state.type]
-        s = n(state.id)
-        add(s, "a", "soma:State")
-        add(s, "nrp:hasTraceId", _literal(state.id))
-        add(n(f"{state.id}_type"), "a", state_type)
-        add(s, "dul:isClassifiedBy", n(f"{state.id}_type"))
-        interval(w, state.id, state.start, trace.duration if state.end is None else state.end)
-        situation, description = n(f"{state.id}_situation"), n(f"{state.id}_relation")
-        add(situation, "a", "dul:Situation")
-        add(situation, "nrp:manifestsIn", s)
-        add(situation, "dul:satisfies", description)
-        add(description, "a", relation)
-        fillers = list(state.roles["objects"]) if state.type == "contact" else [state.roles[k] for k, _ in roles]
-        for i, ((_, role_class), filler) in enumerate(zip(roles, fillers), start=1):
-            binding, role = n(f"{state.id}_binding{i}"), n(f"{state.id}_role{i}")
-            add(description, "soma:hasBinding", binding)
-            add(binding, "a", "soma:RoleFillerBinding")
-            add(binding, "soma:hasBindingRole", role)
-            add(binding, "soma:hasBindingFiller", ids[filler])
-            add(role, "a", role_class)
-            add(s, "dul:hasParticipant", ids[filler])
-
-    # 4.-6. actions (recorded and anonymous) and their situation transitions
-    for segment in timeline(trace):
-        a = n(segment.local)
-        add(a, "a", iri(segment.type_iri) if segment.type_iri else "dul:Action")
-        add(episode, "dul:hasConstituent", a)
-        if segment.trace_id is None:
-            add(a, "nrp:isAnonymous", _literal(True))
-        else:
-            add(a, "nrp:hasTraceId", _literal(segment.trace_id))
-        if segment.agent:
-            add(a, "dul:hasParticipant", ids[segment.agent])
-        for obj in segment.objects:
-            add(a, "dul:hasParticipant", ids[obj])
-        interval(w, segment.local, segment.start, segment.end)
-        transition = n(f"{segment.local}_transition")
-        add(transition, "a", "soma:SituationTransition")
-        add(transition, "nrp:manifestsIn", a)
-        for prop, states in zip(("soma:hasInitialSituation", "nrp:hasRuntimeSituation", "soma:hasTerminalSituation"),
-                                situation_sets(trace, segment)):
-            for sid in states:
-                add(transition, prop, n(f"{sid}_situation"))
-
-    header = "".join(f"@prefix {p}: <{ns}> .\n" for p, ns in PREFIXES.items())
-    return header + "\n".join(w.lines) + "\n"
-
-
-def interval(w: _Writer, local: str, start: float, end: float) -> None:
-    """Give the event ``local`` a ``dul:TimeInterval`` from ``start`` to ``end``."""
-    event, time = w.node(local), w.node(f"{local}_time")
-    w.add(event, "dul:hasTimeInterval", time)
-    w.add(time, "a", "dul:TimeInterval")
-    w.add(time, "soma:hasIntervalBegin", _literal(start))
-    w.add(time, "soma:hasIntervalEnd", _literal(end))
-
-
-# ------------------------------------------------------------------ TF tracks
-def tf_terms(trace: Trace) -> str:
-    """The trace's poses as Prolog terms ``track(Thing, Times, Poses).`` for ``tf_load/2``.
-
-    Every agent part and object gets the track of its frame; ``Times`` is ``t(T0, ...)``
-    and ``Poses`` is ``p(X0, Y0, Z0, QX0, QY0, QZ0, QW0, X1, ...)`` (flat, 7 per sample).
-    """
-    ns = neem_namespace(trace.id)
-    owners = [(p.id, p.frame) for a in trace.agents for p in a.parts] + [(o.id, o.frame) for o in trace.objects]
-    lines = []
-    for thing, frame in owners:
-        track = trace.tf[frame]
-        times = ",".join(map(repr, track.t.tolist()))
-        poses = ",".join(map(repr, track.pose.ravel().tolist()))
-        lines.append(f"track({quote_atom(ns + thing)}, t({times}), p({poses})).")
-    return "\n".join(lines) + "\n"
-
-
 # --------------------------------------------------------------------- ingest
 def known_class_checker(kb: KnowledgeBase):
     """A ``known_class`` callback for the trace reader that asks the knowledge base."""
@@ -562,18 +419,6 @@ def ingest(kb: KnowledgeBase, trace: Trace | str | Path) -> str:
     graph = neem_graph(trace.id)
     kb.query(f"neem_load_json({quote_atom(neem_document(trace))}, {quote_atom(graph)})",
              timeout=max(kb.timeout, 60.0))
-    return graph
-
-
-def ingest_turtle(kb: KnowledgeBase, trace: Trace) -> str:
-    """The old way of :func:`ingest`, through Turtle and Prolog text files (being replaced)."""
-    graph = neem_graph(trace.id)
-    with tempfile.TemporaryDirectory(prefix="nrp-neem-") as tmp:
-        ttl, tf = Path(tmp) / "neem.ttl", Path(tmp) / "tf.pl"
-        ttl.write_text(neem_turtle(trace), encoding="utf-8")
-        tf.write_text(tf_terms(trace), encoding="utf-8")
-        kb.query(f"neem_load({quote_atom(str(ttl))}, {quote_atom(str(tf))}, {quote_atom(graph)})",
-                 timeout=max(kb.timeout, 60.0))
     return graph
 
 

@@ -181,10 +181,9 @@ def _object_designators(kb: KnowledgeBase, trace: Trace, candidate: list[TaskCan
             reqs = needs.setdefault(p.filler, [])
             extra = ROLE_REQUIREMENTS.get(p.role, OBJECT_REQUIREMENTS) + TASK_REQUIREMENTS.get((task.type, p.role), ())
             reqs.extend(r for r in extra if r not in reqs)
-    ns = neem.neem_namespace(trace.id)
     out = []
     for filler, reqs in needs.items():
-        iri = ns + filler
+        iri = neem.individual(trace.id, filler)
         demo_type = kb.query_one(f"rdf({quote_atom(iri)}, rdf:type, T), T \\== owl:'NamedIndividual'")["T"]
         out.append(ObjectDesignator(filler, iri, demo_type, tuple(reqs)))
     # the most constrained last: Prolog varies the last designator fastest, and the objects

@@ -11,7 +11,7 @@ import pytest
 import rdflib
 import rdflib.compare
 
-from kb.bridge import PrologError
+from kb.bridge import PrologError, quote_atom
 from synth import neem
 from synth.tf import TFStore
 from synth.trace import TraceError, load_trace, read_trace
@@ -19,7 +19,6 @@ from synth.trace import TraceError, load_trace, read_trace
 from conftest import DATA, ROOT
 
 HANG = DATA / "traces" / "valid_hang.json"
-DEMOS = sorted((ROOT / "examples" / "demos").rglob("*.json"))
 GOLDEN = {HANG: DATA / "neem" / "valid_hang.nt",
           ROOT / "examples/demos/hang_healingsalve_00.json": DATA / "neem" / "hang_healingsalve_00.nt",
           ROOT / "examples/demos/special/hang_interrupted_hangingdummy_00.json":
@@ -111,17 +110,46 @@ def test_rejected_trace_changes_nothing(clean_kb):
     assert kb.graphs() == before
 
 
-def test_ingestion_is_all_or_nothing(clean_kb, tmp_path):
+def stored(kb, graph: str) -> dict:
+    """Everything of ``graph`` in the KB: its rdf_db triples, the graph list and every TF track."""
+    return {"triples": kb.query_one(f"findall(S-P-O, rdf_db:rdf(S, P, O, {quote_atom(graph)}), T0), msort(T0, T)")["T"],
+            "graphs": kb.graphs(),
+            "tracks": kb.query_one("findall(X-G-Ts-Ps, tf:track(X, G, Ts, Ps), K0), msort(K0, K)")["K"]}
+
+
+def test_ingestion_is_all_or_nothing(clean_kb):
+    """A document the KB refuses leaves the old NEEM of that id, its triples and tracks, as they were."""
     kb = clean_kb
     trace = read_trace(HANG)
-    ttl = tmp_path / "n.ttl"
-    ttl.write_text(neem.neem_turtle(trace))
-    bad_tf = tmp_path / "tf.pl"
-    bad_tf.write_text("track('x', t(0.0, 1.0), p(1,2,3)).\n")  # 2 samples, 3 numbers: refused
-    with pytest.raises(PrologError, match="tf_track"):
-        kb.query(f"neem_load('{ttl}', '{bad_tf}', 'neem/hang_demo_001')")
-    assert "neem/hang_demo_001" not in kb.graphs()
-    assert not kb.ask("tf_track(_, _)")
+    graph = neem.ingest(kb, trace)
+    before = stored(kb, graph)
+    good = json.loads(neem.neem_document(trace))
+    bad_track = copy.deepcopy(good)
+    bad_track["tracks"][-1]["pose"].pop()  # 7 N - 1 numbers: refused after the triples were read
+    bad_triple = copy.deepcopy(good)
+    bad_triple["triples"][-1][2] = len(good["iris"])  # no such IRI
+    for document, error in ((bad_track, "tf_track"), (bad_triple, "neem_document")):
+        with pytest.raises(PrologError, match=error):
+            kb.query(f"neem_load_json({quote_atom(json.dumps(document))}, {quote_atom(graph)})")
+        assert stored(kb, graph) == before
+    with pytest.raises(PrologError, match="JSON|json"):
+        kb.query(f"neem_load_json({quote_atom(json.dumps(good)[:-1])}, {quote_atom(graph)})")
+    assert stored(kb, graph) == before
+
+
+def test_the_kb_holds_exactly_the_built_triples(hang):
+    """What neem_load_json stored is the builder's triples, literal forms and datatypes included."""
+    kb = hang
+    trace = read_trace(HANG)
+    goal = ("rdf_db:rdf(S, P, O0, 'neem/hang_demo_001'), "
+            "( O0 = literal(type(T, L)) -> O = lit(L, T) ; O0 = literal(L) -> O = lit(L) ; O = O0 )")
+    found = set()
+    for a in kb.query(goal):
+        o = a["O"]
+        if isinstance(o, dict):
+            o = neem.Literal(*o["args"])
+        found.add((a["S"], a["P"], o))
+    assert found == set(neem.neem_triples(trace))
 
 
 def test_batch_keeps_the_good_and_reports_the_bad(clean_kb, tmp_path):
@@ -225,31 +253,6 @@ def test_recorded_hang_demo_becomes_the_expected_neem(clean_kb):
 
 def ntriples(graph: rdflib.Graph) -> list[str]:
     return sorted(set(graph.serialize(format="nt", encoding="utf-8").decode().splitlines()) - {""})
-
-
-@pytest.mark.parametrize("path", [HANG, *DEMOS], ids=lambda p: p.stem)
-def test_triples_are_those_of_the_turtle_builder(path):
-    """While both exist: the triples built as data are exactly those of the Turtle text."""
-    trace = read_trace(path)
-    old = rdflib.Graph().parse(data=neem.neem_turtle(trace), format="turtle")
-    triples = neem.neem_triples(trace)
-    assert len(set(triples)) == len(triples)
-    assert set(neem.rdf_graph(trace)) == set(old) and len(old) == len(triples)
-
-
-@pytest.mark.parametrize("path", [HANG, *DEMOS], ids=lambda p: p.stem)
-def test_json_ingest_stores_what_the_turtle_ingest_stored(clean_kb, path):
-    """While both exist: the same rdf_db terms (literal forms included) and the same TF tracks."""
-    kb, trace = clean_kb, read_trace(path)
-    graph = neem.neem_graph(trace.id)
-    stored = (f"findall(S-P-O, rdf_db:rdf(S, P, O, {graph!r}), T0), msort(T0, T), "
-              "findall(X-G-Ts-Ps, tf:track(X, G, Ts, Ps), K0), msort(K0, K)")
-    neem.ingest_turtle(kb, trace)
-    old = kb.query_one(stored)
-    neem.ingest(kb, trace)
-    new = kb.query_one(stored)
-    assert new["T"] == old["T"] and len(new["T"]) == kb.graphs()[graph]
-    assert new["K"] == old["K"] and len(new["K"]) == sum(len(a.parts) for a in trace.agents) + len(trace.objects)
 
 
 @pytest.mark.parametrize("path", list(GOLDEN), ids=lambda p: p.stem)

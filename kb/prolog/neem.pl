@@ -1,6 +1,5 @@
 :- module(neem,
-    [ neem_load/3,                 % +TurtleFile, +TfFile, +Graph
-      neem_load_json/2,            % +Json, +Graph
+    [ neem_load_json/2,            % +Json, +Graph
       neem_unload/1,               % +Graph
       neem_episode/2,              % ?TraceId, ?Episode
       neem_actions/2,              % +Episode, -Actions
@@ -17,8 +16,8 @@
     ]).
 /** <module> NEEMs: demonstrations as episodes of actions, states and situations
 
-A NEEM is loaded by Python's `synth.neem.ingest/2` (see there for the
-model); these predicates read it, in the style of the seed's Listings 4.4
+A NEEM is built by Python's `synth.neem` (see there for the model) and
+loaded by neem_load_json/2 from one JSON document; these predicates read it, in the style of the seed's Listings 4.4
 to 4.6, so that task definitions can be written over them:
 
 ```
@@ -37,22 +36,6 @@ to 4.6, so that task definitions can be written over them:
 :- use_module(library(apply)).
 :- use_module(library(lists)).
 :- use_module(library(pairs)).
-
-%!  neem_load(+TurtleFile, +TfFile, +Graph) is det.
-%
-%   Replace the NEEM in Graph by the triples of TurtleFile and the TF
-%   tracks of TfFile. All or nothing: on any error the knowledge base,
-%   triples and tracks, is unchanged.
-
-neem_load(TurtleFile, TfFile, Graph) :-
-    findall(track(T, G, Ts, Ps), (tf:track(T, G, Ts, Ps), G == Graph), OldTracks),
-    kb_load(TurtleFile, Graph),
-    catch(( tf_unload(Graph), tf_load(TfFile, Graph) ),
-          Error,
-          ( kb_unload(Graph),
-            tf_unload(Graph),
-            forall(member(Old, OldTracks), assertz(tf:Old)),
-            throw(Error) )).
 
 %!  neem_load_json(+Json, +Graph) is det.
 %

@@ -1,6 +1,5 @@
 :- module(tf,
-    [ tf_load/2,             % +File, +Graph
-      tf_replace/3,          % +Graph, +Tracks, :Then
+    [ tf_replace/3,          % +Graph, +Tracks, :Then
       tf_unload/1,           % +Graph
       tf_pose/3,             % +Thing, +Time, -Pose
       tf_track/2             % ?Thing, -Samples
@@ -26,21 +25,6 @@ Tracks are stored as compound terms, so a lookup is a binary search over
 :- meta_predicate tf_replace(+, +, 0).
 
 :- dynamic track/4.              % track(Thing, Graph, Times, Poses)
-
-%!  tf_load(+File, +Graph) is det.
-%
-%   Read the terms `track(Thing, t(T0, ...), p(X0, Y0, Z0, QX0, QY0, QZ0,
-%   QW0, ...))` from File and store them as the tracks of Graph, replacing
-%   any earlier track of the same things.
-
-tf_load(File, Graph) :-
-    must_be(atom, Graph),
-    setup_call_cleanup(open(File, read, In),
-                       read_tracks(In, Tracks),
-                       close(In)),
-    forall(member(track(Thing, Times, Poses), Tracks),
-           ( retractall(track(Thing, _, _, _)),
-             assertz(track(Thing, Graph, Times, Poses)) )).
 
 %!  tf_replace(+Graph, +Tracks, :Then) is semidet.
 %
@@ -89,18 +73,6 @@ replace_tracks(Graph, Things, Tracks) :-
     forall(member(Thing, Things), retractall(track(Thing, _, _, _))),
     forall(member(track(Thing, Times, Poses), Tracks),
            assertz(track(Thing, Graph, Times, Poses))).
-
-read_tracks(In, Tracks) :-
-    read_term(In, Term, []),
-    (   Term == end_of_file
-    ->  Tracks = []
-    ;   Term = track(Thing, Times, Poses),
-        atom(Thing), compound(Times), compound(Poses),
-        functor(Times, _, N), functor(Poses, _, M), M =:= 7 * N
-    ->  Tracks = [Term|Rest],
-        read_tracks(In, Rest)
-    ;   domain_error(tf_track, Term)
-    ).
 
 %!  tf_unload(+Graph) is det.
 %
