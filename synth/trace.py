@@ -22,11 +22,13 @@ Every rejection is a :class:`TraceError` naming the file, the place and the prob
     demo.json: states[3].supporter: unknown id 'Basket_9'
 
 Only the first error is reported. Checks run in this order: JSON syntax (line and
-column), duplicate keys in a JSON object, the JSON Schema
+column; also NaN / Infinity, integers too long for Python to convert and nesting deeper
+than :data:`MAX_DEPTH`), duplicate keys in a JSON object, the JSON Schema
 ``synth/schemas/nrp-trace-1.schema.json`` (errors in document order, an unknown
-``format`` first), then the semantic checks: prefix declarations, unique ids, and each
-top-level entry in the order ``recorded_at``, ``task``, ``agents``, ``objects``,
-``states``, ``actions``, ``tf``, ``wrench``.
+``format`` first), lone surrogates in strings, then the semantic checks: prefix
+declarations, unique ids, and each top-level entry in the order ``recorded_at``,
+``task``, ``agents``, ``objects``, ``states``, ``actions``, ``tf``, ``wrench``. Every
+check is linear in the size of the document, however many keys or errors it has.
 
 Choices the spec leaves open:
 
@@ -42,6 +44,11 @@ Choices the spec leaves open:
   is an agent and its ``objects`` are objects or features.
 - ``known_class`` is called once per distinct type IRI of a trace; exceptions it raises
   propagate unchanged.
+- Only the trace ``id`` has a pattern (the spec's). The ids of agents, parts, objects,
+  features, states and actions and the frame names may be any strings, empty or with
+  spaces, quotes, control characters or any Unicode (``SM_HealingSalve (7)``); only a
+  lone surrogate (``"\\ud800"``, not a character) is refused. Prefix IRIs and type IRIs
+  hold no spaces, control characters or ``<>"{}|\\^`` (they are IRIs).
 """
 
 from __future__ import annotations
@@ -51,6 +58,7 @@ import gzip
 import json
 import math
 import re
+import sys
 import zlib
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
@@ -66,6 +74,7 @@ from jsonschema.validators import extend, validator_for
 
 __all__ = [
     "FORMAT",
+    "MAX_DEPTH",
     "QUATERNION_TOLERANCE",
     "SCHEMA",
     "STANDARD_PREFIXES",
@@ -286,6 +295,7 @@ def load_trace(
     ``source`` names the data in error messages. Raises :class:`TraceError`.
     """
     _check_schema(data, source)
+    _check_unicode(data, source)
     return _Loader(data, source, known_class).trace()
 
 
@@ -343,51 +353,130 @@ def _reject_constant(name: str) -> NoReturn:
     raise _NonFiniteConstant(name)
 
 
-_STRING_OR_CONSTANT = re.compile(r'"(?:[^"\\]|\\.)*"|(-?Infinity|NaN)')
+#: How deeply JSON arrays and objects may nest (a valid trace nests 5 deep: the
+#: document, ``tf``, a frame, its ``pose`` array and a sample). Deeper documents are
+#: refused while parsing, so no later step (schema, messages) recurses without bound.
+MAX_DEPTH = 100
+
+_STRING = r'"[^"\\]*(?:\\.[^"\\]*)*"'
+_STRING_OR_CONSTANT = re.compile(rf'{_STRING}|(-?Infinity|NaN)')
+_STRING_OR_BRACKET = re.compile(rf'{_STRING}|([\[{{])|[\]}}]')
+_STRING_OR_NUMBER = re.compile(rf'{_STRING}|(-?\d+)(\.\d+)?([eE][-+]?\d+)?')
+_JSON_STRING = re.compile(_STRING)
+_NOT_BRACKET = bytes(b for b in range(256) if b not in b"[]{}")
 
 
 def parse_json(text: str, source: str) -> Any:
-    """Parse JSON text as a trace reader does: a :class:`TraceError` (line and column) on bad
-    syntax, a duplicate key in an object, or NaN / Infinity; ``source`` names the input."""
+    """Parse JSON text as a trace reader does; ``source`` names the input.
+
+    A :class:`TraceError` with the line and column for bad syntax (control characters
+    in strings included), NaN / Infinity, an integer too long for Python to convert
+    (``sys.get_int_max_str_digits()``, 4300 digits: far beyond any finite double) and
+    nesting deeper than :data:`MAX_DEPTH`; with the path for a duplicate key in an object.
+    """
     duplicates: dict[int, str] = {}  # id(JSON object) -> its first repeated key
 
     def make_object(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
         obj = dict(pairs)
         if len(obj) < len(pairs):
-            keys = [key for key, _ in pairs]
-            duplicates[id(obj)] = next(key for i, key in enumerate(keys) if key in keys[:i])
+            duplicates[id(obj)] = _first_repeated(key for key, _ in pairs)
         return obj
 
     try:
         data = json.loads(text, parse_constant=_reject_constant, object_pairs_hook=make_object)
     except json.JSONDecodeError as exc:
         place = f"line {exc.lineno} column {exc.colno}"
-        raise TraceError(place, f"malformed JSON: {exc.msg}", source) from None
+        raise TraceError(place, f"malformed JSON: {_decode_message(exc)}", source) from None
     except _NonFiniteConstant as exc:
         match = next(m for m in _STRING_OR_CONSTANT.finditer(text) if m[1])
-        line = text.count("\n", 0, match.start()) + 1
-        column = match.start() - text.rfind("\n", 0, match.start())
         message = f"malformed JSON: non-finite number {exc} is not allowed"
-        raise TraceError(f"line {line} column {column}", message, source) from None
+        raise TraceError(_line_column(text, match.start()), message, source) from None
+    except RecursionError:
+        _check_depth(text, source)
+        raise  # not from nesting: a genuine bug
+    except ValueError as exc:  # only int() raises another ValueError: too many digits
+        _check_integers(text, source)
+        raise TraceError("", f"malformed JSON: {exc}", source) from None
+    _check_depth(text, source)
     if duplicates:
         path = _path_of_duplicate(data, duplicates)
         raise TraceError(_place(path), f"duplicate key {path[-1]!r}", source)
     return data
 
 
-def _path_of_duplicate(node: Any, duplicates: dict[int, str], path: JsonPath = ()) -> JsonPath | None:
-    """The path of the first repeated key in ``node``, depth first in document order."""
-    if isinstance(node, dict):
-        if id(node) in duplicates:
-            return (*path, duplicates[id(node)])
-        children: Iterable[tuple[str | int, Any]] = node.items()
-    elif isinstance(node, list):
-        children = enumerate(node)
-    else:
-        return None
-    for key, child in children:
-        if (found := _path_of_duplicate(child, duplicates, (*path, key))) is not None:
-            return found
+def _first_repeated(keys: Iterable[str]) -> str:
+    """The first key of ``keys`` that repeats an earlier one (there must be one)."""
+    seen: set[str] = set()
+    for key in keys:
+        if key in seen:
+            return key
+        seen.add(key)
+    raise ValueError("no repeated key")
+
+
+def _decode_message(error: json.JSONDecodeError) -> str:
+    """Python's message for a JSON syntax error, saying which control character is raw."""
+    if error.msg == "Invalid control character at":
+        code = ord(error.doc[error.pos])
+        return f"control character U+{code:04X} in a string (JSON needs it escaped: \\u{code:04x})"
+    return error.msg
+
+
+def _line_column(text: str, index: int) -> str:
+    """``"line L column C"`` of ``text[index]`` (both from 1)."""
+    line = text.count("\n", 0, index) + 1
+    return f"line {line} column {index - text.rfind(chr(10), 0, index)}"
+
+
+def _max_depth(text: str) -> int:
+    """How deeply the arrays and objects of the JSON ``text`` nest (brackets in strings aside)."""
+    brackets = _JSON_STRING.sub('""', text).encode("utf-8").translate(None, _NOT_BRACKET)
+    if not brackets:
+        return 0
+    codes = np.frombuffer(brackets, dtype=np.uint8)
+    steps = np.where((codes == ord("[")) | (codes == ord("{")), 1, -1).astype(np.int32)
+    return int(np.cumsum(steps).max())
+
+
+def _check_depth(text: str, source: str) -> None:
+    """Refuse ``text`` if it nests deeper than :data:`MAX_DEPTH`, naming the first bracket too deep."""
+    if _max_depth(text) <= MAX_DEPTH:
+        return
+    depth = 0
+    for match in _STRING_OR_BRACKET.finditer(text):
+        if match[1]:
+            depth += 1
+            if depth > MAX_DEPTH:
+                message = f"JSON arrays and objects nested deeper than {MAX_DEPTH} levels"
+                raise TraceError(_line_column(text, match.start()), message, source)
+        elif match[0] in "]}":
+            depth -= 1
+
+
+def _check_integers(text: str, source: str) -> None:
+    """Refuse ``text`` for its first integer with more digits than Python converts."""
+    limit = sys.get_int_max_str_digits()
+    for match in _STRING_OR_NUMBER.finditer(text):
+        digits = match[1] and len(match[1].lstrip("-"))
+        if digits and digits > limit and not (match[2] or match[3]):
+            message = f"number out of range: an integer of {digits} digits"
+            raise TraceError(_line_column(text, match.start()), message, source)
+
+
+def _path_of_duplicate(data: Any, duplicates: dict[int, str]) -> JsonPath | None:
+    """The path of the first repeated key in ``data``, depth first in document order."""
+    stack: list[tuple[JsonPath, Any]] = [((), data)]
+    while stack:
+        path, node = stack.pop()
+        if isinstance(node, dict):
+            if id(node) in duplicates:
+                return (*path, duplicates[id(node)])
+            children: list[tuple[str | int, Any]] = list(node.items())
+        elif isinstance(node, list):
+            children = list(enumerate(node))
+        else:
+            continue
+        stack.extend(((*path, key), child) for key, child in reversed(children))
     return None
 
 
@@ -428,7 +517,8 @@ _JSON_TYPES = {
 def _check_schema(data: Any, source: str) -> None:
     errors = [(_error_path(error), error) for error in _VALIDATOR.iter_errors(data)]
     if errors:
-        path, error = min(errors, key=lambda item: (item[0][:1] != ("format",), _position(data, item[0])))
+        position = _DocumentOrder(data).position
+        path, error = min(errors, key=lambda item: (item[0][:1] != ("format",), position(item[0])))
         raise TraceError(_place(path), _schema_message(error), source)
 
 
@@ -443,13 +533,26 @@ def _error_path(error: ValidationError) -> JsonPath:
     return path
 
 
-def _position(data: Any, path: JsonPath) -> tuple[int, ...]:
-    """Where ``path`` is in document order: the index of each step among its siblings."""
-    position = []
-    for key in path:
-        position.append(list(data).index(key) if isinstance(data, dict) else key)
-        data = data[key]
-    return tuple(position)
+class _DocumentOrder:
+    """Where paths into ``data`` are in document order; each object's keys are indexed once,
+    so ordering many errors stays linear in their number."""
+
+    def __init__(self, data: Any) -> None:
+        self.data = data
+        self.indices: dict[int, dict[str, int]] = {}  # id(JSON object) -> key -> its index
+
+    def position(self, path: JsonPath) -> tuple[int, ...]:
+        """The index of each step of ``path`` among its siblings."""
+        node, position = self.data, []
+        for key in path:
+            if isinstance(node, dict):
+                if (index := self.indices.get(id(node))) is None:
+                    index = self.indices[id(node)] = {k: i for i, k in enumerate(node)}
+                position.append(index[key])
+            else:
+                position.append(key)
+            node = node[key]
+        return tuple(position)
 
 
 def _schema_message(error: ValidationError) -> str:
@@ -510,10 +613,40 @@ def _place(path: JsonPath) -> str:
     return place
 
 
+# --------------------------------------------------------------------------- text
+
+_SURROGATE = re.compile("[\ud800-\udfff]")
+_SAMPLE_KEYS = frozenset({"t", "pose", "wrench"})  # under tf/wrench: numbers, checked by samples()
+
+
+def _check_unicode(data: Any, source: str) -> None:
+    """Refuse a key or string that holds a lone surrogate (JSON's ``"\\ud800"``): it is not
+    a character, so no UTF-8 text, IRI or Prolog atom can hold it."""
+    stack: list[tuple[JsonPath, Any]] = [((), data)]
+    while stack:
+        path, node = stack.pop()
+        if isinstance(node, str):
+            if bad := _SURROGATE.search(node):
+                raise TraceError(_place(path), _surrogate_message(bad, "string"), source)
+        elif isinstance(node, dict):
+            for key in node:
+                if bad := _SURROGATE.search(key):
+                    raise TraceError(_place((*path, key)), _surrogate_message(bad, "key"), source)
+            track = len(path) == 2 and path[0] in ("tf", "wrench")  # its samples are numbers
+            stack.extend(((*path, key), value) for key, value in reversed(node.items())
+                         if not (track and key in _SAMPLE_KEYS))
+        elif isinstance(node, list):
+            stack.extend(((*path, i), value) for i, value in reversed(list(enumerate(node))))
+
+
+def _surrogate_message(match: re.Match, what: str) -> str:
+    return f"not valid Unicode: the {what} holds a lone surrogate U+{ord(match[0]):04X} at character {match.start()}"
+
+
 # --------------------------------------------------------------------------- semantics
 
 _NUMBER_TYPES = frozenset({int, float})
-_IRI_CHARS = r'[^\s<>"{}|\\^`]+'
+_IRI_CHARS = r'[^\s\x00-\x1f\x7f-\x9f<>"{}|\\^`]+'  # as the schema's prefix IRI
 _BRACKETED_IRI = re.compile(rf"<([A-Za-z][A-Za-z0-9+.-]*:{_IRI_CHARS})>")
 _HTTP_IRI = re.compile(rf"https?://{_IRI_CHARS}")
 _CURIE = re.compile(rf"([A-Za-z_][A-Za-z0-9_.-]*):({_IRI_CHARS})")

@@ -14,11 +14,13 @@ import pytest
 from jsonschema.validators import validator_for
 
 from synth.trace import (
+    MAX_DEPTH,
     SCHEMA,
     STANDARD_PREFIXES,
     Trace,
     TraceError,
     load_trace,
+    parse_json,
     read_trace,
     read_traces,
 )
@@ -198,6 +200,94 @@ def test_duplicate_tf_frame_is_rejected(tmp_path):
     assert (error.place, error.message) == ("tf.right_hand", "duplicate key 'right_hand'")
 
 
+def test_json_nested_too_deep_names_the_place():
+    for text in ("[" * 100_000 + "]" * 100_000, '{"a": ' * 100_000 + "1" + "}" * 100_000,
+                 '{"format": "nrp-trace/1",\n "id": ' + "[" * (MAX_DEPTH + 5) + "]" * (MAX_DEPTH + 5) + "}"):
+        with pytest.raises(TraceError) as caught:
+            parse_json(text, "deep.json")
+        assert caught.value.message == f"JSON arrays and objects nested deeper than {MAX_DEPTH} levels"
+    assert caught.value.place == f"line 2 column {8 + MAX_DEPTH - 1}"  # the bracket that opens level 101
+
+
+def test_json_at_the_depth_limit_is_parsed_and_brackets_in_strings_do_not_count():
+    assert parse_json("[" * MAX_DEPTH + "]" * MAX_DEPTH, "ok.json") is not None
+    assert parse_json('{"a": "' + "[{" * 10_000 + '"}', "ok.json") == {"a": "[{" * 10_000}
+
+
+def test_integer_beyond_pythons_digit_limit_names_the_place():
+    text = '{"format": "nrp-trace/1",\n "start": 1.5, "end": ' + "9" * 5000 + "}"
+    with pytest.raises(TraceError) as caught:
+        parse_json(text, "big.json")
+    assert (caught.value.place, caught.value.message) == ("line 2 column 23",
+                                                         "number out of range: an integer of 5000 digits")
+    # the same digits as a float, or inside a string, are no integer: no error while parsing
+    assert parse_json('[' + "9" * 5000 + ".5]", "f.json")[0] == math.inf
+    assert parse_json('["' + "9" * 5000 + '"]', "s.json") == ["9" * 5000]
+
+
+def test_integer_beyond_the_float_range_is_a_non_finite_number(data):
+    data["tf"]["shelf_bar"]["t"][1] = 10**400
+    error = reject(data)
+    assert (error.place, error.message) == ("tf.shelf_bar.t[1]", "non-finite number 1" + "0" * 36 + "...")
+
+
+@pytest.mark.parametrize("code", [*range(0x20)])
+def test_raw_control_character_in_a_json_string_names_the_place(tmp_path, code):
+    error = reject_text(tmp_path, '{"format": "nrp-trace/1",\n "id": "ab' + chr(code) + '"}')
+    assert error.place == "line 2 column 11"
+    assert error.message == f"malformed JSON: control character U+{code:04X} in a string (JSON needs it escaped: \\u{code:04x})"
+
+
+def test_escaped_control_characters_in_names_and_frames_are_kept(data):
+    """The spec says nothing about control characters in names or frames: they are accepted."""
+    frame = "right\x00\r\n\t\x1f\x7f_hand"
+    data["tf"][frame] = data["tf"].pop("right_hand")
+    data["agents"][0]["parts"][0]["frame"] = frame
+    data["description"] = "\x00\x01 all\r\nkinds"
+    trace = load_trace(parse_json(json.dumps(data), "ok.json"))
+    assert trace.agents[0].parts[0].frame == frame and frame in trace.tf
+    assert trace.description == "\x00\x01 all\r\nkinds"
+
+
+@pytest.mark.parametrize(("edit", "place", "what"), [
+    (lambda d: d.__setitem__("description", "ok \ud800"), "description", "string"),
+    (lambda d: d["objects"][1].__setitem__("frame", "\udfff"), "objects[1].frame", "string"),
+    (lambda d: d["tf"].__setitem__("x\ud83d", d["tf"]["shelf_bar"]), 'tf["x\\ud83d"]', "key"),
+    (lambda d: d["states"][1].__setitem__("id", "st\udc00"), "states[1].id", "string"),
+])
+def test_lone_surrogate_names_the_place(data, edit, place, what):
+    edit(data)
+    for parsed in (data, parse_json(json.dumps(data), "t.json")):  # as data and as JSON text
+        error = reject(parsed)
+        assert error.place == place
+        assert error.message.startswith(f"not valid Unicode: the {what} holds a lone surrogate U+")
+
+
+def test_surrogate_pair_escapes_are_one_character(data):
+    data["states"][1]["id"] = "st \U0001F9FA"
+    text = json.dumps(data)  # ASCII: the basket is written as the pair \\ud83e\\uddfa
+    assert "\\ud83e\\uddfa" in text
+    assert load_trace(parse_json(text, "t.json")).states[1].id == "st \U0001F9FA"
+
+
+def test_duplicate_key_among_many_is_found_in_linear_time():
+    """10^5 keys, the repeat last: a quadratic search would take minutes here."""
+    keys = [f'"k{i}": {i}' for i in range(100_000)]
+    with pytest.raises(TraceError) as caught:
+        parse_json('{"format": "nrp-trace/1", "tf": {' + ", ".join(keys) + ', "k99999": 0}}', "dup.json")
+    assert (caught.value.place, caught.value.message) == ("tf.k99999", "duplicate key 'k99999'")
+
+
+def test_many_unknown_keys_and_many_errors_name_the_first(data):
+    """2 x 10^5 unknown keys; 5 x 10^4 bad prefixes (one schema error each, ordered in linear time)."""
+    many = dict(data, **{f"x{i}": i for i in range(200_000)})
+    error = reject(parse_json(json.dumps(many), "t.json"))
+    assert (error.place, error.message) == ("x0", "unknown key 'x0'")
+    data["prefixes"] = {f"p{i}": "no IRI" for i in range(50_000)}
+    error = reject(parse_json(json.dumps(data), "t.json"))
+    assert error.place == "prefixes.p0" and error.message.startswith("invalid prefix IRI 'no IRI'")
+
+
 def test_invalid_utf8_is_rejected(tmp_path):
     path = tmp_path / "bad.json"
     path.write_bytes(b'{"description": "caf\xe9"}')
@@ -295,12 +385,35 @@ def test_top_level_must_be_an_object():
 
 
 @pytest.mark.parametrize("bad_id", ["", "has space", "x" * 129, "ends_in_newline\n", "ümlaut"])
-def test_bad_id_pattern(data, bad_id):
-    data["states"][1]["id"] = bad_id
+def test_bad_trace_id_pattern(data, bad_id):
+    data["id"] = bad_id
     error = reject(data)
-    assert error.place == "states[1].id"
+    assert error.place == "id"
     shown = repr(bad_id) if len(bad_id) < 38 else repr(bad_id)[:37] + "..."
     assert error.message == f"invalid id {shown}: expected 1 to 128 of A-Z a-z 0-9 _ . -"
+
+
+# The spec constrains only the trace id; every other id is any string.
+SPEC_ALLOWED_IDS = ["SM_HealingSalve (7)", "", "has space", "x" * 1000, "ends_in_newline\n", "ümlaut",
+                    "nul\x00 cr\r tab\t", "'\"\\<>#%", "\U0001F9EA", "\u2028"]
+
+
+@pytest.mark.parametrize("other_id", SPEC_ALLOWED_IDS, ids=lambda t: repr(t)[:20])
+def test_other_ids_may_be_any_string(data, other_id):
+    data["states"][1]["id"] = other_id
+    old = data["objects"][1]["id"]
+    data["objects"][1]["id"] = other_id + "+"  # the basket, renamed in every reference
+    for state in data["states"]:
+        for key, value in state.items():
+            if value == old:
+                state[key] = other_id + "+"
+            elif isinstance(value, list):
+                state[key] = [other_id + "+" if v == old else v for v in value]
+    data["objects"][1]["frame"] = old
+    trace = load_trace(data)
+    assert trace.states[1].id == other_id
+    assert trace.objects[1].id == other_id + "+"
+    assert trace.states[1].roles["supporter"] == other_id + "+"
 
 
 def test_id_of_128_characters_is_accepted(data):
@@ -308,11 +421,10 @@ def test_id_of_128_characters_is_accepted(data):
     assert load_trace(data).id == "x" * 128
 
 
-def test_bad_id_pattern_of_a_reference(data):
+def test_unknown_reference_with_a_space(data):
     data["states"][1]["supporter"] = "Basket 0"
     error = reject(data)
-    assert error.place == "states[1].supporter"
-    assert error.message.startswith("invalid id 'Basket 0'")
+    assert (error.place, error.message) == ("states[1].supporter", "unknown id 'Basket 0'")
 
 
 def test_unknown_state_type(data):
@@ -581,7 +693,25 @@ def test_standard_prefix_cannot_be_redefined(data):
 def test_bad_prefix_declaration(data):
     data["prefixes"]["ex"] = "example.org/vr#"
     error = reject(data)
-    assert (error.place, error.message) == ("prefixes.ex", "invalid prefix IRI 'example.org/vr#': expected an absolute IRI (scheme:...)")
+    expected = "expected an absolute IRI (scheme:...) without spaces, control characters or any of <>\"{}|\\^`"
+    assert (error.place, error.message) == ("prefixes.ex", f"invalid prefix IRI 'example.org/vr#': {expected}")
+
+
+@pytest.mark.parametrize("iri", ["http://example.org/a b#", "http://example.org/a>#", "http://example.org/\x00#",
+                                 "http://example.org/\r#", "http://example.org/\u2028#", "http://example.org/a#\n",
+                                 'http://example.org/"#'])
+def test_prefix_iri_must_be_an_iri(data, iri):
+    data["prefixes"]["ex"] = iri
+    error = reject(data)
+    assert error.place == "prefixes.ex" and error.message.startswith("invalid prefix IRI")
+
+
+@pytest.mark.parametrize("curie", ["shop:Heal\x00ingSalve", "shop:Heal\x7fingSalve", "<http://x.org/a\x1fb>",
+                                   "http://x.org/a\x85b"])
+def test_type_iri_holds_no_control_character(data, curie):
+    data["objects"][0]["type"] = curie
+    error = reject(data)
+    assert error.place == "objects[0].type" and "neither a CURIE" in error.message
 
 
 def test_unknown_type_via_known_class(data):
