@@ -45,10 +45,10 @@ from __future__ import annotations
 
 import json
 import math
-import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, NamedTuple, Sequence
+from urllib.parse import quote, unquote
 
 import numpy as np
 
@@ -144,11 +144,9 @@ def situation_sets(trace: Trace, segment: Segment) -> tuple[list[str], list[str]
 
 
 # -------------------------------------------------------------- names and IRIs
-# The characters an IRI fragment holds as they are (RFC 3987 ifragment, ASCII part:
-# unreserved, sub-delims, ":", "@", "/", "?"); iri_local percent-encodes all others.
-_FRAGMENT_ASCII = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789"
-                            "-._~!$&'()*+,;=:@/?")
-_PLAIN_LOCAL = re.compile(r"[A-Za-z0-9_.-]*")
+# The ASCII characters besides letters, digits and "_.-~" that an IRI fragment holds as
+# they are (RFC 3987 ifragment: sub-delims, ":", "@", "/", "?").
+_FRAGMENT_SAFE = "!$&'()*+,;=:@/?"
 
 
 def iri_local(text: str) -> str:
@@ -161,16 +159,11 @@ def iri_local(text: str) -> str:
     ``urllib.parse.unquote`` gives the text back. The ids of the bundled demos
     (``[A-Za-z0-9_.-]``) are unchanged.
     """
-    if _PLAIN_LOCAL.fullmatch(text):
-        return text
-    return "".join(ch if ch in _FRAGMENT_ASCII else "".join(f"%{b:02X}" for b in ch.encode("utf-8"))
-                   for ch in text)
+    return quote(text, safe=_FRAGMENT_SAFE)
 
 
 def trace_local(trace_id: str, iri: str) -> str | None:
     """The trace id (or generated name) of a NEEM individual of ``trace_id``; ``None`` if not one."""
-    from urllib.parse import unquote
-
     ns = neem_namespace(trace_id)
     return unquote(iri[len(ns):]) if iri.startswith(ns) else None
 
@@ -195,17 +188,21 @@ class _Names:
     def __init__(self, escaped: bool = False):
         self.escaped = escaped
         self.owners: dict[str, tuple[bool, str, str]] = {}
+        self.names: dict[tuple[bool, str, str], str] = {}
         self.clash = False
 
     def __call__(self, base: str, suffix: str = "", generated: bool = False) -> str:
-        if self.escaped:
-            local = ("%2D" if generated else "") + iri_local(base) + (f"%5F{suffix}" if suffix else "")
-        else:
-            local = iri_local(base) + (f"_{suffix}" if suffix else "")
         key = (generated, base, suffix)
-        if self.owners.setdefault(local, key) != key:
-            self.clash = True
+        if (local := self.names.get(key)) is None:
+            local = self.names[key] = self._name(base, suffix, generated)
+            if self.owners.setdefault(local, key) != key:
+                self.clash = True
         return local
+
+    def _name(self, base: str, suffix: str, generated: bool) -> str:
+        if self.escaped:
+            return ("%2D" if generated else "") + iri_local(base) + (f"%5F{suffix}" if suffix else "")
+        return iri_local(base) + (f"_{suffix}" if suffix else "")
 
 
 # ------------------------------------------------------------------- triples
