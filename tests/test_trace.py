@@ -706,6 +706,13 @@ def test_prefix_iri_must_be_an_iri(data, iri):
     assert error.place == "prefixes.ex" and error.message.startswith("invalid prefix IRI")
 
 
+@pytest.mark.parametrize("name", ["ex\n", "e x", "1ex", "ex:", ""])
+def test_prefix_name_must_be_a_name(data, name):
+    data["prefixes"][name] = "http://example.org/ex#"
+    error = reject(data)
+    assert error.place.startswith("prefixes") and error.message.startswith("invalid prefix name")
+
+
 @pytest.mark.parametrize("curie", ["shop:Heal\x00ingSalve", "shop:Heal\x7fingSalve", "<http://x.org/a\x1fb>",
                                    "http://x.org/a\x85b"])
 def test_type_iri_holds_no_control_character(data, curie):
