@@ -224,7 +224,7 @@ def _iri(term: str) -> str:
     return PREFIXES["rdf"] + "type" if term == "a" else expand(term)
 
 
-def literal(value: object) -> Literal:
+def _literal(value: object) -> Literal:
     """A Python value as the NEEM writes it: ``bool`` as ``xsd:boolean``, numbers as
     ``xsd:double`` (``repr`` of the float), anything else as a plain string."""
     if isinstance(value, bool):
@@ -269,28 +269,28 @@ def _build(trace: Trace, w: _Triples) -> None:
     # 1. semantic map
     for agent in trace.agents:
         add(node(agent.id), "a", agent.type_iri)
-        add(node(agent.id), "nrp:hasTraceId", literal(agent.id))
+        add(node(agent.id), "nrp:hasTraceId", _literal(agent.id))
         for part in agent.parts:
             add(node(part.id), "a", part.type_iri)
             add(node(agent.id), "dul:hasPart", node(part.id))
-            add(node(part.id), "nrp:hasFrameName", literal(part.frame))
-            add(node(part.id), "nrp:hasTraceId", literal(part.id))
+            add(node(part.id), "nrp:hasFrameName", _literal(part.frame))
+            add(node(part.id), "nrp:hasTraceId", _literal(part.id))
     for obj in trace.objects:
         add(node(obj.id), "a", obj.type_iri)
-        add(node(obj.id), "nrp:hasFrameName", literal(obj.frame))
-        add(node(obj.id), "nrp:hasTraceId", literal(obj.id))
+        add(node(obj.id), "nrp:hasFrameName", _literal(obj.frame))
+        add(node(obj.id), "nrp:hasTraceId", _literal(obj.id))
         if obj.size is not None:
             add(node(obj.id), "nrp:hasSize", _number_list(obj.size))
         for feature in obj.features:
             add(node(feature.id), "a", feature.type_iri)
             add(node(obj.id), FEATURE_PROPERTIES.get(feature.type_iri, "nrp:hasFeature"), node(feature.id))
             add(node(feature.id), "nrp:hasRelativePose", _number_list(feature.pose))
-            add(node(feature.id), "nrp:hasTraceId", literal(feature.id))
+            add(node(feature.id), "nrp:hasTraceId", _literal(feature.id))
 
     # 2. the episode and its top-level task
     episode, task = node("Episode", generated=True), node("Task", generated=True)
     add(episode, "a", _iri("nrp:Episode"))
-    add(episode, "nrp:hasTraceId", literal(trace.id))
+    add(episode, "nrp:hasTraceId", _literal(trace.id))
     add(task, "a", trace.task or _iri("dul:Task"))
     add(episode, "dul:executesTask", task)
     _interval(w, ("Episode", True), 0.0, trace.duration)
@@ -300,7 +300,7 @@ def _build(trace: Trace, w: _Triples) -> None:
         state_type, relation, roles = STATE_TYPES[state.type]
         s = node(state.id)
         add(s, "a", _iri("soma:State"))
-        add(s, "nrp:hasTraceId", literal(state.id))
+        add(s, "nrp:hasTraceId", _literal(state.id))
         add(node(state.id, "type"), "a", _iri(state_type))
         add(s, "dul:isClassifiedBy", node(state.id, "type"))
         _interval(w, (state.id, False), state.start, trace.duration if state.end is None else state.end)
@@ -326,9 +326,9 @@ def _build(trace: Trace, w: _Triples) -> None:
         add(a, "a", segment.type_iri or _iri("dul:Action"))
         add(episode, "dul:hasConstituent", a)
         if generated:
-            add(a, "nrp:isAnonymous", literal(True))
+            add(a, "nrp:isAnonymous", _literal(True))
         else:
-            add(a, "nrp:hasTraceId", literal(segment.trace_id))
+            add(a, "nrp:hasTraceId", _literal(segment.trace_id))
         if segment.agent:
             add(a, "dul:hasParticipant", node(segment.agent))
         for obj in segment.objects:
@@ -349,8 +349,8 @@ def _interval(w: _Triples, owner: tuple[str, bool], start: float, end: float) ->
     event, time = w.node(base, generated=generated), w.node(base, "time", generated)
     w.add(event, "dul:hasTimeInterval", time)
     w.add(time, "a", _iri("dul:TimeInterval"))
-    w.add(time, "soma:hasIntervalBegin", literal(start))
-    w.add(time, "soma:hasIntervalEnd", literal(end))
+    w.add(time, "soma:hasIntervalBegin", _literal(start))
+    w.add(time, "soma:hasIntervalEnd", _literal(end))
 
 
 def tf_tracks(trace: Trace) -> list[tuple[str, np.ndarray, np.ndarray]]:

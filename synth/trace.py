@@ -392,12 +392,13 @@ def parse_json(text: str, source: str) -> Any:
         message = f"malformed JSON: non-finite number {exc} is not allowed"
         raise TraceError(_line_column(text, match.start()), message, source) from None
     except RecursionError:
-        _check_depth(text, source)
-        raise  # not from nesting: a genuine bug
+        if (error := _depth_error(text, source)) is None:
+            raise  # not from nesting: a genuine bug
+        raise error from None
     except ValueError as exc:  # only int() raises another ValueError: too many digits
-        _check_integers(text, source)
-        raise TraceError("", f"malformed JSON: {exc}", source) from None
-    _check_depth(text, source)
+        raise _integer_error(text, source) or TraceError("", f"malformed JSON: {exc}", source) from None
+    if error := _depth_error(text, source):
+        raise error
     if duplicates:
         path = _path_of_duplicate(data, duplicates)
         raise TraceError(_place(path), f"duplicate key {path[-1]!r}", source)
@@ -438,29 +439,32 @@ def _max_depth(text: str) -> int:
     return int(np.cumsum(steps).max())
 
 
-def _check_depth(text: str, source: str) -> None:
-    """Refuse ``text`` if it nests deeper than :data:`MAX_DEPTH`, naming the first bracket too deep."""
+def _depth_error(text: str, source: str) -> TraceError | None:
+    """The error for ``text`` nesting deeper than :data:`MAX_DEPTH`, at the first bracket
+    too deep; ``None`` if it does not."""
     if _max_depth(text) <= MAX_DEPTH:
-        return
+        return None
     depth = 0
     for match in _STRING_OR_BRACKET.finditer(text):
         if match[1]:
             depth += 1
             if depth > MAX_DEPTH:
                 message = f"JSON arrays and objects nested deeper than {MAX_DEPTH} levels"
-                raise TraceError(_line_column(text, match.start()), message, source)
+                return TraceError(_line_column(text, match.start()), message, source)
         elif match[0] in "]}":
             depth -= 1
+    return None
 
 
-def _check_integers(text: str, source: str) -> None:
-    """Refuse ``text`` for its first integer with more digits than Python converts."""
+def _integer_error(text: str, source: str) -> TraceError | None:
+    """The error for the first integer of ``text`` with more digits than Python converts."""
     limit = sys.get_int_max_str_digits()
     for match in _STRING_OR_NUMBER.finditer(text):
         digits = match[1] and len(match[1].lstrip("-"))
         if digits and digits > limit and not (match[2] or match[3]):
             message = f"number out of range: an integer of {digits} digits"
-            raise TraceError(_line_column(text, match.start()), message, source)
+            return TraceError(_line_column(text, match.start()), message, source)
+    return None
 
 
 def _path_of_duplicate(data: Any, duplicates: dict[int, str]) -> JsonPath | None:
@@ -615,7 +619,7 @@ def _place(path: JsonPath) -> str:
 
 # --------------------------------------------------------------------------- text
 
-_SURROGATE = re.compile("[\ud800-\udfff]")
+_SURROGATE = re.compile(r"[\ud800-\udfff]")
 _SAMPLE_KEYS = frozenset({"t", "pose", "wrench"})  # under tf/wrench: numbers, checked by samples()
 
 
