@@ -17,8 +17,9 @@
 /** <module> NEEMs: demonstrations as episodes of actions, states and situations
 
 A NEEM is built by Python's `synth.neem` (see there for the model) and
-loaded by neem_load_json/2 from one JSON document; these predicates read it, in the style of the seed's Listings 4.4
-to 4.6, so that task definitions can be written over them:
+stored by neem_load_json/2 from one JSON document; these predicates read
+it, in the style of the seed's Listings 4.4 to 4.6, so that task
+definitions can be written over them:
 
 ```
 ?- neem_episode('demo_1', E), neem_actions(E, [A|_]),
@@ -77,7 +78,7 @@ neem_document(json(Keys), Triples, Tracks) :-
     memberchk(triples=TripleList, Keys), is_list(TripleList),
     memberchk(tracks=TrackList, Keys), is_list(TrackList),
     !,
-    Iris =.. [iris|IriList],
+    compound_name_arguments(Iris, iris, IriList),
     maplist(document_triple(Iris), TripleList, Triples),
     maplist(document_track(Iris), TrackList, Tracks).
 neem_document(_, _, _) :-

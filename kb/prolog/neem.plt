@@ -51,6 +51,7 @@ bad_document('[1, 2]', domain_error(neem_document, _)).
 bad_document('{"iris": ["x"], "triples": [[0, 0, 7]], "tracks": []}', domain_error(neem_document, triple(_))).
 bad_document('{"iris": ["x"], "triples": [[0, 0, {"value": "v"}]], "tracks": []}', domain_error(neem_document, triple(_))).
 bad_document('{"iris": ["x", 3], "triples": [], "tracks": []}', domain_error(neem_document, _)).
+bad_document('{"iris": [], "triples": [[0, 0, 0]], "tracks": []}', domain_error(neem_document, triple(_))).
 bad_document('{"iris": ["x"], "triples": [[0, 0, 0]], "tracks": [{"thing": 0, "t": [0.0], "pose": [0, 0, 1]}]}',
              domain_error(tf_track, _)).
 bad_document('{"iris": ["x"], "triples": [], "tracks": [{"thing": 0, "t": [0.0], "pose": [0,0,0,0,0,0,"1"]}]}',
