@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kb.bridge import KnowledgeBase
+from kb.bridge import KnowledgeBase, quote_atom
 from synth import neem
 from synth.tf import TFStore
 from synth.trace import read_trace
@@ -67,10 +67,10 @@ def main() -> None:
         assert len(graphs) == 60 and not errors
         print(f"60 demos: {time.perf_counter() - t0:6.2f} s (target < 10 s)")
 
-        thing = neem.neem_namespace(trace.id) + trace.objects[0].id
+        thing = neem.individual(trace.id, trace.objects[0].id)
         n = 20000
         r = kb.query_one(f"numlist(1, {n}, Is), statistics(cputime, T0), "
-                         f"forall(member(I, Is), (T is I mod 300 / 30.0, tf_pose('{thing}', T, _))), "
+                         f"forall(member(I, Is), (T is I mod 300 / 30.0, tf_pose({quote_atom(thing)}, T, _))), "
                          "statistics(cputime, T1), Rate is %d / (T1 - T0)" % n)
         print(f"TF lookups from Prolog: {r['Rate']:10,.0f} /s")
         store = TFStore()

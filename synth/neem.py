@@ -2,7 +2,8 @@
 
 A NEEM is built in the seed's six steps (section 4.1.3) and lives in its own named
 graph ``neem/<trace id>``; its individuals are named ``http://w3id.org/nrp/neem/<id>#<local>``
-after the ids in the trace:
+after the ids in the trace (:func:`iri_local`: what an IRI fragment cannot hold is
+percent-encoded, so any id gives a valid IRI; see :class:`_Names` for ids that would clash):
 
 1. the semantic map: the agents, their parts, the objects and their features, each with
    ``nrp:hasFrameName`` (its TF frame) and ``nrp:hasTraceId``;
@@ -25,22 +26,33 @@ end of the recording) and an action ``[a0, a1]``: initial if ``s.start <= a0 < s
 terminal if ``s.start <= a1 < s.end`` (at the end of the recording: if ``s.end`` is
 infinite); runtime if ``s.start <= a0`` and ``a1 <= s.end``.
 
+The NEEM is built as data, triples with full IRIs and typed literals
+(:func:`neem_triples`), and reaches the knowledge base as one JSON document
+(:func:`neem_document`, read by ``neem_load_json/2`` in ``kb/prolog/neem.pl``), never as
+Turtle or Prolog text, so no id, name or frame can change what is stored. Its poses go to
+the TF store (``kb/prolog/tf.pl``) in the same document. :func:`export` writes the same
+triples as Turtle or JSON-LD.
+
 Usage::
 
-    from synth.neem import ingest, ingest_batch, neem_turtle
+    from synth.neem import ingest, ingest_batch, neem_triples
+    neem_triples(trace)                              # [(subject, predicate, object), ...]
     graph = ingest(kb, trace)                        # 'neem/<id>'; all or nothing
     ingested, errors = ingest_batch(kb, paths)       # bad traces reported, the rest kept
 """
 
 from __future__ import annotations
 
+import json
 import math
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Iterable, NamedTuple, Sequence
+from urllib.parse import quote, unquote
 
-from kb.bridge import PREFIXES, KnowledgeBase, PrologError, quote_atom
+import numpy as np
+
+from kb.bridge import PREFIXES, KnowledgeBase, PrologError, expand, quote_atom
 from synth.trace import Trace, TraceError, read_trace
 
 NEEM_NS = "http://w3id.org/nrp/neem/"
@@ -131,147 +143,252 @@ def situation_sets(trace: Trace, segment: Segment) -> tuple[list[str], list[str]
     return initial, runtime, terminal
 
 
-# ------------------------------------------------------------------------ Turtle
-def _literal(value: object) -> str:
+# -------------------------------------------------------------- names and IRIs
+# The ASCII characters besides letters, digits and "_.-~" that an IRI fragment holds as
+# they are (RFC 3987 ifragment: sub-delims, ":", "@", "/", "?").
+_FRAGMENT_SAFE = "!$&'()*+,;=:@/?"
+
+
+def iri_local(text: str) -> str:
+    """``text`` as the local part (fragment) of an IRI: ``iri_local("Box (7)")`` is ``'Box%20(7)'``.
+
+    The ASCII characters an RFC 3987 fragment may hold stay as they are; every other one
+    (spaces, control characters, ``#``, ``<``, ``"``, ``\\``, ``%`` itself, and all
+    non-ASCII text, so that no reader has to agree on Unicode whitespace or format
+    characters) is percent-encoded as UTF-8. Different texts give different names, and
+    ``urllib.parse.unquote`` gives the text back. The ids of the bundled demos
+    (``[A-Za-z0-9_.-]``) are unchanged.
+    """
+    return quote(text, safe=_FRAGMENT_SAFE)
+
+
+def trace_local(trace_id: str, iri: str) -> str | None:
+    """The trace id (or generated name) of a NEEM individual of ``trace_id``; ``None`` if not one."""
+    ns = neem_namespace(trace_id)
+    return unquote(iri[len(ns):]) if iri.startswith(ns) else None
+
+
+def individual(trace_id: str, id: str) -> str:
+    """The IRI of the NEEM individual of the trace ``trace_id`` made for the thing ``id``."""
+    return neem_namespace(trace_id) + iri_local(id)
+
+
+class _Names:
+    """The local names of a NEEM's individuals.
+
+    A thing of the trace is named by its id (:func:`iri_local`); what the NEEM adds is named
+    after its owner, ``<id>_<suffix>`` (``st3_situation``), or is a generated name
+    (``Episode``, ``Task``, ``Action_4`` for anonymous actions). Ids can make two of these
+    meet (an object called ``Episode``, a state ``a1`` beside an object ``a1_time``); then
+    the NEEM is named again with ``escaped`` names: separators become ``%5F`` and generated
+    names start with ``%2D``, which no id's :func:`iri_local` holds, so no two meet. The
+    things named by ids keep their names either way.
+    """
+
+    def __init__(self, escaped: bool = False):
+        self.escaped = escaped
+        self.owners: dict[str, tuple[bool, str, str]] = {}
+        self.names: dict[tuple[bool, str, str], str] = {}
+        self.clash = False
+
+    def __call__(self, base: str, suffix: str = "", generated: bool = False) -> str:
+        key = (generated, base, suffix)
+        if (local := self.names.get(key)) is None:
+            local = self.names[key] = self._name(base, suffix, generated)
+            if self.owners.setdefault(local, key) != key:
+                self.clash = True
+        return local
+
+    def _name(self, base: str, suffix: str, generated: bool) -> str:
+        if self.escaped:
+            return ("%2D" if generated else "") + iri_local(base) + (f"%5F{suffix}" if suffix else "")
+        return iri_local(base) + (f"_{suffix}" if suffix else "")
+
+
+# ------------------------------------------------------------------- triples
+class Literal(NamedTuple):
+    """An RDF literal: its lexical form and datatype IRI (``None``: a plain string)."""
+
+    lexical: str
+    datatype: str | None = None
+
+
+#: ``(subject IRI, predicate IRI, object IRI or Literal)``
+Triple = tuple[str, str, "str | Literal"]
+
+_XSD = PREFIXES["xsd"]
+
+
+def _iri(term: str) -> str:
+    """A CURIE of a known prefix (``dul:hasPart``), or ``a`` for ``rdf:type``, as a full IRI."""
+    return PREFIXES["rdf"] + "type" if term == "a" else expand(term)
+
+
+def _literal(value: object) -> Literal:
+    """A Python value as the NEEM writes it: ``bool`` as ``xsd:boolean``, numbers as
+    ``xsd:double`` (``repr`` of the float), anything else as a plain string."""
     if isinstance(value, bool):
-        return '"true"^^xsd:boolean' if value else '"false"^^xsd:boolean'
+        return Literal("true" if value else "false", _XSD + "boolean")
     if isinstance(value, (int, float)):
-        return f'"{float(value)!r}"^^xsd:double'
-    text = str(value).replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
-    return f'"{text}"'
+        return Literal(repr(float(value)), _XSD + "double")
+    return Literal(str(value))
 
 
-def _numbers(values: Iterable[float]) -> str:
-    return _literal(" ".join(repr(float(v)) for v in values))
+def _number_list(values: Iterable[float]) -> Literal:
+    return Literal(" ".join(repr(float(v)) for v in values))
 
 
-class _Writer:
-    def __init__(self, trace: Trace):
+class _Triples:
+    """Collects a NEEM's triples; ``node`` names its individuals (see :class:`_Names`)."""
+
+    def __init__(self, trace: Trace, names: _Names):
         self.ns = neem_namespace(trace.id)
-        self.lines: list[str] = []
+        self.names = names
+        self.triples: list[Triple] = []
 
-    def node(self, local: str) -> str:
-        return f"<{self.ns}{local}>"
+    def node(self, base: str, suffix: str = "", generated: bool = False) -> str:
+        return self.ns + self.names(base, suffix, generated)
 
-    def add(self, subject: str, predicate: str, obj: str) -> None:
-        self.lines.append(f"{subject} {predicate} {obj} .")
+    def add(self, subject: str, predicate: str, obj: str | Literal) -> None:
+        self.triples.append((subject, _iri(predicate), obj))
 
 
-def neem_turtle(trace: Trace) -> str:
-    """The NEEM of ``trace`` as Turtle text (steps 1-6 of the module docstring)."""
-    w = _Writer(trace)
-    n, add = w.node, w.add
-    iri = lambda t: f"<{t}>"  # noqa: E731 - a one-line helper reads best here
-    ids: dict[str, str] = {}
+def neem_triples(trace: Trace) -> list[Triple]:
+    """The NEEM of ``trace`` as triples with full IRIs (steps 1-6 of the module docstring)."""
+    triples = _Triples(trace, _Names())
+    _build(trace, triples)
+    if triples.names.clash:
+        triples = _Triples(trace, _Names(escaped=True))
+        _build(trace, triples)
+        assert not triples.names.clash, "escaped NEEM names are unique by construction"
+    return triples.triples
 
+
+def _build(trace: Trace, w: _Triples) -> None:
+    node, add = w.node, w.add
     # 1. semantic map
     for agent in trace.agents:
-        ids[agent.id] = n(agent.id)
-        add(n(agent.id), "a", iri(agent.type_iri))
-        add(n(agent.id), "nrp:hasTraceId", _literal(agent.id))
+        add(node(agent.id), "a", agent.type_iri)
+        add(node(agent.id), "nrp:hasTraceId", _literal(agent.id))
         for part in agent.parts:
-            ids[part.id] = n(part.id)
-            add(n(part.id), "a", iri(part.type_iri))
-            add(n(agent.id), "dul:hasPart", n(part.id))
-            add(n(part.id), "nrp:hasFrameName", _literal(part.frame))
-            add(n(part.id), "nrp:hasTraceId", _literal(part.id))
+            add(node(part.id), "a", part.type_iri)
+            add(node(agent.id), "dul:hasPart", node(part.id))
+            add(node(part.id), "nrp:hasFrameName", _literal(part.frame))
+            add(node(part.id), "nrp:hasTraceId", _literal(part.id))
     for obj in trace.objects:
-        ids[obj.id] = n(obj.id)
-        add(n(obj.id), "a", iri(obj.type_iri))
-        add(n(obj.id), "nrp:hasFrameName", _literal(obj.frame))
-        add(n(obj.id), "nrp:hasTraceId", _literal(obj.id))
+        add(node(obj.id), "a", obj.type_iri)
+        add(node(obj.id), "nrp:hasFrameName", _literal(obj.frame))
+        add(node(obj.id), "nrp:hasTraceId", _literal(obj.id))
         if obj.size is not None:
-            add(n(obj.id), "nrp:hasSize", _numbers(obj.size))
+            add(node(obj.id), "nrp:hasSize", _number_list(obj.size))
         for feature in obj.features:
-            ids[feature.id] = n(feature.id)
-            add(n(feature.id), "a", iri(feature.type_iri))
-            add(n(obj.id), FEATURE_PROPERTIES.get(feature.type_iri, "nrp:hasFeature"), n(feature.id))
-            add(n(feature.id), "nrp:hasRelativePose", _numbers(feature.pose))
-            add(n(feature.id), "nrp:hasTraceId", _literal(feature.id))
+            add(node(feature.id), "a", feature.type_iri)
+            add(node(obj.id), FEATURE_PROPERTIES.get(feature.type_iri, "nrp:hasFeature"), node(feature.id))
+            add(node(feature.id), "nrp:hasRelativePose", _number_list(feature.pose))
+            add(node(feature.id), "nrp:hasTraceId", _literal(feature.id))
 
     # 2. the episode and its top-level task
-    episode, task = n("Episode"), n("Task")
-    add(episode, "a", "nrp:Episode")
+    episode, task = node("Episode", generated=True), node("Task", generated=True)
+    add(episode, "a", _iri("nrp:Episode"))
     add(episode, "nrp:hasTraceId", _literal(trace.id))
-    add(task, "a", iri(trace.task) if trace.task else "dul:Task")
+    add(task, "a", trace.task or _iri("dul:Task"))
     add(episode, "dul:executesTask", task)
-    interval(w, "Episode", 0.0, trace.duration)
+    _interval(w, ("Episode", True), 0.0, trace.duration)
 
     # 3. states, situations, relation descriptions and bindings
     for state in trace.states:
         state_type, relation, roles = STATE_TYPES[state.type]
-        s = n(state.id)
-        add(s, "a", "soma:State")
+        s = node(state.id)
+        add(s, "a", _iri("soma:State"))
         add(s, "nrp:hasTraceId", _literal(state.id))
-        add(n(f"{state.id}_type"), "a", state_type)
-        add(s, "dul:isClassifiedBy", n(f"{state.id}_type"))
-        interval(w, state.id, state.start, trace.duration if state.end is None else state.end)
-        situation, description = n(f"{state.id}_situation"), n(f"{state.id}_relation")
-        add(situation, "a", "dul:Situation")
+        add(node(state.id, "type"), "a", _iri(state_type))
+        add(s, "dul:isClassifiedBy", node(state.id, "type"))
+        _interval(w, (state.id, False), state.start, trace.duration if state.end is None else state.end)
+        situation, description = node(state.id, "situation"), node(state.id, "relation")
+        add(situation, "a", _iri("dul:Situation"))
         add(situation, "nrp:manifestsIn", s)
         add(situation, "dul:satisfies", description)
-        add(description, "a", relation)
+        add(description, "a", _iri(relation))
         fillers = list(state.roles["objects"]) if state.type == "contact" else [state.roles[k] for k, _ in roles]
         for i, ((_, role_class), filler) in enumerate(zip(roles, fillers), start=1):
-            binding, role = n(f"{state.id}_binding{i}"), n(f"{state.id}_role{i}")
+            binding, role = node(state.id, f"binding{i}"), node(state.id, f"role{i}")
             add(description, "soma:hasBinding", binding)
-            add(binding, "a", "soma:RoleFillerBinding")
+            add(binding, "a", _iri("soma:RoleFillerBinding"))
             add(binding, "soma:hasBindingRole", role)
-            add(binding, "soma:hasBindingFiller", ids[filler])
-            add(role, "a", role_class)
-            add(s, "dul:hasParticipant", ids[filler])
+            add(binding, "soma:hasBindingFiller", node(filler))
+            add(role, "a", _iri(role_class))
+            add(s, "dul:hasParticipant", node(filler))
 
     # 4.-6. actions (recorded and anonymous) and their situation transitions
     for segment in timeline(trace):
-        a = n(segment.local)
-        add(a, "a", iri(segment.type_iri) if segment.type_iri else "dul:Action")
+        generated = segment.trace_id is None
+        a = node(segment.local, generated=generated)
+        add(a, "a", segment.type_iri or _iri("dul:Action"))
         add(episode, "dul:hasConstituent", a)
-        if segment.trace_id is None:
+        if generated:
             add(a, "nrp:isAnonymous", _literal(True))
         else:
             add(a, "nrp:hasTraceId", _literal(segment.trace_id))
         if segment.agent:
-            add(a, "dul:hasParticipant", ids[segment.agent])
+            add(a, "dul:hasParticipant", node(segment.agent))
         for obj in segment.objects:
-            add(a, "dul:hasParticipant", ids[obj])
-        interval(w, segment.local, segment.start, segment.end)
-        transition = n(f"{segment.local}_transition")
-        add(transition, "a", "soma:SituationTransition")
+            add(a, "dul:hasParticipant", node(obj))
+        _interval(w, (segment.local, generated), segment.start, segment.end)
+        transition = node(segment.local, "transition", generated)
+        add(transition, "a", _iri("soma:SituationTransition"))
         add(transition, "nrp:manifestsIn", a)
         for prop, states in zip(("soma:hasInitialSituation", "nrp:hasRuntimeSituation", "soma:hasTerminalSituation"),
                                 situation_sets(trace, segment)):
             for sid in states:
-                add(transition, prop, n(f"{sid}_situation"))
-
-    header = "".join(f"@prefix {p}: <{ns}> .\n" for p, ns in PREFIXES.items())
-    return header + "\n".join(w.lines) + "\n"
+                add(transition, prop, node(sid, "situation"))
 
 
-def interval(w: _Writer, local: str, start: float, end: float) -> None:
-    """Give the event ``local`` a ``dul:TimeInterval`` from ``start`` to ``end``."""
-    event, time = w.node(local), w.node(f"{local}_time")
+def _interval(w: _Triples, owner: tuple[str, bool], start: float, end: float) -> None:
+    """Give the event ``owner`` (its base name, and whether generated) a ``dul:TimeInterval``."""
+    base, generated = owner
+    event, time = w.node(base, generated=generated), w.node(base, "time", generated)
     w.add(event, "dul:hasTimeInterval", time)
-    w.add(time, "a", "dul:TimeInterval")
+    w.add(time, "a", _iri("dul:TimeInterval"))
     w.add(time, "soma:hasIntervalBegin", _literal(start))
     w.add(time, "soma:hasIntervalEnd", _literal(end))
 
 
-# ------------------------------------------------------------------ TF tracks
-def tf_terms(trace: Trace) -> str:
-    """The trace's poses as Prolog terms ``track(Thing, Times, Poses).`` for ``tf_load/2``.
-
-    Every agent part and object gets the track of its frame; ``Times`` is ``t(T0, ...)``
-    and ``Poses`` is ``p(X0, Y0, Z0, QX0, QY0, QZ0, QW0, X1, ...)`` (flat, 7 per sample).
-    """
-    ns = neem_namespace(trace.id)
+def tf_tracks(trace: Trace) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """``(thing IRI, t (N,), pose (N, 7))`` for every agent part and object: its frame's track."""
     owners = [(p.id, p.frame) for a in trace.agents for p in a.parts] + [(o.id, o.frame) for o in trace.objects]
-    lines = []
-    for thing, frame in owners:
-        track = trace.tf[frame]
-        times = ",".join(map(repr, track.t.tolist()))
-        poses = ",".join(map(repr, track.pose.ravel().tolist()))
-        lines.append(f"track({quote_atom(ns + thing)}, t({times}), p({poses})).")
-    return "\n".join(lines) + "\n"
+    return [(individual(trace.id, thing), trace.tf[frame].t, trace.tf[frame].pose) for thing, frame in owners]
+
+
+def neem_document(trace: Trace) -> str:
+    """The NEEM of ``trace`` as one JSON document for ``neem_load_json/2`` (``kb/prolog/neem.pl``)::
+
+        {"iris": [IRI, ...],
+         "triples": [[S, P, O], ...],
+         "tracks": [{"thing": I, "t": [T0, ...], "pose": [X0, Y0, Z0, QX0, QY0, QZ0, QW0, X1, ...]}, ...]}
+
+    Every IRI is written once, in ``iris``; ``S``, ``P``, an IRI ``O``, ``I`` and a
+    literal's ``type`` are indices into it. A literal ``O`` is ``{"literal": Lexical}`` (a
+    plain string) or ``{"literal": Lexical, "type": DatatypeIndex}``. Written by
+    :func:`json.dumps`, so any text is escaped as JSON; non-ASCII characters are written as
+    themselves (UTF-8) rather than as ``\\u`` escapes, because SWI-Prolog 9.0's
+    ``library(http/json)`` reads the escaped surrogate pair of a character beyond U+FFFF
+    as two codes.
+    """
+    iris: dict[str, int] = {}
+
+    def index(iri: str) -> int:
+        return iris.setdefault(iri, len(iris))
+
+    def obj(o: str | Literal) -> object:
+        if not isinstance(o, Literal):
+            return index(o)
+        return {"literal": o.lexical} if o.datatype is None else {"literal": o.lexical, "type": index(o.datatype)}
+
+    triples = [[index(s), index(p), obj(o)] for s, p, o in neem_triples(trace)]
+    tracks = [{"thing": index(thing), "t": t.tolist(), "pose": pose.ravel().tolist()}
+              for thing, t, pose in tf_tracks(trace)]
+    document = {"iris": list(iris), "triples": triples, "tracks": tracks}
+    return json.dumps(document, ensure_ascii=False, allow_nan=False, separators=(",", ":"))
 
 
 # --------------------------------------------------------------------- ingest
@@ -297,12 +414,8 @@ def ingest(kb: KnowledgeBase, trace: Trace | str | Path) -> str:
     if not isinstance(trace, Trace):
         trace = read_trace(trace, known_class=known_class_checker(kb))
     graph = neem_graph(trace.id)
-    with tempfile.TemporaryDirectory(prefix="nrp-neem-") as tmp:
-        ttl, tf = Path(tmp) / "neem.ttl", Path(tmp) / "tf.pl"
-        ttl.write_text(neem_turtle(trace), encoding="utf-8")
-        tf.write_text(tf_terms(trace), encoding="utf-8")
-        kb.query(f"neem_load({quote_atom(str(ttl))}, {quote_atom(str(tf))}, {quote_atom(graph)})",
-                 timeout=max(kb.timeout, 60.0))
+    kb.query(f"neem_load_json({quote_atom(neem_document(trace))}, {quote_atom(graph)})",
+             timeout=max(kb.timeout, 60.0))
     return graph
 
 
@@ -331,18 +444,28 @@ def unload(kb: KnowledgeBase, trace_id: str) -> None:
     kb.query(f"neem_unload({quote_atom(neem_graph(trace_id))})")
 
 
-def export(trace: Trace, path: str | Path) -> Path:
-    """Write the NEEM of ``trace`` as Turtle (``.ttl``) or JSON-LD (``.jsonld``/``.json``) with rdflib."""
+def rdf_graph(trace: Trace):
+    """The NEEM of ``trace`` as an ``rdflib.Graph``: the triples of :func:`neem_triples`."""
     import rdflib
 
+    graph = rdflib.Graph()
+    for prefix, ns in PREFIXES.items():
+        graph.bind(prefix, ns)
+    graph.bind("neem", neem_namespace(trace.id))
+    for s, p, o in neem_triples(trace):
+        if isinstance(o, Literal):
+            value = rdflib.Literal(o.lexical, datatype=None if o.datatype is None else rdflib.URIRef(o.datatype))
+        else:
+            value = rdflib.URIRef(o)
+        graph.add((rdflib.URIRef(s), rdflib.URIRef(p), value))
+    return graph
+
+
+def export(trace: Trace, path: str | Path) -> Path:
+    """Write the NEEM of ``trace`` as Turtle (``.ttl``) or JSON-LD (``.jsonld``/``.json``) with rdflib."""
     path = Path(path)
     fmt = {".ttl": "turtle", ".jsonld": "json-ld", ".json": "json-ld"}.get(path.suffix)
     if fmt is None:
         raise ValueError(f"{path}: unknown NEEM file type {path.suffix!r}; use .ttl or .jsonld")
-    graph = rdflib.Graph()
-    graph.parse(data=neem_turtle(trace), format="turtle")
-    for prefix, ns in PREFIXES.items():
-        graph.bind(prefix, ns)
-    graph.bind("neem", neem_namespace(trace.id))
-    graph.serialize(path, format=fmt, encoding="utf-8")
+    rdf_graph(trace).serialize(path, format=fmt, encoding="utf-8")
     return path
