@@ -76,11 +76,11 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any, Literal
 
-from fastapi import APIRouter, FastAPI, Query, Request
+from fastapi import APIRouter, Depends, FastAPI, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse
-from pydantic import BaseModel, Field, field_validator
+from pydantic import BaseModel, Field, ValidationError, field_validator
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
@@ -262,6 +262,26 @@ class QueryRequest(BaseModel):
         return goal
 
 
+def _json_body(model: type[BaseModel]) -> Any:
+    """A dependency giving the request body as ``model``: the JSON read as strictly as a trace
+    (``synth.trace.parse_json``: no duplicate keys, NaN, over-long integers or deep nesting),
+    then validated; every problem is a 422 that names its place (``body.scene``)."""
+
+    async def parse(request: Request) -> BaseModel:
+        data = _parse_json_text(await request.body(), "body")
+        try:
+            return model.model_validate(data)
+        except ValidationError as exc:
+            raise _invalid_request(exc.errors(), prefix="body") from None
+
+    return parse
+
+
+def _body_schema(model: type[BaseModel]) -> dict[str, Any]:
+    """The OpenAPI request body of an endpoint whose body :func:`_json_body` reads."""
+    return {"requestBody": {"required": True, "content": {"application/json": {"schema": model.model_json_schema()}}}}
+
+
 # --------------------------------------------------------------------- the app
 def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: str | None = None,
                max_body: int = DEFAULT_MAX_BODY, query_threads: int = 16, query_backlog: int = 64) -> FastAPI:
@@ -345,8 +365,9 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
         return row
 
     # ----------------------------------------------------------- programs
-    @routes.post("/programs", status_code=201, tags=["programs"])
-    async def synthesize_now(request: Request, body: SynthesisRequest) -> JSONResponse:
+    @routes.post("/programs", status_code=201, tags=["programs"], openapi_extra=_body_schema(SynthesisRequest))
+    async def synthesize_now(request: Request,
+                             body: SynthesisRequest = Depends(_json_body(SynthesisRequest))) -> JSONResponse:
         """Synthesize (or find the stored result): the first program, its text form, the report
         and the ids of all programs found; 201 when synthesized now, 200 from the cache, 422
         with the report when nothing grounds."""
@@ -391,8 +412,9 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
         return (await _program(request.app.state, program_id))["text"]
 
     # --------------------------------------------------------------- jobs
-    @routes.post("/syntheses", status_code=202, tags=["jobs"])
-    async def start_synthesis(request: Request, body: SynthesisRequest) -> dict[str, Any]:
+    @routes.post("/syntheses", status_code=202, tags=["jobs"], openapi_extra=_body_schema(SynthesisRequest))
+    async def start_synthesis(request: Request,
+                              body: SynthesisRequest = Depends(_json_body(SynthesisRequest))) -> dict[str, Any]:
         """Synthesis as a background job (kind ``synthesize``): poll GET /v1/jobs/{id}; its
         result lists the programs' ids."""
         state = request.app.state
@@ -409,8 +431,9 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
                                  dict(trace=data, scene=scene, source=key, **options), finish)
         return await run_in_threadpool(state.store.job, job)
 
-    @routes.post("/optimizations", status_code=202, tags=["jobs"])
-    async def start_optimization(request: Request, body: OptimizationRequest) -> dict[str, Any]:
+    @routes.post("/optimizations", status_code=202, tags=["jobs"], openapi_extra=_body_schema(OptimizationRequest))
+    async def start_optimization(request: Request,
+                                 body: OptimizationRequest = Depends(_json_body(OptimizationRequest))) -> dict[str, Any]:
         """Optimise a stored program as a background job (kind ``optimize``); its result is the
         optimised program's id (stored with ``source: optimization`` and ``parent``) and the SPI
         result."""
@@ -457,8 +480,9 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
         return await run_in_threadpool(state.store.job, job["id"])
 
     # -------------------------------------------------------------- query
-    @routes.post("/query", tags=["knowledge base"])
-    async def query(request: Request, body: QueryRequest) -> dict[str, Any]:
+    @routes.post("/query", tags=["knowledge base"], openapi_extra=_body_schema(QueryRequest))
+    async def query(request: Request,
+                    body: QueryRequest = Depends(_json_body(QueryRequest))) -> dict[str, Any]:
         """Answer a Prolog goal against the knowledge base (ontologies and scene maps), read-only,
         under library(sandbox) and the limits given."""
         return await _safe_query(request.app.state, body)
@@ -485,12 +509,8 @@ def _add_error_handlers(app: FastAPI, max_body: int) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
-        problems = [{"place": ".".join(str(p) for p in e.get("loc", ())), "message": e.get("msg", "")}
-                    for e in exc.errors()]
-        first = problems[0] if problems else {"place": "", "message": "invalid request"}
-        return JSONResponse({"error": {"type": "invalid_request", "place": first["place"],
-                                       "message": f"{first['place']}: {first['message']}", "problems": problems}},
-                            status_code=422)
+        error = _invalid_request(exc.errors())
+        return JSONResponse({"error": error.body}, status_code=error.status)
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
@@ -515,19 +535,35 @@ def _checked_scene(state: Any, name: str) -> str:
     return name
 
 
-def _parse_trace_text(raw: bytes) -> Any:
-    """The JSON of an uploaded trace (duplicate keys and NaN refused, errors with line and column)."""
+def _invalid_request(errors: list[dict[str, Any]], prefix: str = "") -> ApiError:
+    """422 ``invalid_request`` for pydantic's errors, the first one's place named."""
+    problems = [{"place": ".".join(str(p) for p in (prefix, *e.get("loc", ())) if p != ""), "message": e.get("msg", "")}
+                for e in errors]
+    first = problems[0] if problems else {"place": prefix, "message": "invalid request"}
+    return ApiError(422, "invalid_request", f"{first['place']}: {first['message']}", place=first["place"],
+                    problems=problems)
+
+
+def _parse_json_text(raw: bytes, what: str) -> Any:
+    """JSON text read as strictly as a trace (``synth.trace.parse_json``); 422 naming the place."""
     from synth.trace import TraceError, parse_json
 
+    kind = "invalid_trace" if what == "trace" else "invalid_request"
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise ApiError(422, "invalid_trace", f"trace: byte {exc.start}: not valid UTF-8",
-                       place=f"trace: byte {exc.start}") from None
+        raise ApiError(422, kind, f"{what}: byte {exc.start}: not valid UTF-8", place=f"{what}: byte {exc.start}") from None
     try:
-        return parse_json(text, "trace")
+        return parse_json(text, what)
     except TraceError as exc:
-        raise _trace_error(exc) from None
+        if what == "trace":
+            raise _trace_error(exc) from None
+        raise ApiError(422, kind, f"{what}: {exc.place}: {exc.message}", place=f"{what}: {exc.place}") from None
+
+
+def _parse_trace_text(raw: bytes) -> Any:
+    """The JSON of an uploaded trace (duplicate keys and NaN refused, errors with line and column)."""
+    return _parse_json_text(raw, "trace")
 
 
 def _trace_error(exc: Exception) -> ApiError:

@@ -120,3 +120,30 @@ def test_hostile_object_ids_are_accepted_and_synthesize(api):
     assert made.status_code == 201, made.text
     assignment = next(a for a in made.json()["report"]["attempts"] if a["ok"])["assignment"]
     assert set(hostile.values()) <= set(assignment)  # the report names the demonstrated objects unchanged
+
+
+@pytest.mark.parametrize("path", ["/v1/programs", "/v1/syntheses", "/v1/query", "/v1/optimizations"])
+def test_request_bodies_are_read_as_strictly_as_traces(api, path):
+    """Every JSON body, not only uploaded traces: deep nesting, over-long integers and repeated
+    keys are 422 with the place, never a 400 without one or a silent last-key-wins."""
+    deep = b'{"trace": ' + b"[" * 100_000 + b"]" * 100_000 + b', "scene": "lab"}'
+    digits = b'{"goal": "true", "max_answers": ' + b"7" * 5000 + b"}"
+    twice = b'{"goal": "true", "goal": "halt", "scene": "lab", "trace": "t-0", "program": "p-0"}'
+    for body in (deep, digits, twice, b"{not json"):
+        response = api.post(path, content=body, headers={"content-type": "application/json"})
+        assert response.status_code == 422, (body[:40], response.text)
+        error = response.json()["error"]
+        assert error["type"] == "invalid_request" and error["place"].startswith("body"), error
+
+
+def test_an_inline_trace_is_checked_like_an_uploaded_one(api):
+    data = json.loads(HANG.read_text())
+    data["objects"][0]["size"] = [0.1, float("nan"), 0.1]
+    text = json.dumps({"trace": data, "scene": "lab"}).encode()      # Python writes NaN
+    response = api.post("/v1/programs", content=text, headers={"content-type": "application/json"})
+    assert response.status_code == 422 and response.json()["error"]["place"].startswith("body"), response.text
+    data = json.loads(HANG.read_text())
+    data["states"][0]["supporter"] = "Nowhere_1"
+    response = api.post("/v1/programs", json={"trace": data, "scene": "lab"})
+    assert response.status_code == 422, response.text
+    assert response.json()["error"]["place"].startswith("trace: states[0]"), response.text
