@@ -5,12 +5,12 @@
     nrp batch examples/demos --scene lab -o out/ --workers 2            # programs
     nrp batch examples/demos --scene lab -o out/ --simulate --perturb-seeds 3   # + Table 4.1/4.2
 
-    from api.batch import run_batch
+    from nrp.api.batch import run_batch
     summary = run_batch("examples/demos", "lab", "out", workers=2)
     summary.converted, summary.skipped, [e["trace"] for e in summary.errors]
 
 Every ``*.json`` / ``*.json.gz`` at the top level of the folder is one job for a
-:class:`~api.workers.WorkerPool` (:func:`api.tasks.convert_trace`), shown with a progress
+:class:`~nrp.api.workers.WorkerPool` (:func:`nrp.api.tasks.convert_trace`), shown with a progress
 bar. Output:
 
 - ``OUT/<name>/`` per trace (``<name>`` is the file name without ``.json``/``.json.gz``):
@@ -22,7 +22,7 @@ bar. Output:
   traces that do not ground say why.
 - ``OUT/summary.json`` and ``OUT/summary.csv``: one row per trace; the table printed at the
   end groups them by product variant. With ``--simulate`` that table is the seed's Table
-  4.1/4.2 analog (plan and task success per variant, :func:`sim.evaluate.table`).
+  4.1/4.2 analog (plan and task success per variant, :func:`nrp.sim.evaluate.table`).
 
 **Resumption**: a trace whose folder has a ``result.json`` for the same input bytes
 (SHA-256) and the same settings is not converted again; a changed file is. Traces that
@@ -44,8 +44,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from api import tasks
-from api.workers import TaskFailed, WorkerCrashed, WorkerPool
+from nrp.api import tasks
+from nrp.api.workers import TaskFailed, WorkerCrashed, WorkerPool
 
 __all__ = ["BatchSummary", "run_batch", "summary_table", "trace_files"]
 
@@ -101,7 +101,7 @@ def run_batch(folder: str | Path, scene: str, out: str | Path, *, workers: int =
 
     Raises ``ValueError`` for a folder without traces or an unknown scene.
     """
-    from sim.scene import list_scenes
+    from nrp.sim.scene import list_scenes
 
     folder, out = Path(folder), Path(out)
     if not folder.is_dir():
@@ -201,7 +201,7 @@ def _write_csv(path: Path, results: list[dict[str, Any]]) -> None:
 
 def summary_table(summary: BatchSummary) -> str:
     """The table printed at the end: per product variant, or Table 4.1/4.2 when simulated."""
-    from sim.evaluate import DemoResult, table, variant_of
+    from nrp.sim.evaluate import DemoResult, table, variant_of
 
     rows = [r for r in summary.results if r.get("evaluation")]
     lines = []

@@ -39,7 +39,7 @@ import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
-from kb.bridge import ONTOLOGY_DIR, PROLOG_DIR, PrologError, config_path, curie, soma_dir_setting
+from nrp.kb.bridge import ONTOLOGY_DIR, PROLOG_DIR, PrologError, config_path, curie, soma_dir_setting
 
 
 class UsageError(Exception):
@@ -71,12 +71,12 @@ def _scene_options(parser: argparse.ArgumentParser) -> None:
 
 def load_scenes(kb, args: argparse.Namespace) -> list:
     """Load the scene maps :func:`_scene_options` selected into ``kb`` (each checked against its
-    MJCF and the KB, see :func:`sim.scene.load_scene`) and return the scenes::
+    MJCF and the KB, see :func:`nrp.sim.scene.load_scene`) and return the scenes::
 
         with KnowledgeBase() as kb:
             load_scenes(kb, args)           # every scene of sim/scenes/ unless --scene / --no-scenes
     """
-    from sim.scene import SceneError, list_scenes, load_scene
+    from nrp.sim.scene import SceneError, list_scenes, load_scene
 
     if args.no_scenes and args.scene:
         raise UsageError("--scene and --no-scenes: give one or the other")
@@ -90,7 +90,7 @@ def load_scenes(kb, args: argparse.Namespace) -> list:
 
 
 def cmd_query(args: argparse.Namespace) -> int:
-    from kb.bridge import KnowledgeBase
+    from nrp.kb.bridge import KnowledgeBase
 
     with KnowledgeBase(timeout=args.timeout) as kb:
         load_scenes(kb, args)
@@ -141,7 +141,7 @@ def print_answers(answers: list[dict], truncated: bool, *, full_iris: bool = Fal
 def cmd_console(args: argparse.Namespace) -> int:
     """``nrp console``: SWI-Prolog's toplevel on ``console.pl``, given the checked scene maps as
     ``scene/<name>=<file.ttl>`` arguments (console.pl loads them)."""
-    from kb.bridge import KnowledgeBase
+    from nrp.kb.bridge import KnowledgeBase
 
     swipl = shutil.which("swipl")
     if swipl is None:
@@ -159,7 +159,7 @@ def cmd_console(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------------- kb
 def cmd_kb_check(args: argparse.Namespace) -> int:
-    from kb.consistency import check_consistency
+    from nrp.kb.consistency import check_consistency
 
     report = check_consistency(soma_dir=args.soma_dir)
     print(report.summary())
@@ -167,7 +167,7 @@ def cmd_kb_check(args: argparse.Namespace) -> int:
 
 
 def cmd_kb_import_soma(args: argparse.Namespace) -> int:
-    from kb.bridge import KnowledgeBase
+    from nrp.kb.bridge import KnowledgeBase
 
     folder = Path(args.dir).expanduser().resolve()
     missing = [n for n in ("SOMA.owl", "DUL.owl") if not (folder / n).is_file()]
@@ -198,9 +198,9 @@ def cmd_kb_use_upper(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------- neem
 def cmd_neem_export(args: argparse.Namespace) -> int:
-    from kb.bridge import KnowledgeBase
-    from synth import neem
-    from synth.trace import TraceError, read_trace
+    from nrp.kb.bridge import KnowledgeBase
+    from nrp.synth import neem
+    from nrp.synth.trace import TraceError, read_trace
 
     with KnowledgeBase() as kb:
         try:
@@ -216,8 +216,8 @@ def cmd_neem_export(args: argparse.Namespace) -> int:
 
 
 def cmd_neem_ingest(args: argparse.Namespace) -> int:
-    from kb.bridge import KnowledgeBase
-    from synth import neem
+    from nrp.kb.bridge import KnowledgeBase
+    from nrp.synth import neem
 
     with KnowledgeBase() as kb:
         graphs, errors = neem.ingest_batch(kb, args.traces)
@@ -233,10 +233,10 @@ def cmd_neem_ingest(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------- abstract
 def cmd_abstract(args: argparse.Namespace) -> int:
-    from kb.bridge import KnowledgeBase
-    from synth import neem
-    from synth.abstraction import abstract
-    from synth.trace import TraceError
+    from nrp.kb.bridge import KnowledgeBase
+    from nrp.synth import neem
+    from nrp.synth.abstraction import abstract
+    from nrp.synth.trace import TraceError
 
     with KnowledgeBase() as kb:
         try:
@@ -253,11 +253,11 @@ def cmd_abstract(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------- synth
 def cmd_synth(args: argparse.Namespace) -> int:
-    from kb.bridge import KnowledgeBase
-    from sim.scene import SceneError, load_scene
-    from synth.program import to_text
-    from synth.synthesis import synthesize
-    from synth.trace import TraceError
+    from nrp.kb.bridge import KnowledgeBase
+    from nrp.sim.scene import SceneError, load_scene
+    from nrp.synth.program import to_text
+    from nrp.synth.synthesis import synthesize
+    from nrp.synth.trace import TraceError
 
     out = Path(args.output)
     plans = None
@@ -270,9 +270,9 @@ def cmd_synth(args: argparse.Namespace) -> int:
         if getattr(args, "plan", "straight") == "dgpmp2" and result.program is not None:
             import dataclasses
 
-            from shadow.planned_motion import hand_paths, plan_program
-            from shadow.planner import PlannerConfig
-            from synth.trace import read_trace
+            from nrp.shadow.planned_motion import hand_paths, plan_program
+            from nrp.shadow.planner import PlannerConfig
+            from nrp.synth.trace import read_trace
 
             config, demos = PlannerConfig(restarts=2), None
             if args.demo_weight > 0:      # pull the motions toward the demonstrated hand paths
@@ -306,11 +306,11 @@ def cmd_synth(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     if args.render:
         os.environ.setdefault("MUJOCO_GL", "osmesa")   # before mujoco is imported
-    from kb.bridge import KnowledgeBase
-    from sim.evaluate import goal_for, parse_goal, render
-    from sim.execute import run_program
-    from sim.scene import SceneError, load_scene
-    from synth.program import Program, ProgramError
+    from nrp.kb.bridge import KnowledgeBase
+    from nrp.sim.evaluate import goal_for, parse_goal, render
+    from nrp.sim.execute import run_program
+    from nrp.sim.scene import SceneError, load_scene
+    from nrp.synth.program import Program, ProgramError
 
     try:
         program = Program.load(args.program)
@@ -340,12 +340,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     """``nrp eval``: each demonstration's row is saved as it is done in ``OUT/eval.partial.json``
-    (:class:`sim.evaluate.Checkpoint`); after Ctrl-C the same command resumes from there."""
+    (:class:`nrp.sim.evaluate.Checkpoint`); after Ctrl-C the same command resumes from there."""
     import time
 
-    from kb.bridge import KnowledgeBase
-    from sim.evaluate import Checkpoint, evaluate_demos, plot, table, write_csv
-    from sim.scene import SceneError, load_scene
+    from nrp.kb.bridge import KnowledgeBase
+    from nrp.sim.evaluate import Checkpoint, evaluate_demos, plot, table, write_csv
+    from nrp.sim.scene import SceneError, load_scene
 
     folder = Path(args.folder)
     if not folder.is_dir() or not any(folder.glob("*.json")):
@@ -399,7 +399,7 @@ def _write(path: Path, text: str) -> None:
 
 # --------------------------------------------------------------------- record
 def cmd_record(args: argparse.Namespace) -> int:
-    from sim.record import RecordingError, main_record
+    from nrp.sim.record import RecordingError, main_record
 
     try:
         trace = main_record(args.scenario, args.seed, args.output, interrupt=args.interrupt, glitch=args.glitch)
@@ -448,9 +448,9 @@ def _boxes(items: Sequence[str]) -> dict[str, tuple[float, float]]:
 
 def cmd_shadow_collect(args: argparse.Namespace) -> int:
     """``nrp shadow collect``: executions are saved as they finish in ``OUTPUT.partial/``
-    (:class:`shadow.data.Checkpoint`); after Ctrl-C the same command resumes from there."""
-    from shadow.data import SEARCH_PARAMS, Checkpoint, HoleDistribution, collect, peg_search_program, save_executions
-    from synth.program import Program, ProgramError
+    (:class:`nrp.shadow.data.Checkpoint`); after Ctrl-C the same command resumes from there."""
+    from nrp.shadow.data import SEARCH_PARAMS, Checkpoint, HoleDistribution, collect, peg_search_program, save_executions
+    from nrp.synth.program import Program, ProgramError
 
     try:
         program = Program.load(args.program) if args.program else peg_search_program()
@@ -494,9 +494,9 @@ def cmd_shadow_train(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from shadow.data import SkillDataset, data_hash
-    from shadow.train import TrainConfig, evaluate, train_skill
-    from sim.skills import load_trajectories
+    from nrp.shadow.data import SkillDataset, data_hash
+    from nrp.shadow.train import TrainConfig, evaluate, train_skill
+    from nrp.sim.skills import load_trajectories
 
     try:
         batch = load_trajectories(args.data)
@@ -540,10 +540,10 @@ def _train_adapter(args: argparse.Namespace, batch, config) -> int:
     from the ``-o`` folder (its skill checkpoints, else priors alone; the other adapters in it)."""
     from dataclasses import asdict
 
-    from shadow.data import ProgramDataset, data_hash
-    from shadow.program import ShadowProgram
-    from shadow.train import evaluate_adapter, train_adapter
-    from synth.program import Program, ProgramError
+    from nrp.shadow.data import ProgramDataset, data_hash
+    from nrp.shadow.program import ShadowProgram
+    from nrp.shadow.train import evaluate_adapter, train_adapter
+    from nrp.synth.program import Program, ProgramError
 
     skill_only = [flag for flag, value in (("--skill", args.skill), ("--steps", args.steps), ("--stride", args.stride),
                                            ("--max-steps", args.max_steps)) if value is not None]
@@ -596,10 +596,10 @@ def _train_adapter(args: argparse.Namespace, batch, config) -> int:
 
 
 def cmd_shadow_eval(args: argparse.Namespace) -> int:
-    from shadow.data import SkillDataset
-    from shadow.plots import plot_trajectories
-    from shadow.skills import ShadowSkill
-    from shadow.train import evaluate, precompute_priors
+    from nrp.shadow.data import SkillDataset
+    from nrp.shadow.plots import plot_trajectories
+    from nrp.shadow.skills import ShadowSkill
+    from nrp.shadow.train import evaluate, precompute_priors
 
     models = Path(args.models)
     if models.name.endswith(".adapter.pt"):
@@ -646,11 +646,11 @@ def cmd_shadow_eval(args: argparse.Namespace) -> int:
 def _eval_adapters(models: Path, args: argparse.Namespace) -> dict[str, dict[str, float]]:
     """``nrp shadow eval``: the adapters ``*.adapter.pt`` of ``models`` on the whole executions of
     ``args.data``, if it records its program (``nrp shadow collect`` does)."""
-    from shadow.data import ProgramDataset, data_hash
-    from shadow.program import ShadowProgram
-    from shadow.train import evaluate_adapter
-    from sim.skills import load_trajectories
-    from synth.program import Program
+    from nrp.shadow.data import ProgramDataset, data_hash
+    from nrp.shadow.program import ShadowProgram
+    from nrp.shadow.train import evaluate_adapter
+    from nrp.sim.skills import load_trajectories
+    from nrp.synth.program import Program
 
     batch = load_trajectories(args.data)
     if "program" not in batch.meta:
@@ -671,10 +671,10 @@ def _eval_adapters(models: Path, args: argparse.Namespace) -> dict[str, dict[str
 
 
 def cmd_optimize(args: argparse.Namespace) -> int:
-    from shadow.objectives import parse_objective
-    from shadow.plots import plot_optimization
-    from shadow.spi import optimize
-    from synth.program import Program, ProgramError, to_text
+    from nrp.shadow.objectives import parse_objective
+    from nrp.shadow.plots import plot_optimization
+    from nrp.shadow.spi import optimize
+    from nrp.synth.program import Program, ProgramError, to_text
 
     try:
         program = Program.load(args.program)
@@ -714,10 +714,10 @@ def cmd_optimize(args: argparse.Namespace) -> int:
 
 def _optimize_trajectories(program, args: argparse.Namespace) -> int:
     """``nrp optimize --trajectories``: SPI-DP over the program's planned motions in a scene."""
-    from kb.bridge import KnowledgeBase
-    from shadow.spi_dp import optimize_trajectories
-    from sim.scene import SceneError, load_scene
-    from synth.program import diff, to_text
+    from nrp.kb.bridge import KnowledgeBase
+    from nrp.shadow.spi_dp import optimize_trajectories
+    from nrp.sim.scene import SceneError, load_scene
+    from nrp.synth.program import diff, to_text
 
     if not args.scene:
         raise UsageError("--trajectories needs --scene: the motions are planned in that workcell")
@@ -742,7 +742,7 @@ def _optimize_trajectories(program, args: argparse.Namespace) -> int:
 
 # -------------------------------------------------------------- batch / serve
 def cmd_batch(args: argparse.Namespace) -> int:
-    from api.batch import run_batch, summary_table
+    from nrp.api.batch import run_batch, summary_table
 
     if args.workers < 1:
         raise UsageError(f"--workers {args.workers}: at least 1")
@@ -760,7 +760,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from api.server import default_data_dir, serve
+    from nrp.api.server import default_data_dir, serve
 
     if args.workers < 1:
         raise UsageError(f"--workers {args.workers}: at least 1")

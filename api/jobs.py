@@ -1,10 +1,10 @@
-"""Background jobs that outlive their request: a row in the :class:`~api.store.Store`, a task
-in the :class:`~api.workers.WorkerPool`.
+"""Background jobs that outlive their request: a row in the :class:`~nrp.api.store.Store`, a task
+in the :class:`~nrp.api.workers.WorkerPool`.
 
 Usage::
 
-    from api.jobs import JobRunner
-    from api import tasks
+    from nrp.api.jobs import JobRunner
+    from nrp.api import tasks
 
     runner = JobRunner(store, pool)              # marks jobs of a previous server 'interrupted'
     job = runner.start("synthesize", {"trace": tid, "scene": "lab"},
@@ -15,7 +15,7 @@ Usage::
     runner.close()                               # server shutdown: unfinished -> 'interrupted'
 
 A job moves ``queued`` -> ``running`` -> ``done`` | ``failed`` | ``cancelled`` (see
-:mod:`api.store`). Progress reports from the worker are written when ``progress_interval``
+:mod:`nrp.api.store`). Progress reports from the worker are written when ``progress_interval``
 seconds have passed or the fraction done grew by 5 % since the last one written, and
 always at the end. ``finish(output)`` turns the
 task's output into the job's stored ``(result, error)``; an ``error`` (a dict with ``type``
@@ -30,8 +30,8 @@ import threading
 import time
 from typing import Any, Callable
 
-from api.store import Store
-from api.workers import Task, TaskCancelled, TaskFailed, WorkerCrashed, WorkerPool
+from nrp.api.store import Store
+from nrp.api.workers import Task, TaskCancelled, TaskFailed, WorkerCrashed, WorkerPool
 
 __all__ = ["JobRunner"]
 

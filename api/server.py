@@ -27,11 +27,11 @@ How it holds up:
 
 - **Concurrency.** The server process owns one knowledge base (the ontologies and every
   scene's map), used for trace validation; requests wait for it in a thread pool, never
-  in the event loop. Queries are answered by a :class:`~kb.query_service.QueryService`:
+  in the event loop. Queries are answered by a :class:`~nrp.kb.query_service.QueryService`:
   a SWI-Prolog process of its own, started from a snapshot of that knowledge base, where
   each goal runs in a thread of its own (``query_threads`` at once, ``query_backlog``
   more waiting, then 429). Synthesis, simulation and optimisation run in a
-  :class:`~api.workers.WorkerPool` of spawned processes with their own knowledge bases
+  :class:`~nrp.api.workers.WorkerPool` of spawned processes with their own knowledge bases
   and a lower CPU priority, so health checks are answered while they work.
 - **Caching.** ``POST /v1/programs`` first looks for programs already synthesized from the
   same trace (same content) for the same scene and options, and answers with them
@@ -40,7 +40,7 @@ How it holds up:
   result is cached; queries, validation and jobs are always computed. Results are stored
   even if the client gave up waiting.
 - **Persistence.** Traces, programs and jobs live in ``<data>/nrp.sqlite3``
-  (:mod:`api.store`); on start, jobs left unfinished by the previous server become
+  (:mod:`nrp.api.store`); on start, jobs left unfinished by the previous server become
   ``interrupted``.
 - **Safety.** Queries run under ``kb/prolog/safe_query.pl`` (library(sandbox), narrowed:
   read and compute only; time, inference, stack and answer-size limits) in the query
@@ -84,11 +84,11 @@ from pydantic import BaseModel, Field, ValidationError, field_validator
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
-from api import tasks
-from api.jobs import JobRunner
-from api.store import Store, check_id
-from api.workers import TaskCancelled, TaskFailed, WorkerCrashed, WorkerPool
-from kb.query_service import QueryBusy, QueryService, QueryServiceDown
+from nrp.api import tasks
+from nrp.api.jobs import JobRunner
+from nrp.api.store import Store, check_id
+from nrp.api.workers import TaskCancelled, TaskFailed, WorkerCrashed, WorkerPool
+from nrp.kb.query_service import QueryBusy, QueryService, QueryServiceDown
 
 __all__ = ["ApiError", "HeaderDeadline", "ServerProcess", "create_app", "default_data_dir", "serve"]
 
@@ -295,8 +295,8 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        from kb.bridge import KnowledgeBase
-        from sim.scene import list_scenes, load_scene
+        from nrp.kb.bridge import KnowledgeBase
+        from nrp.sim.scene import list_scenes, load_scene
 
         state = app.state
         state.started = time.time()
@@ -437,7 +437,7 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
         """Optimise a stored program as a background job (kind ``optimize``); its result is the
         optimised program's id (stored with ``source: optimization`` and ``parent``) and the SPI
         result."""
-        from shadow.objectives import parse_objective
+        from nrp.shadow.objectives import parse_objective
 
         state = request.app.state
         parent = await _program(state, body.program, place="body.program")
@@ -546,7 +546,7 @@ def _invalid_request(errors: list[dict[str, Any]], prefix: str = "") -> ApiError
 
 def _parse_json_text(raw: bytes, what: str) -> Any:
     """JSON text read as strictly as a trace (``synth.trace.parse_json``); 422 naming the place."""
-    from synth.trace import TraceError, parse_json
+    from nrp.synth.trace import TraceError, parse_json
 
     kind = "invalid_trace" if what == "trace" else "invalid_request"
     try:
@@ -575,8 +575,8 @@ def _trace_error(exc: Exception) -> ApiError:
 
 async def _store_trace(state: Any, data: Any) -> tuple[str, bool, dict[str, Any]]:
     """Validate a parsed trace with the server's KB (known classes) and store it."""
-    from synth import neem
-    from synth.trace import TraceError, load_trace
+    from nrp.synth import neem
+    from nrp.synth.trace import TraceError, load_trace
 
     def validate() -> Any:
         return load_trace(data, source="trace", known_class=neem.known_class_checker(state.kb))
@@ -743,7 +743,7 @@ class ServerProcess:
         import httpx
 
         self.data_dir.mkdir(parents=True, exist_ok=True)
-        argv = [sys.executable, "-m", "api.cli", "serve", "--port", str(self.port), "--data", str(self.data_dir),
+        argv = [sys.executable, "-m", "nrp.api.cli", "serve", "--port", str(self.port), "--data", str(self.data_dir),
                 "--workers", str(self.workers)]
         if self.max_body is not None:
             argv += ["--max-body", str(self.max_body)]

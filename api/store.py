@@ -2,7 +2,7 @@
 
 Usage::
 
-    from api.store import Store
+    from nrp.api.store import Store
 
     store = Store("data/nrp.sqlite3")               # creates the file and tables
     tid, created = store.add_trace(data, trace_id="hang_healingsalve_s0100")   # a validated document

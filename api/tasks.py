@@ -1,11 +1,11 @@
-"""The work that runs in worker processes (:mod:`api.workers`): synthesis, optimisation and
+"""The work that runs in worker processes (:mod:`nrp.api.workers`): synthesis, optimisation and
 the conversion of one trace file for ``nrp batch``.
 
-Each function takes the worker's :class:`~api.workers.TaskContext` first and returns plain
+Each function takes the worker's :class:`~nrp.api.workers.TaskContext` first and returns plain
 JSON-able data, so results cross the process boundary and go into SQLite unchanged::
 
-    from api.workers import WorkerPool
-    from api import tasks
+    from nrp.api.workers import WorkerPool
+    from nrp.api import tasks
 
     with WorkerPool(1) as pool:
         out = pool.submit(tasks.synthesize_trace, trace=data, scene="lab").future.result()
@@ -28,14 +28,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-from api.workers import TaskContext
+from nrp.api.workers import TaskContext
 
 __all__ = ["convert_trace", "optimize_program", "synthesize_trace"]
 
 
 def _scene(ctx: TaskContext, name: str):
     """Scene ``name`` loaded into this worker's KB (once per worker), reset to its initial state."""
-    from sim.scene import load_scene
+    from nrp.sim.scene import load_scene
 
     scenes = ctx.cache.setdefault("scenes", {})
     if name not in scenes:
@@ -54,7 +54,7 @@ def _forget_demonstrations(kb) -> None:
 
 
 def _programs_json(programs) -> list[dict[str, Any]]:
-    from synth.program import to_text
+    from nrp.synth.program import to_text
 
     return [{"program": p.to_json(), "text": to_text(p)} for p in programs]
 
@@ -68,9 +68,9 @@ def synthesize_trace(ctx: TaskContext, *, trace: dict[str, Any], scene: str, max
     is empty when nothing grounds (the report says why). Raises ``TraceError`` for an
     invalid trace (``source`` names it) and ``SceneError`` for an unknown scene.
     """
-    from synth import neem
-    from synth.synthesis import synthesize
-    from synth.trace import load_trace
+    from nrp.synth import neem
+    from nrp.synth.synthesis import synthesize
+    from nrp.synth.trace import load_trace
 
     kb = ctx.kb
     ctx.progress(0, 3, f"loading scene {scene}")
@@ -97,8 +97,8 @@ def optimize_program(ctx: TaskContext, *, program: dict[str, Any], objective: st
     optimisation early with what it has. Returns ``{"program": doc, "text": str, "spi":
     SPIResult.to_json() without the program}``.
     """
-    from shadow.spi import optimize
-    from synth.program import Program, to_text
+    from nrp.shadow.spi import optimize
+    from nrp.synth.program import Program, to_text
 
     source = Program.from_json(program, source="program")
 
@@ -133,7 +133,7 @@ def convert_trace(ctx: TaskContext, *, path: str, scene: str, out_dir: str, simu
     input's ``sha256``, the ``error`` message, timings) and, once the trace was read, the
     synthesis report (``report.json``, ``report.txt``) and for a program ``program.json`` and
     ``program.txt``, as ``nrp synth`` writes them. With ``simulate`` the demonstration is also
-    evaluated in MuJoCo (:func:`sim.evaluate.evaluate_demo`: all programs of the first
+    evaluated in MuJoCo (:func:`nrp.sim.evaluate.evaluate_demo`: all programs of the first
     ``max_candidates`` candidates, unperturbed and ``perturb_seeds`` perturbed runs each)
     and ``result.json`` gets its row under ``"evaluation"``. The folder is built beside
     ``out_dir`` under a temporary name and renamed into place, so it is complete or absent.
@@ -142,11 +142,11 @@ def convert_trace(ctx: TaskContext, *, path: str, scene: str, out_dir: str, simu
     """
     from dataclasses import asdict
 
-    from sim.evaluate import evaluate_demo
-    from synth import neem
-    from synth.program import to_text
-    from synth.synthesis import synthesize
-    from synth.trace import read_trace
+    from nrp.sim.evaluate import evaluate_demo
+    from nrp.synth import neem
+    from nrp.synth.program import to_text
+    from nrp.synth.synthesis import synthesize
+    from nrp.synth.trace import read_trace
 
     src, out = Path(path), Path(out_dir)
     t0 = time.perf_counter()

@@ -3,13 +3,13 @@ own knowledge base, with progress reports and cancelling.
 
 SWI-Prolog is embedded once per process and grounding holds the GIL for seconds, so the
 server (and ``nrp batch``) hands such work to a small pool of *spawned* processes. Each
-worker opens its own :class:`~kb.bridge.KnowledgeBase` when it starts, runs one task at a
+worker opens its own :class:`~nrp.kb.bridge.KnowledgeBase` when it starts, runs one task at a
 time, and lowers its CPU priority (``nice``) so that the process that answers health checks
 and queries stays responsive on a busy machine.
 
 Usage::
 
-    from api.workers import WorkerPool, TaskContext
+    from nrp.api.workers import WorkerPool, TaskContext
 
     def count_classes(ctx: TaskContext, prefix: str) -> int:      # a module-level function
         ctx.progress(0, 1, "asking")
@@ -104,7 +104,7 @@ def _worker_main(conn: Any, stop: Any, nice: int, parent: int) -> None:
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="parent-watch").start()
     if nice:
         os.nice(nice)
-    from kb.bridge import KnowledgeBase
+    from nrp.kb.bridge import KnowledgeBase
 
     kb = KnowledgeBase()
     cache: dict[str, Any] = {}

@@ -17,10 +17,10 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-from kb.bridge import KnowledgeBase
-from synth import neem
-from synth.abstraction import abstract
-from synth.trace import load_trace
+from nrp.kb.bridge import KnowledgeBase
+from nrp.synth import neem
+from nrp.synth.abstraction import abstract
+from nrp.synth.trace import load_trace
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -48,7 +48,7 @@ def make_traces(folder: Path) -> None:
 
 
 def run(folder: Path, out: Path, args: argparse.Namespace) -> tuple[float, subprocess.CompletedProcess]:
-    argv = [sys.executable, "-m", "api.cli", "batch", str(folder), "--scene", args.scene, "-o", str(out),
+    argv = [sys.executable, "-m", "nrp.api.cli", "batch", str(folder), "--scene", args.scene, "-o", str(out),
             "--workers", str(args.workers)] + (["--simulate"] if args.simulate else [])
     t0 = time.perf_counter()
     proc = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)

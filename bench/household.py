@@ -2,10 +2,10 @@
 
     MUJOCO_GL=osmesa .venv/bin/python bench/household.py [--demo-sigma 0.1] [--voxel 0.01]
 
-The cell is :func:`sim.household.household_cell` (a cup on a table, a cupboard with two
+The cell is :func:`nrp.sim.household.household_cell` (a cup on a table, a cupboard with two
 compartments); the robot picks the cup up once (the sim.skills pick-up), then for every
 combination of one of the 4 pre-place targets and one of the 10 programmatically generated
-demonstrations (:func:`sim.household.demonstrations`: noisy, irregularly sampled grasp-point
+demonstrations (:func:`nrp.sim.household.demonstrations`: noisy, irregularly sampled grasp-point
 paths, resampled to the planner's 50 states, orientation = the upright grasp) DGPMP2-ND plans
 the transfer motion from the lifted cup, initialised with the straight joint-space line to an
 IK solution of the target. Reported per target: how many straight initialisations collide
@@ -24,11 +24,11 @@ import mujoco
 import numpy as np
 import torch
 
-from shadow.planner import ArmModel, Planner, PlannerConfig, interpolate, straight_line
-from shadow.sdf import scene_sdf
-from sim import household as H
-from sim import skills as S
-from sim.control import COLUMNS, Controller
+from nrp.shadow.planner import ArmModel, Planner, PlannerConfig, interpolate, straight_line
+from nrp.shadow.sdf import scene_sdf
+from nrp.sim import household as H
+from nrp.sim import skills as S
+from nrp.sim.control import COLUMNS, Controller
 
 BOUNDS = ([-0.45, -0.65, -0.1], [1.05, 1.05, 1.1])
 

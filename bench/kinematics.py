@@ -16,7 +16,7 @@ import time
 
 import torch
 
-from sim.kinematics import Kinematics
+from nrp.sim.kinematics import Kinematics
 
 
 def timeit(fn, min_time=0.5, min_reps=3):

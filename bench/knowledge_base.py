@@ -12,7 +12,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from kb.bridge import PROLOG_DIR, KnowledgeBase
+from nrp.kb.bridge import PROLOG_DIR, KnowledgeBase
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SOMA = ROOT.parent / "shared" / "ontologies" / "soma"

@@ -41,7 +41,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 import httpx
 
-from api.server import ServerProcess
+from nrp.api.server import ServerProcess
 
 GOALS = [
     "subclass_of(shop:'HealingSalve', C)",

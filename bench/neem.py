@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from kb.bridge import KnowledgeBase, quote_atom
-from synth import neem
-from synth.tf import TFStore
-from synth.trace import read_trace
+from nrp.kb.bridge import KnowledgeBase, quote_atom
+from nrp.synth import neem
+from nrp.synth.tf import TFStore
+from nrp.synth.trace import read_trace
 
 ROOT = Path(__file__).resolve().parents[1]
 

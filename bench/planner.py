@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/planner.py [--states 50] [--batches 1 4 16 40] [--repeats 5]
 
-Problems: the household cell's transfer motion (:mod:`sim.household`: the lifted cup to one
+Problems: the household cell's transfer motion (:mod:`nrp.sim.household`: the lifted cup to one
 of the 4 cupboard targets, the grasped cup as attached spheres, 10 mm SDF), initialised with
 the straight joint-space line to an IK solution of the target (which collides).
 
@@ -23,10 +23,10 @@ import time
 import numpy as np
 import torch
 
-from shadow.planner import ArmModel, Planner, PlannerConfig, straight_line
-from shadow.sdf import scene_sdf
-from sim import household as H
-from sim.control import Controller
+from nrp.shadow.planner import ArmModel, Planner, PlannerConfig, straight_line
+from nrp.shadow.sdf import scene_sdf
+from nrp.sim import household as H
+from nrp.sim.control import Controller
 
 BOUNDS = ([-0.45, -0.65, -0.1], [1.05, 1.05, 1.1])
 

@@ -27,7 +27,7 @@ import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from api.server import ServerProcess  # noqa: E402
+from nrp.api.server import ServerProcess  # noqa: E402
 
 CHEAP = {"goal": "subclass_of(shop:'ShelfMountingBar', C)"}
 SLOW = {

@@ -49,11 +49,11 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
 
-    from shadow.adapters import Adaptation, MinMax, NeuralAdapter, trajectory_loss
-    from shadow.data import peg_search_program
-    from shadow.program import ShadowProgram
-    from shadow.skills import ShadowSkill
-    from shadow.spi import optimize
+    from nrp.shadow.adapters import Adaptation, MinMax, NeuralAdapter, trajectory_loss
+    from nrp.shadow.data import peg_search_program
+    from nrp.shadow.program import ShadowProgram
+    from nrp.shadow.skills import ShadowSkill
+    from nrp.shadow.spi import optimize
 
     program = peg_search_program()
     rng = np.random.default_rng(0)
@@ -81,7 +81,7 @@ def main() -> None:
         rows += [(f"adapter {name}, stride {s}", (hidden, layers, s)) for s in strides]
 
     print(f"torch {torch.__version__}, {args.threads} thread(s), 2-core CPU (shared)")
-    from shadow.params import ParamLayout
+    from nrp.shadow.params import ParamLayout
 
     layout = ParamLayout.of(program)
     xp = torch.tensor(np.tile(layout.values(program), (B, 1)), dtype=torch.float32)

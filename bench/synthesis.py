@@ -18,10 +18,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from kb.bridge import KnowledgeBase
-from sim.scene import load_scene
-from synth.synthesis import synthesize
-from synth.world import clear_ik_cache
+from nrp.kb.bridge import KnowledgeBase
+from nrp.sim.scene import load_scene
+from nrp.synth.synthesis import synthesize
+from nrp.synth.world import clear_ik_cache
 
 FIRST = ["hang_healingsalve_00", "unhang_healingsalve_00", "place_healingsalve_00"]
 

@@ -14,7 +14,7 @@ boundary as text, answers come back as one JSON document (see
 
 Usage::
 
-    from kb.bridge import KnowledgeBase
+    from nrp.kb.bridge import KnowledgeBase
 
     with KnowledgeBase() as kb:                 # loads the bundled ontologies
         kb.query("subclass_of(shop:'HealingSalve', C)")

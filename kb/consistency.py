@@ -2,7 +2,7 @@
 
 Usage::
 
-    from kb.consistency import check_consistency
+    from nrp.kb.consistency import check_consistency
     report = check_consistency()            # upper + nrp + shop
     report.consistent, report.unsatisfiable  # True, []
     check_consistency(soma_dir="~/soma")    # nrp + shop over the real SOMA and DUL
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import rdflib
 
-from kb.bridge import ONTOLOGY_DIR, curie
+from nrp.kb.bridge import ONTOLOGY_DIR, curie
 
 OUR_ONTOLOGIES = ("nrp.ttl", "shop.ttl", "skills.ttl")
 

@@ -12,7 +12,7 @@ next query starts a fresh process.
 
 Usage, inside an asyncio program::
 
-    from kb.query_service import QueryService
+    from nrp.kb.query_service import QueryService
 
     service = QueryService(snapshot)            # a file written by KnowledgeBase.save()
     await service.start()
@@ -36,7 +36,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from kb.bridge import PROLOG_DIR
+from nrp.kb.bridge import PROLOG_DIR
 
 __all__ = ["QueryBusy", "QueryService", "QueryServiceDown"]
 

@@ -7,7 +7,7 @@ Writes 30 clean traces -- 12 ``hang``, 9 ``unhang``, 9 ``place``, spread evenly 
 three product variants (``hang_healingsalve_00.json`` ...) -- and, in ``special/``, an
 interrupted and a glitched ``hang`` demonstration (``hang_interrupted_*.json``,
 ``hang_glitch_*.json``).  Every trace is recorded in the MuJoCo simulation by
-:func:`sim.record.record`; a seed whose demonstration fails in the physics is skipped
+:func:`nrp.sim.record.record`; a seed whose demonstration fails in the physics is skipped
 (and reported) and the next seed is tried, so every shipped trace reached its goal.
 Recording is deterministic: the same seeds give the same files.
 """
@@ -22,8 +22,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sim.demo_env import VARIANTS  # noqa: E402
-from sim.record import RecordingError, record, save_trace  # noqa: E402
+from nrp.sim.demo_env import VARIANTS  # noqa: E402
+from nrp.sim.record import RecordingError, record, save_trace  # noqa: E402
 
 PER_VARIANT = {"hang": 4, "unhang": 3, "place": 3}
 SPECIAL = [("hang", "interrupted", {"interrupt": True}, "hangingdummy"),

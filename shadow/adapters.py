@@ -35,7 +35,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from shadow.tensors import EOS, QUAT, STATE, SUCCESS, WIDTH
+from nrp.shadow.tensors import EOS, QUAT, STATE, SUCCESS, WIDTH
 
 __all__ = ["TOKEN_GAIN", "Adaptation", "MinMax", "NeuralAdapter", "interpolate_windows", "trajectory_loss",
            "window_means"]

@@ -3,25 +3,25 @@ one skill and of a whole program.
 
 :func:`peg_search_program` is the source program of the spiral-search experiment (seed
 3.1.3.2): from 5 mm above the hole plate, a contact move down (``touch``), then a spiral search
-(``search``). :func:`collect` executes a program in :class:`sim.cells.PegCell` ``n`` times, each
+(``search``). :func:`collect` executes a program in :class:`nrp.sim.cells.PegCell` ``n`` times, each
 with the parameters in ``vary`` sampled uniformly over their declared domains (or a narrower
 box) and the hole moved by an offset drawn from :class:`HoleDistribution` (the world
 perturbation: it is not an input of the program), optionally in worker processes::
 
-    from shadow.data import HoleDistribution, collect, peg_search_program, save_executions
+    from nrp.shadow.data import HoleDistribution, collect, peg_search_program, save_executions
     program = peg_search_program()
     runs = collect(program, 200, vary=["peg/search.extents_x", "peg/search.vel"], seed=0)
     save_executions("out/spiral.npz", runs)            # the nrp-trajectories/1 file of sim.skills
 
 :class:`SkillDataset` reads the executions of one skill from such a file as tensors: inputs
-``x`` (N, P), start states (N, 22) and trajectories (N, L, 22) (:mod:`shadow.tensors`).
-:class:`ProgramDataset` reads whole executions for a :class:`shadow.program.ShadowProgram`, the
-training data of its program-level adapter (:func:`shadow.train.train_adapter`): inputs in the
+``x`` (N, P), start states (N, 22) and trajectories (N, L, 22) (:mod:`nrp.shadow.tensors`).
+:class:`ProgramDataset` reads whole executions for a :class:`nrp.shadow.program.ShadowProgram`, the
+training data of its program-level adapter (:func:`nrp.shadow.train.train_adapter`): inputs in the
 program's layout (N, P), start states (N, 22) and the executions' trajectories (N, L, 22) on the
 shadow's steps, with the success token of the whole execution on every step::
 
-    from shadow.data import ProgramDataset
-    from shadow.program import ShadowProgram
+    from nrp.shadow.data import ProgramDataset
+    from nrp.shadow.program import ShadowProgram
     shadow = ShadowProgram.build(program, "out/models")
     data = ProgramDataset.load("out/spiral.npz", shadow)      # data.trajectories: (N, L, 22)
     data.ran[:3]                                               # (N, K) bool: which skills ran
@@ -37,13 +37,13 @@ from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 import numpy as np
 import torch
 
-from shadow.params import ParamLayout, skill_params
-from shadow.tensors import EOS, SUCCESS, pad
-from sim.skills import SkillResult, TrajectoryBatch, load_trajectories, save_trajectories
-from synth.program import NRP, SKILL_TYPES, Program, Skill, Subprogram
+from nrp.shadow.params import ParamLayout, skill_params
+from nrp.shadow.tensors import EOS, SUCCESS, pad
+from nrp.sim.skills import SkillResult, TrajectoryBatch, load_trajectories, save_trajectories
+from nrp.synth.program import NRP, SKILL_TYPES, Program, Skill, Subprogram
 
 if TYPE_CHECKING:
-    from shadow.program import ShadowProgram
+    from nrp.shadow.program import ShadowProgram
 
 __all__ = ["Checkpoint", "Execution", "HoleDistribution", "ProgramDataset", "SkillDataset", "collect", "data_hash", "execute",
            "load_executions", "peg_search_program", "sample_values", "save_executions", "summarize", "worker_pool"]
@@ -156,9 +156,9 @@ class Execution:
 
 
 def execute(cell, program: Program, offset: Sequence[float]) -> list[SkillResult]:
-    """Run ``program``'s skills in order from :meth:`sim.cells.PegCell.at_hole` with the hole
+    """Run ``program``'s skills in order from :meth:`nrp.sim.cells.PegCell.at_hole` with the hole
     moved by ``offset``; stops after the first failing skill."""
-    from sim.skills import execute_skill
+    from nrp.sim.skills import execute_skill
 
     ctl = cell.at_hole(offset)
     results = []
@@ -184,7 +184,7 @@ def _run_one(job: tuple[int, dict, dict, list[float]]) -> tuple[int, list[dict]]
     """Worker: execute the program of ``job = (index, program, values, offset)`` in this
     process's peg cell; returns ``(index, skill results as plain dicts)``."""
     global _WORKER_CELL
-    from sim.cells import PegCell
+    from nrp.sim.cells import PegCell
 
     index, program_json, values, offset = job
     if _WORKER_CELL is None:
@@ -204,7 +204,7 @@ def collect(program: Program, n: int, *, vary: Sequence[str] = SEARCH_PARAMS,
     ``values`` gives the varied parameters of each execution explicitly (then ``vary`` and
     ``box`` are unused); ``workers`` > 1 runs executions in that many processes (each builds its
     own cell once); ``progress(done, n)`` is called as executions finish; ``cell`` reuses a
-    :class:`sim.cells.PegCell` in this process (with one worker); ``pool`` reuses a
+    :class:`nrp.sim.cells.PegCell` in this process (with one worker); ``pool`` reuses a
     ``multiprocessing`` pool of ``workers`` processes (:func:`worker_pool`) across many calls,
     saving each call the workers' start-up (seconds: they import torch and MuJoCo).
 
@@ -238,7 +238,7 @@ def collect(program: Program, n: int, *, vary: Sequence[str] = SEARCH_PARAMS,
 
     todo = [i for i in range(n) if i not in runs]
     if workers <= 1:
-        from sim.cells import PegCell
+        from nrp.sim.cells import PegCell
 
         cell = cell or PegCell()
         for i in todo:
@@ -482,7 +482,7 @@ def _split(n: int, held_out: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
 class ProgramDataset(_Executions):
     """Whole executions of a program on its shadow's steps (module docs).
 
-    ``x`` (N, P) the inputs in the program's :class:`shadow.params.ParamLayout`: the program's
+    ``x`` (N, P) the inputs in the program's :class:`nrp.shadow.params.ParamLayout`: the program's
     values, with each execution's varied values and its skills' recorded parameters filled in;
     ``start`` (N, 22) the first state of the first skill; ``trajectories`` (N, L, 22), L the sum
     of the shadow skills' steps: each executed skill's recording padded or cut to its shadow

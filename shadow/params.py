@@ -3,10 +3,10 @@
 The flat vector ``x`` (P,) of a program holds every numeric parameter of every skill, in
 execution order, each over its components (a scalar or int 1, a vector3 3, a pose 7, a bool
 1). :class:`ParamLayout` knows where each path lives, its declared domain (the box of
-:data:`synth.program.SKILL_TYPES`) and which components SPI may move; it reads ``x`` from a
-:class:`synth.program.Program` and writes optimised values back into a new one::
+:data:`nrp.synth.program.SKILL_TYPES`) and which components SPI may move; it reads ``x`` from a
+:class:`nrp.synth.program.Program` and writes optimised values back into a new one::
 
-    from shadow.params import ParamLayout
+    from nrp.shadow.params import ParamLayout
     layout = ParamLayout.of(program)
     x = layout.values(program)                       # (P,) float64
     layout.slices["peg/search.extents_x"]            # slice(12, 13)
@@ -22,7 +22,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from synth.program import SKILL_TYPES, Program, ProgramError
+from nrp.synth.program import SKILL_TYPES, Program, ProgramError
 
 __all__ = ["ParamLayout", "skill_params"]
 

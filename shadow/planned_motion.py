@@ -2,7 +2,7 @@
 
 :class:`PlannedMotion` is a shadow skill whose prior is the planner (seed 3.3.1.2): from the
 start configurations and goal poses of B motions it plans (differentiably) and returns the
-trajectory tensor in the column layout of :data:`sim.control.COLUMNS`::
+trajectory tensor in the column layout of :data:`nrp.sim.control.COLUMNS`::
 
     motion = PlannedMotion(planner, rate=50)
     out = motion(start_q, goal)                  # start_q (B, 6), goal (B, 7) world
@@ -34,12 +34,12 @@ import mujoco
 import numpy as np
 import torch
 
-from shadow.planner import (ArmModel, PlanResult, Planner, PlannerConfig, _geom_spheres, interpolate, sample,
+from nrp.shadow.planner import (ArmModel, PlanResult, Planner, PlannerConfig, _geom_spheres, interpolate, sample,
                             straight_line)
-from shadow.sdf import SignedDistanceField, scene_sdf
-from sim import robot as R
-from sim.control import COLUMNS, Controller
-from sim.kinematics import matrix_to_pose7
+from nrp.shadow.sdf import SignedDistanceField, scene_sdf
+from nrp.sim import robot as R
+from nrp.sim.control import COLUMNS, Controller
+from nrp.sim.kinematics import matrix_to_pose7
 
 __all__ = ["MotionPlan", "PlannedMotion", "PlannedMotionOutput", "fit_ends", "hand_paths", "held_spheres",
            "plan_program", "planned_prior"]
@@ -47,7 +47,7 @@ __all__ = ["MotionPlan", "PlannedMotion", "PlannedMotionOutput", "fit_ends", "ha
 
 @dataclass
 class PlannedMotionOutput:
-    """``trajectory`` (B, T, 22) in :data:`sim.control.COLUMNS`; ``result`` the plan."""
+    """``trajectory`` (B, T, 22) in :data:`nrp.sim.control.COLUMNS`; ``result`` the plan."""
 
     trajectory: torch.Tensor
     result: PlanResult
@@ -97,7 +97,7 @@ class PlannedMotion:
 
 
 def planned_prior(planner: Planner):
-    """A shadow-skill prior (:data:`shadow.priors.Prior`) for ``move_to_point``: the planner.
+    """A shadow-skill prior (:data:`nrp.shadow.priors.Prior`) for ``move_to_point``: the planner.
 
     ``prior(params, start (B, 22), steps, dt) -> (B, steps, 22)`` plans from the start's joints
     to ``params["goal"]`` (B, 7) and samples the plan every ``dt`` s; a plan shorter than
@@ -122,11 +122,11 @@ def hand_paths(program, trace) -> dict[str, np.ndarray]:
     """The demonstrated hand positions (K, 3) behind each ``move_to_point`` of ``program``.
 
     A skill's subprogram names the NEEM actions it was grounded from (its provenance); their
-    time span (:func:`synth.neem.timeline`) cuts the hand's track (the first agent part's tf
-    frame) of the :class:`synth.trace.Trace`. The positions are in the demonstration's frame:
+    time span (:func:`nrp.synth.neem.timeline`) cuts the hand's track (the first agent part's tf
+    frame) of the :class:`nrp.synth.trace.Trace`. The positions are in the demonstration's frame:
     :func:`fit_ends` moves them onto a motion's start and goal (``plan_program(fit=True)``).
     """
-    from synth.neem import timeline
+    from nrp.synth.neem import timeline
 
     spans = {seg.local: (seg.start, seg.end) for seg in timeline(trace)}
     hand = trace.tf[trace.agents[0].parts[0].frame]
@@ -210,23 +210,23 @@ def plan_program(program, scene, config: PlannerConfig | None = None, voxel: flo
     """Plan every ``move_to_point`` of ``program`` with DGPMP2-ND (module docs).
 
     Args:
-        program: a :class:`synth.program.Program`.
-        scene: a :class:`sim.scene.Scene` or ``model``/``data`` holder with our robot; it is
+        program: a :class:`nrp.synth.program.Program`.
+        scene: a :class:`nrp.sim.scene.Scene` or ``model``/``data`` holder with our robot; it is
             reset (keyframe ``home``) first unless ``reset=False``, and left where the run ended.
         config: planner configuration (default: 50 states, 4 s, step 0.5, 2 restarts).
-        voxel: SDF resolution (m); fields are cached on disk (:func:`shadow.sdf.scene_sdf`).
+        voxel: SDF resolution (m); fields are cached on disk (:func:`nrp.shadow.sdf.scene_sdf`).
         demos: optional demonstrations by skill path ``"subprogram/skill"``: (K, 3) world TCP
             positions, resampled to the support states (the demonstration factor); with ``fit``
             each is first bent onto the motion's start and goal (:func:`fit_ends`), for paths
             demonstrated elsewhere (:func:`hand_paths`).
         refine: ``refine(path, planner, start_q (1, 6), goal (1, 7), plan) -> (goal, plan)`` called
-            on each motion before it runs (SPI-DP: :func:`shadow.spi_dp.optimize_trajectories`);
+            on each motion before it runs (SPI-DP: :func:`nrp.shadow.spi_dp.optimize_trajectories`);
             a changed goal is written into the skill's ``goal`` parameter.
     Returns:
         ``(program with path (and refined goal) parameters, [MotionPlan, ...])``. Skills after a failing one are
         not run; their motions are not planned.
     """
-    from sim.skills import execute_skill
+    from nrp.sim.skills import execute_skill
 
     cfg = config or PlannerConfig(restarts=2)
     if reset:

@@ -2,11 +2,11 @@
 
 Planning is MAP inference on a factor graph over ``N`` support states ``theta_i = [q_i, qdot_i]``
 (12 numbers for our 6 joints), solved by Gauss-Newton, batched over ``B`` problems and written
-in plain torch so that the whole unrolled loop is differentiable (SPI-DP, :mod:`shadow.spi_dp`,
+in plain torch so that the whole unrolled loop is differentiable (SPI-DP, :mod:`nrp.shadow.spi_dp`,
 backpropagates through it)::
 
-    from shadow.planner import ArmModel, Planner, PlannerConfig
-    from shadow.sdf import scene_sdf
+    from nrp.shadow.planner import ArmModel, Planner, PlannerConfig
+    from nrp.shadow.sdf import scene_sdf
     arm = ArmModel(mount=scene.robot_mount_matrix())           # robot spheres + kinematics
     planner = Planner(scene_sdf(scene.model, scene.data), arm, PlannerConfig(n_states=50))
     q_goal = planner.goal_configuration(goal, start_q)         # (B, 6) IK, for the initial line
@@ -51,7 +51,7 @@ compartment pulls the plan into the board between, seed 3.3.2.1).
 
 Performance: :meth:`Planner.plan` runs with one torch thread (small batched ops; on a busy
 2-core CPU the thread pool makes them many times slower); do the same around a backward pass
-through a plan (``torch.set_num_threads(1)``; :func:`shadow.spi_dp.spi_dp` does).
+through a plan (``torch.set_num_threads(1)``; :func:`nrp.shadow.spi_dp.spi_dp` does).
 
 Shapes: B problems, N support states, S robot spheres. All tensors are in the planner's dtype
 (float64 by default: the goal factor's weight is ~1e8 relative to the GP's).
@@ -66,8 +66,8 @@ import mujoco
 import numpy as np
 import torch
 
-from shadow.sdf import SignedDistanceField
-from sim import robot as R
+from nrp.shadow.sdf import SignedDistanceField
+from nrp.sim import robot as R
 
 __all__ = ["ArmModel", "ArmState", "FactorErrors", "PlanResult", "Planner", "PlannerConfig",
            "cylinder_spheres", "interpolate", "retarget", "sample", "solve_block_tridiagonal", "straight_line", "to_matrix"]
@@ -342,7 +342,7 @@ class ArmModel:
 
     def __init__(self, mount=None, dtype: torch.dtype = torch.float64, device="cpu", gripper: bool = True,
                  attached: np.ndarray | None = None, exclude_bodies: Sequence[str] = (R.BASE_BODY,)) -> None:
-        from sim.kinematics import Kinematics
+        from nrp.sim.kinematics import Kinematics
 
         self.dtype, self.device = dtype, torch.device(device)
         self.kin = Kinematics(dtype=dtype, device=device, gripper=gripper)
@@ -699,7 +699,7 @@ class Planner:
         """
         c = config or self.config
         saved, self.config = self.config, c
-        from sim.kinematics import one_thread
+        from nrp.sim.kinematics import one_thread
 
         try:
             with one_thread():            # small batched ops: the thread pool only costs here

@@ -2,7 +2,7 @@
 
 ::
 
-    from shadow.plots import plot_optimization, plot_trajectories
+    from nrp.shadow.plots import plot_optimization, plot_trajectories
     plot_optimization(result, "out/spi.png")            # objective per iteration; prior / predicted x-y paths
     plot_trajectories("out/eval.png", executed=[...], predicted=[...], prior=[...], titles=[...])
 """
@@ -42,7 +42,7 @@ def _xy(trajectory: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def plot_optimization(result, path: str | Path) -> Path:
-    """Objective over the iterations of an :class:`shadow.spi.SPIResult`, and the x-y TCP paths of
+    """Objective over the iterations of an :class:`nrp.shadow.spi.SPIResult`, and the x-y TCP paths of
     the optimised program's prior and of the predicted trajectories before and after."""
     plt = _pyplot()
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))

@@ -3,23 +3,23 @@
 Primitive planners (all batched over ``B``, differentiable in their tensor arguments):
 
 * :func:`trapezoid_progress` -- distance along a path after ``t = k dt`` seconds of a
-  trapezoidal velocity profile (the one :func:`sim.control.trapezoid` executes), and a soft
+  trapezoidal velocity profile (the one :func:`nrp.sim.control.trapezoid` executes), and a soft
   EOS token that rises when the profile ends;
-* :func:`archimedean_spiral` -- the spiral of :func:`sim.skills.spiral_points` (the seed's
+* :func:`archimedean_spiral` -- the spiral of :func:`nrp.sim.skills.spiral_points` (the seed's
   Listing 2.1, written as a fixed-size batched sampling that always terminates) with its arc
   length, and :func:`along` to resample any sampled path at arc-length positions;
 * :func:`linear` (straight line + slerp), :func:`circular` (arc about an axis) and
   :func:`joint_space` (joint interpolation through the differentiable FK of
-  :class:`sim.kinematics.Kinematics`).
+  :class:`nrp.sim.kinematics.Kinematics`).
 
-:data:`PRIORS` maps each skill type of :data:`synth.program.SKILL_TYPES` to its prior
+:data:`PRIORS` maps each skill type of :data:`nrp.synth.program.SKILL_TYPES` to its prior
 ``prior(params, start, steps, dt) -> (B, L, 22)``: ``params`` maps parameter names to
 tensors ((B,) for scalars, (B, 3) / (B, 7) for vectors and poses), ``start`` is the (B, 22)
-state the skill starts in, the result a trajectory tensor (:mod:`shadow.tensors`) whose
+state the skill starts in, the result a trajectory tensor (:mod:`nrp.shadow.tensors`) whose
 success token is 1 (a plan assumes it works)::
 
     import torch
-    from shadow.priors import PRIORS
+    from nrp.shadow.priors import PRIORS
     p = {"extents_x": torch.tensor([0.01]), "extents_y": torch.tensor([0.01]),
          "path_increment": torch.tensor([0.001]), "vel": torch.tensor([0.01]), "acc": torch.tensor([0.1]),
          "min_force": torch.tensor([3.0]), "max_force": torch.tensor([25.0]),
@@ -35,8 +35,8 @@ from typing import Callable, Mapping
 import torch
 from torch import Tensor
 
-from shadow.tensors import GRIPPER, JOINTS, POS, QUAT, WIDTH
-from sim.rotations import quaternion_angle, sinc
+from nrp.shadow.tensors import GRIPPER, JOINTS, POS, QUAT, WIDTH
+from nrp.sim.rotations import quaternion_angle, sinc
 
 __all__ = ["PRIORS", "ROT_LENGTH", "along", "archimedean_spiral", "assemble", "circular", "joint_space", "linear",
            "mount_of", "quat_mul", "quat_rotate", "slerp", "trapezoid_progress"]
@@ -77,7 +77,7 @@ def slerp(q0: Tensor, q1: Tensor, u: Tensor) -> Tensor:
     """Spherical interpolation from ``q0`` (B, 4) to ``q1`` (B, 4) at fractions ``u`` (B, L): (B, L, 4).
 
     The angle between the quaternions is ``2 atan2(|q1 - q0|, |q1 + q0|)`` (no ``acos``) and the
-    weights ``sin(a phi) / sin(phi) = a sinc(a phi) / sinc(phi)`` (:func:`sim.rotations.sinc`), so
+    weights ``sin(a phi) / sin(phi) = a sinc(a phi) / sinc(phi)`` (:func:`nrp.sim.rotations.sinc`), so
     values and gradients are exact and finite for equal quaternions too::
 
         q = slerp(q0, q1, torch.linspace(0, 1, 5)[None])        # (1, 5, 4), q[:, 0] = q0, q[:, -1] = q1
@@ -136,7 +136,7 @@ def archimedean_spiral(extents_x: Tensor, extents_y: Tensor, path_increment: Ten
     """Archimedean spirals in the x-y plane: ``(points (B, N, 2), arc length (B, N))``.
 
     The radius grows by ``path_increment`` per turn up to ``max(extents) / 2``; x and y are
-    scaled to the half extents (as :func:`sim.skills.spiral_points`). Each spiral is sampled at
+    scaled to the half extents (as :func:`nrp.sim.skills.spiral_points`). Each spiral is sampled at
     ``N`` equal steps of its angle (default: 128 per turn of the spiral with the most turns, at
     least 256, at most 16384), so the loop the seed's Listing 2.1 runs is a fixed-size tensor
     operation that always terminates; gradients flow to all three parameters.
@@ -202,7 +202,7 @@ def circular(start: Tensor, center: Tensor, axis: Tensor, angle: Tensor, vel: Te
 
 @functools.lru_cache(maxsize=1)
 def _kinematics():
-    from sim.kinematics import Kinematics
+    from nrp.sim.kinematics import Kinematics
 
     return Kinematics()
 
@@ -214,13 +214,13 @@ def _fk(q: Tensor) -> Tensor:
 
 
 def _pose_matrix(pose: Tensor) -> Tensor:
-    from sim.kinematics import pose7_to_matrix
+    from nrp.sim.kinematics import pose7_to_matrix
 
     return pose7_to_matrix(pose)
 
 
 def _matrix_pose(T: Tensor) -> Tensor:
-    from sim.kinematics import matrix_to_pose7
+    from nrp.sim.kinematics import matrix_to_pose7
 
     return matrix_to_pose7(T)
 
@@ -233,7 +233,7 @@ def mount_of(start: Tensor) -> Tensor:
 def joint_space(start: Tensor, q_goal: Tensor, vel: Tensor, acc: Tensor, steps: int, dt: float,
                 joint_vel: float = 1.0, joint_acc: float = 2.5) -> tuple[Tensor, Tensor, Tensor]:
     """Straight joint-space motion from the joints of ``start`` (B, 22) to ``q_goal`` (B, 6), timed
-    like :func:`sim.skills.move_to_point` (peak TCP speed ``vel``, acceleration ``acc``, joint speed
+    like :func:`nrp.sim.skills.move_to_point` (peak TCP speed ``vel``, acceleration ``acc``, joint speed
     <= ``joint_vel``), the poses through the differentiable FK:
     ``(poses (B, L, 7) world, joints (B, L, 6), eos (B, L))``."""
     q0 = start[:, JOINTS]

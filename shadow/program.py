@@ -1,14 +1,14 @@
 """Shadow programs: the differentiable twin of a source program (seed 2.4.4, Listing 2.4).
 
-:meth:`ShadowProgram.build` walks a :class:`synth.program.Program` and gives every skill its
+:meth:`ShadowProgram.build` walks a :class:`nrp.synth.program.Program` and gives every skill its
 shadow skill: a trained checkpoint from the ``models`` folder if there is one
 (``<subprogram>.<skill>.pt`` for that very skill, else ``<skill_type>.pt``), else the prior
-alone. Parameters map both ways by name through :class:`shadow.params.ParamLayout`. The
+alone. Parameters map both ways by name through :class:`nrp.shadow.params.ParamLayout`. The
 forward pass runs the skills in order, each starting at the last state of the previous one,
 concatenates their trajectories along time, and applies the optional adapters of the
 subprograms and of the whole program to the concatenations::
 
-    from shadow.program import ShadowProgram
+    from nrp.shadow.program import ShadowProgram
     shadow = ShadowProgram.build(program, models="out/models")
     x = torch.as_tensor(shadow.layout.values(program))[None]       # (1, P)
     theta = shadow(x, shadow.start_state()[None])                  # (1, L, 22), L = sum of the skills' steps
@@ -19,7 +19,7 @@ Adapters (the seed's task-level adapters, 2.4.4.4) have a *scope*: ``"_program"`
 program, else a subprogram's name. The adapter of a scope reads the scope's inputs
 (:meth:`ShadowProgram.columns`) and the concatenated posteriors of its parts
 (:meth:`ShadowProgram.adapter_input`, (B, L_scope, 22)) and replaces the steps
-:meth:`ShadowProgram.span` of the program's trajectory. :func:`shadow.train.train_adapter` trains
+:meth:`ShadowProgram.span` of the program's trajectory. :func:`nrp.shadow.train.train_adapter` trains
 one; its checkpoint is ``<program>.<scope>.adapter.pt`` in the models folder (so one folder holds
 the adapters of many programs), and :meth:`ShadowProgram.build` loads the program's ones that are
 there (refusing one made for other skills, steps or inputs)::
@@ -40,11 +40,11 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from shadow.adapters import Adaptation
-from shadow.params import ParamLayout
-from shadow.skills import ShadowSkill, read_checkpoint
-from shadow.tensors import WIDTH
-from synth.program import Program
+from nrp.shadow.adapters import Adaptation
+from nrp.shadow.params import ParamLayout
+from nrp.shadow.skills import ShadowSkill, read_checkpoint
+from nrp.shadow.tensors import WIDTH
+from nrp.synth.program import Program
 
 __all__ = ["ADAPTER_FORMAT", "DEFAULT_DT", "DEFAULT_STEPS", "PROGRAM", "ShadowProgram", "default_models_dir"]
 
@@ -76,7 +76,7 @@ class ShadowProgram(nn.Module):
     Args:
         program: the source program.
         skills: the shadow skill of every ``"subprogram/skill"``.
-        adapters: optional :class:`shadow.adapters.Adaptation` s by scope: a subprogram name, or
+        adapters: optional :class:`nrp.shadow.adapters.Adaptation` s by scope: a subprogram name, or
             ``"_program"`` (also ``""``) for the whole program; their inputs are the scope's flat
             inputs (:meth:`columns`).
     """
@@ -117,15 +117,15 @@ class ShadowProgram(nn.Module):
               dt: float = DEFAULT_DT, planner=None, skip_adapters: Sequence[str] = ()) -> ShadowProgram:
         """The shadow of ``program`` with the checkpoints in ``models`` (module docs); skills
         without one get their prior alone over ``steps`` steps of ``dt`` seconds. With a
-        :class:`shadow.planner.Planner`, every ``move_to_point`` has the planner as its prior
-        (:func:`shadow.planned_motion.planned_prior`): collision-free planned motions.
+        :class:`nrp.shadow.planner.Planner`, every ``move_to_point`` has the planner as its prior
+        (:func:`nrp.shadow.planned_motion.planned_prior`): collision-free planned motions.
 
         The adapters ``<program>.<scope>.adapter.pt`` in ``models`` are loaded (:meth:`load_adapter`: a
         ValueError if one does not fit), but those of the scopes ``skip_adapters`` (e.g. the
         one about to be trained again)."""
         planned = None
         if planner is not None:
-            from shadow.planned_motion import planned_prior
+            from nrp.shadow.planned_motion import planned_prior
 
             planned = planned_prior(planner)
         folder = None if models is None else Path(models).expanduser()
@@ -232,7 +232,7 @@ class ShadowProgram(nn.Module):
 
     def save_adapter(self, models: str | Path, scope: str = PROGRAM, **meta: Any) -> Path:
         """Write the adapter of ``scope`` to :meth:`adapter_path`: the
-        :meth:`shadow.adapters.Adaptation.to_checkpoint` dict with ``format``, ``scope``,
+        :meth:`nrp.shadow.adapters.Adaptation.to_checkpoint` dict with ``format``, ``scope``,
         ``program`` (its name), what it fits (``steps``, ``inputs``, the scope's ``skills`` as
         ``[key, type, steps, dt]``) and ``meta`` (e.g. ``data_hash``, training settings, evaluation)."""
         scope = self.check_scope(scope)

@@ -1,6 +1,6 @@
 """Signed distance field of a MuJoCo scene's static collision geometry, as a torch voxel grid.
 
-The planner of :mod:`shadow.planner` needs the distance from any point of the robot to the
+The planner of :mod:`nrp.shadow.planner` needs the distance from any point of the robot to the
 nearest obstacle, and its gradient, fast and differentiably. :func:`scene_sdf` builds it from a
 compiled MuJoCo model: every *static* collision geom (its body and all its ancestors have no
 joint, so the robot, free objects and drawers are left out; ``contype | conaffinity != 0``) is
@@ -9,7 +9,7 @@ sphere, capsule, cylinder, box, ellipsoid (approximate); meshes as their convex 
 what MuJoCo collides, with trimesh), the field is the minimum over geoms, and its gradient
 grid is taken by central differences::
 
-    from shadow.sdf import scene_sdf
+    from nrp.shadow.sdf import scene_sdf
     sdf = scene_sdf(scene.model, scene.data, voxel=0.02)      # cached on disk by geometry hash
     d, g = sdf.query(points)          # points (B, N, 3) world -> d (B, N) metres, g (B, N, 3)
     sdf.distance(points)              # just d; both are differentiable in ``points``

@@ -1,12 +1,12 @@
 """Shadow skills: a skill's differentiable prior, optionally adapted by a neural network.
 
 A :class:`ShadowSkill` maps the skill's inputs ``x`` (B, P) (its numeric parameters in
-declaration order, :func:`shadow.params.skill_params`) and the start state (B, 22) to the
+declaration order, :func:`nrp.shadow.params.skill_params`) and the start state (B, 22) to the
 posterior trajectory (B, L, 22) -- the seed's Listing 2.2: the prior of
-:data:`shadow.priors.PRIORS`, then, if the skill has an :class:`shadow.adapters.Adaptation`
+:data:`nrp.shadow.priors.PRIORS`, then, if the skill has an :class:`nrp.shadow.adapters.Adaptation`
 (a neural adapter with its normalisations), normalise, adapt, denormalise. ``L`` (``steps``) and the time step ``dt`` are fixed per skill::
 
-    from shadow.skills import ShadowSkill
+    from nrp.shadow.skills import ShadowSkill
     free = ShadowSkill("move_linear", steps=100, dt=0.1)            # a free-space skill: its prior alone
     search = ShadowSkill.load("models/spiral_search_relative.pt")   # trained (see shadow.train)
     theta = search(x, start)                                        # (B, L, 22), tokens in [0, 1]
@@ -25,10 +25,10 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from shadow.adapters import Adaptation
-from shadow.params import skill_params
-from shadow.priors import PRIORS, Prior
-from shadow.tensors import WIDTH
+from nrp.shadow.adapters import Adaptation
+from nrp.shadow.params import skill_params
+from nrp.shadow.priors import PRIORS, Prior
+from nrp.shadow.tensors import WIDTH
 
 __all__ = ["CHECKPOINT_FORMAT", "ShadowSkill", "read_checkpoint"]
 
@@ -39,15 +39,15 @@ class ShadowSkill(nn.Module):
     """The shadow of one skill type (module docs).
 
     Args:
-        skill_type: a key of :data:`synth.program.SKILL_TYPES`.
+        skill_type: a key of :data:`nrp.synth.program.SKILL_TYPES`.
         steps: L, the trajectory length it predicts.
         dt: seconds per step.
         adaptation: the neural adapter with its normalisations, or ``None`` for the prior alone.
         domain: ``(lo, hi)`` (P,) the inputs the adapter was trained on (default: unbounded).
         start: (22,) a typical start state (the training data's mean), for programs without one.
         meta: free-form metadata kept in the checkpoint.
-        prior: replaces the skill type's prior of :data:`shadow.priors.PRIORS` (not saved in
-            checkpoints), e.g. :func:`shadow.planned_motion.planned_prior` for Move to Point.
+        prior: replaces the skill type's prior of :data:`nrp.shadow.priors.PRIORS` (not saved in
+            checkpoints), e.g. :func:`nrp.shadow.planned_motion.planned_prior` for Move to Point.
     """
 
     def __init__(self, skill_type: str, steps: int, dt: float, adaptation: Adaptation | None = None,

@@ -1,11 +1,11 @@
 """Shadow Program Inversion (SPI): gradient descent over a program's inputs through its shadow.
 
 The shadow program is frozen (weights fixed, dropout off); Adam moves the program's inputs to
-minimise a task objective (:mod:`shadow.objectives`) of the predicted trajectory (seed 3.1,
+minimise a task objective (:mod:`nrp.shadow.objectives`) of the predicted trajectory (seed 3.1,
 Listing 3.1). Beyond the seed:
 
 * inputs stay inside their declared domains, narrowed to the data domain of the trained
-  shadow skills (:meth:`shadow.program.ShadowProgram.bounds`): Adam works on coordinates
+  shadow skills (:meth:`nrp.shadow.program.ShadowProgram.bounds`): Adam works on coordinates
   scaled to [0, 1] over that box (``lr=0.01`` moves about 1 % of a domain per step) and every
   step is projected back into it (ordering constraints such as ``min_force <= max_force`` too);
 * any subset is frozen (``freeze``: parameter paths, skills ``sub/skill`` or subprograms);
@@ -14,13 +14,13 @@ Listing 3.1). Beyond the seed:
   uniform random points of the box -- and the best point seen is kept;
 * the result is written back into the source program, with a readable diff::
 
-    from shadow.spi import optimize
+    from nrp.shadow.spi import optimize
     result = optimize(program, "fail+0.02*cycle", models="out/models", freeze=["peg/touch"])
     result.program.save("optimized.json")
     print(result.diff)                       # peg/search.extents_x: 0.005 m -> 0.0131 m ...
     result.initial, result.final, result.history[:3]
 
-``models`` is a folder of shadow-skill checkpoints (default :func:`shadow.program.default_models_dir`,
+``models`` is a folder of shadow-skill checkpoints (default :func:`nrp.shadow.program.default_models_dir`,
 ``$NRP_SHADOW_MODELS`` or ``~/.cache/nrp/shadow``, when it exists; else every skill is its prior).
 """
 from __future__ import annotations
@@ -34,9 +34,9 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 
-from shadow.objectives import Objective, parse_objective
-from shadow.program import ShadowProgram, default_models_dir
-from synth.program import Program, diff, to_text
+from nrp.shadow.objectives import Objective, parse_objective
+from nrp.shadow.program import ShadowProgram, default_models_dir
+from nrp.synth.program import Program, diff, to_text
 
 __all__ = ["ONE_THREAD_STARTS", "SPIResult", "invert", "optimize", "prune"]
 
@@ -169,8 +169,8 @@ def optimize(program: Program, objective: str = "fail+cycle", *, models: str | P
 
     Args:
         program: the source program.
-        objective: a weighted sum of objectives (:func:`shadow.objectives.parse_objective`).
-        models: folder of shadow-skill checkpoints (default: :func:`shadow.program.default_models_dir`
+        objective: a weighted sum of objectives (:func:`nrp.shadow.objectives.parse_objective`).
+        models: folder of shadow-skill checkpoints (default: :func:`nrp.shadow.program.default_models_dir`
             if it exists).
         iterations: Adam steps.
         starts: starting points optimised in one batch (the program's values and random ones).
@@ -195,7 +195,7 @@ def optimize(program: Program, objective: str = "fail+cycle", *, models: str | P
     shadow.eval()
     for p, _ in flags:
         p.requires_grad_(False)
-    from sim.kinematics import one_thread
+    from nrp.sim.kinematics import one_thread
 
     try:
         with one_thread() if starts <= ONE_THREAD_STARTS else nullcontext():

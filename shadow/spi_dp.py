@@ -6,12 +6,12 @@ the inner loop is the DGPMP2-ND planner, run unrolled so that the task objective
 flows through every Gauss-Newton iteration back to the goals. Each outer iteration warm-starts
 the planner with the previous outer iteration's trajectories (seed 3.3.1.3: up to ~100 inner
 iterations at first, a few at the end), bent to end at an IK solution of the new goal
-(:func:`shadow.planner.retarget`; without that, a goal that moved by more than the goal
+(:func:`nrp.shadow.planner.retarget`; without that, a goal that moved by more than the goal
 tolerance costs more Gauss-Newton iterations than a fresh straight line). Going beyond the seed (its 3.3.4 proposes it), the
 outer objective adds the planner's obstacle and joint-limit errors of the planned trajectory,
 so the optimiser cannot push a goal into an obstacle::
 
-    from shadow.spi_dp import spi_dp
+    from nrp.shadow.spi_dp import spi_dp
     out = spi_dp(planner, start_q, goal, objective=lambda theta, goal: ((goal[:, :3] - aim) ** 2).sum(-1),
                  lower=goal[:, :3] - 0.1, upper=goal[:, :3] + 0.1, iterations=15, lr=0.005)
     out.goal, out.theta, out.history[-1]      # optimised goals (B, 7), trajectories (B, N, 12), stats
@@ -21,7 +21,7 @@ The outer objective per motion is ``Phi + w_obs * sum relu(epsilon + r - sdf)^2 
 violation^2`` over all states and spheres.
 
 :func:`optimize_trajectories` applies it to a source program: while the program runs in the
-physics (:func:`shadow.planned_motion.plan_program`), each ``move_to_point``'s goal is optimised
+physics (:func:`nrp.shadow.planned_motion.plan_program`), each ``move_to_point``'s goal is optimised
 against keeping the planned motion short and smooth while staying clear of obstacles, and the
 optimised goals and paths are written back (for ``nrp optimize --trajectories``).
 """
@@ -33,7 +33,7 @@ from typing import Callable
 
 import torch
 
-from shadow.planner import FactorErrors, PlanResult, Planner, retarget, straight_line
+from nrp.shadow.planner import FactorErrors, PlanResult, Planner, retarget, straight_line
 
 __all__ = ["SPIDPResult", "motion_constraint_cost", "optimize_trajectories", "spi_dp"]
 
@@ -87,7 +87,7 @@ def spi_dp(planner: Planner, start_q: torch.Tensor, goal: torch.Tensor, objectiv
         init: (B, N, 12) initial trajectories of the first outer iteration (default: straight lines).
         demo: (B, N, 3 | 7) demonstration for the planner's demonstration factor.
     """
-    from sim.kinematics import one_thread
+    from nrp.sim.kinematics import one_thread
 
     with one_thread():            # the backward pass through the unrolled planner: 10-30x faster here
         return _spi_dp(planner, start_q, goal, objective, lower, upper, iterations, lr, w_obstacle, w_limit,
@@ -158,7 +158,7 @@ def optimize_trajectories(program, scene, iterations: int = 10, lr: float = 0.00
                           voxel: float = 0.02, config=None, w_length: float = 1.0):
     """SPI-DP on a source program's planned motions (for ``nrp optimize --trajectories``).
 
-    The program runs in the scene's physics (:func:`shadow.planned_motion.plan_program`); at each
+    The program runs in the scene's physics (:func:`nrp.shadow.planned_motion.plan_program`); at each
     ``move_to_point`` the planned motion's goal position is optimised by :func:`spi_dp` within
     +-``domain`` m of its value against ``w_length * (joint path length)^2`` plus a small GP
     smoothness term plus the motion constraints, and the skill runs with the optimised goal and
@@ -167,8 +167,8 @@ def optimize_trajectories(program, scene, iterations: int = 10, lr: float = 0.00
     Returns:
         ``(optimised program, {skill path: SPIDPResult}, [MotionPlan, ...])``.
     """
-    from shadow.planned_motion import plan_program
-    from shadow.planner import PlannerConfig
+    from nrp.shadow.planned_motion import plan_program
+    from nrp.shadow.planner import PlannerConfig
 
     cfg = config or PlannerConfig(restarts=1)
     results: dict[str, SPIDPResult] = {}

@@ -1,6 +1,6 @@
 """Trajectory tensors ``(B, L, D)``: the layout shared by shadow skills, programs and objectives.
 
-A trajectory is a time series of ``D = 22`` wide rows in :data:`sim.control.COLUMNS` order::
+A trajectory is a time series of ``D = 22`` wide rows in :data:`nrp.sim.control.COLUMNS` order::
 
     [eos, success, x y z qx qy qz qw, q1..q6, gripper, fx fy fz tx ty tz]
 
@@ -10,7 +10,7 @@ scalar-last), six joints, the gripper opening, the wrench at the TCP. Trajectori
 different lengths are batched by padding to a common length ``L`` with their last state
 (EOS 1 on the padding), as in the seed (2.4.1.1)::
 
-    from shadow.tensors import pad, POS
+    from nrp.shadow.tensors import pad, POS
     batch = pad([result.trajectory for result in results], length=300, stride=5)   # (B, 300, 22)
     batch[..., POS]                                                             # (B, 300, 3)
 
@@ -25,7 +25,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from sim.control import COLUMNS
+from nrp.sim.control import COLUMNS
 
 __all__ = ["COLUMNS", "EOS", "GRIPPER", "JOINTS", "POS", "QUAT", "STATE", "SUCCESS", "WIDTH", "WRENCH",
            "FORCE", "pad", "subsample", "valid_steps"]

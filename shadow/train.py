@@ -1,13 +1,13 @@
 """Training and evaluation of shadow skills (seed 2.4.3) and of program-level adapters (2.4.4.4).
 
-:func:`train_skill` fits a :class:`shadow.adapters.NeuralAdapter` to a
-:class:`shadow.data.SkillDataset` with the seed's loss (Eq. 2.1) and AdamW, on priors computed
+:func:`train_skill` fits a :class:`nrp.shadow.adapters.NeuralAdapter` to a
+:class:`nrp.shadow.data.SkillDataset` with the seed's loss (Eq. 2.1) and AdamW, on priors computed
 once before training (the seed's "precomputed prior trajectories"), and returns the trained
-:class:`shadow.skills.ShadowSkill` (data domain, normalisation and data hash in its metadata).
+:class:`nrp.shadow.skills.ShadowSkill` (data domain, normalisation and data hash in its metadata).
 :func:`evaluate` measures it on held-out executions::
 
-    from shadow.data import SkillDataset
-    from shadow.train import TrainConfig, evaluate, train_skill
+    from nrp.shadow.data import SkillDataset
+    from nrp.shadow.train import TrainConfig, evaluate, train_skill
     data = SkillDataset.load("out/spiral.npz", "search", steps=300, stride=5)
     train, test = data.split(0.2)
     skill, losses = train_skill(train, TrainConfig(epochs=100))
@@ -17,16 +17,16 @@ once before training (the seed's "precomputed prior trajectories"), and returns 
 The seed trains with ``lr=5e-5`` for up to 1000 epochs; on this CPU budget the default is a
 larger rate (1e-3) with linear decay over fewer epochs.
 
-:func:`train_adapter` fits the adapter of a scope of a :class:`shadow.program.ShadowProgram` --
-``"_program"`` or a subprogram -- to a :class:`shadow.data.ProgramDataset` with the same loop,
+:func:`train_adapter` fits the adapter of a scope of a :class:`nrp.shadow.program.ShadowProgram` --
+``"_program"`` or a subprogram -- to a :class:`nrp.shadow.data.ProgramDataset` with the same loop,
 the shadow skills frozen: its prior is the scope's concatenated posteriors
-(:meth:`shadow.program.ShadowProgram.adapter_input`, computed once), its target the executions'
+(:meth:`nrp.shadow.program.ShadowProgram.adapter_input`, computed once), its target the executions'
 trajectories with the program-level EOS and success tokens. :func:`evaluate_adapter` measures it
 as :func:`evaluate` does a skill, and how well its prior alone predicted success::
 
-    from shadow.data import ProgramDataset
-    from shadow.program import ShadowProgram
-    from shadow.train import TrainConfig, evaluate_adapter, train_adapter
+    from nrp.shadow.data import ProgramDataset
+    from nrp.shadow.program import ShadowProgram
+    from nrp.shadow.train import TrainConfig, evaluate_adapter, train_adapter
     shadow = ShadowProgram.build(program, "out/models")
     train, test = ProgramDataset.load("out/spiral.npz", shadow).split(0.2)
     adaptation, losses = train_adapter(shadow, train, "_program", TrainConfig(epochs=100))
@@ -43,12 +43,12 @@ from typing import Callable
 import numpy as np
 import torch
 
-from shadow.adapters import Adaptation, MinMax, NeuralAdapter, trajectory_loss
-from shadow.data import ProgramDataset, SkillDataset
-from shadow.program import PROGRAM, ShadowProgram
-from shadow.skills import ShadowSkill
-from shadow.tensors import EOS, POS, STATE, SUCCESS
-from sim.kinematics import torch_threads
+from nrp.shadow.adapters import Adaptation, MinMax, NeuralAdapter, trajectory_loss
+from nrp.shadow.data import ProgramDataset, SkillDataset
+from nrp.shadow.program import PROGRAM, ShadowProgram
+from nrp.shadow.skills import ShadowSkill
+from nrp.shadow.tensors import EOS, POS, STATE, SUCCESS
+from nrp.sim.kinematics import torch_threads
 
 __all__ = ["TrainConfig", "adapter_priors", "evaluate", "evaluate_adapter", "precompute_priors", "train_adapter",
            "train_skill"]
@@ -60,7 +60,7 @@ Progress = Callable[[int, int, float], None]
 class TrainConfig:
     """Adapter size and optimisation settings (the seed's defaults: 4 GRUs of 128, dropout 0.2, batches of 32).
 
-    ``stride`` is the adapter's temporal stride (:class:`shadow.adapters.NeuralAdapter`): its GRUs
+    ``stride`` is the adapter's temporal stride (:class:`nrp.shadow.adapters.NeuralAdapter`): its GRUs
     run on means of ``stride`` steps, about ``stride`` times faster; 1 is the seed's every-step adapter.
     """
 
@@ -192,7 +192,7 @@ def _metrics(adaptation: Adaptation, x: torch.Tensor, prior: torch.Tensor, traje
 def adapter_priors(shadow: ShadowProgram, x: torch.Tensor, start: torch.Tensor, scope: str = PROGRAM,
                    chunk: int = 256) -> torch.Tensor:
     """(N, L_scope, 22) the priors of the adapter of ``scope`` (the scope's concatenated
-    posteriors, :meth:`shadow.program.ShadowProgram.adapter_input`) of program inputs (N, P)
+    posteriors, :meth:`nrp.shadow.program.ShadowProgram.adapter_input`) of program inputs (N, P)
     from start states (N, 22): without gradients, the shadow in eval mode."""
     training = shadow.training
     shadow.eval()
@@ -217,10 +217,10 @@ def train_adapter(shadow: ShadowProgram, data: ProgramDataset, scope: str = PROG
                   config: TrainConfig = TrainConfig(),
                   progress: Progress | None = None) -> tuple[Adaptation, list[float]]:
     """Train a new adapter of ``scope`` (``"_program"`` or a subprogram of ``shadow``) on
-    ``data`` (made for ``shadow``, :meth:`shadow.data.ProgramDataset.load`): the shadow skills and
+    ``data`` (made for ``shadow``, :meth:`nrp.shadow.data.ProgramDataset.load`): the shadow skills and
     the other adapters frozen, its prior the scope's concatenated posteriors (computed once),
     its inputs the scope's columns, its target the scope's steps of the data. Returns the
-    adaptation (in eval mode; not yet set in ``shadow``: :meth:`~shadow.program.ShadowProgram.set_adapter`)
+    adaptation (in eval mode; not yet set in ``shadow``: :meth:`~nrp.shadow.program.ShadowProgram.set_adapter`)
     and the mean loss of each epoch; ``progress(epoch, epochs, loss)`` after every epoch."""
     scope = shadow.check_scope(scope)
     _check_data(shadow, data)

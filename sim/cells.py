@@ -7,7 +7,7 @@ arm sweeps to reach the side at -90 deg. :class:`PegCell` picks the peg up once 
 controllers on snapshots, with the hole plate moved by a per-execution offset (the world
 perturbation of the spiral-search experiment, seed 3.1.3.2)::
 
-    from sim.cells import PegCell
+    from nrp.sim.cells import PegCell
     cell = PegCell()                         # builds the cell, picks the peg (about 2 s)
     ctl = cell.fresh()                       # a Controller, the peg in the gripper, lifted
     ctl = cell.at_hole(offset=(0.003, -0.001))   # the peg 5 mm above the hole, the hole moved 3, -1 mm
@@ -23,9 +23,9 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
-from sim import robot as R
-from sim import skills as S
-from sim.control import Controller
+from nrp.sim import robot as R
+from nrp.sim import skills as S
+from nrp.sim.control import Controller
 
 __all__ = ["GRASP_BELOW_TOP", "HOLE_HALF", "HOLE_PLATE", "HOLE_PLATE_GEOMS", "PEG_HALF", "PLATE_TOP", "PegCell",
            "SOLID_PLATE", "STAND", "STAND_TOP", "TCP_ABOVE_PEG_BOTTOM", "above", "down", "peg_cell",
@@ -104,7 +104,7 @@ def above(xy: Sequence[float], gap: float) -> np.ndarray:
 class PegCell:
     """The peg cell with the peg picked up once, restorable to that state cheaply.
 
-    ``pick`` holds the :class:`sim.skills.SkillResult` s of the pick-up, ``peg_in_hand`` the
+    ``pick`` holds the :class:`nrp.sim.skills.SkillResult` s of the pick-up, ``peg_in_hand`` the
     (4, 4) pose of the peg in the TCP frame after grasping, ``snapshot`` the lifted state.
     :meth:`at_hole` restores a second snapshot with the peg ``gap`` above the (nominal) hole.
     """

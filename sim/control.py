@@ -1,9 +1,9 @@
 """Control of the UR5e + 2F-85 in the MuJoCo physics: joint servos, Cartesian and force control.
 
 One :class:`Controller` per execution owns the physics stepping of a scene and records the
-robot's state at a fixed rate. Everything the skills (:mod:`sim.skills`) do goes through it::
+robot's state at a fixed rate. Everything the skills (:mod:`nrp.sim.skills`) do goes through it::
 
-    from sim.control import Controller
+    from nrp.sim.control import Controller
     ctl = Controller(scene)                     # scene: a sim.scene.Scene (or anything with .model, .data)
     T = ctl.tcp_matrix()                        # (4, 4) world pose of the TCP
     q_goal = ...                                # (6,) joint goal
@@ -57,7 +57,7 @@ from typing import Callable
 import mujoco
 import numpy as np
 
-from sim import robot as R
+from nrp.sim import robot as R
 
 __all__ = ["COLUMNS", "Contact", "Controller", "Trapezoid", "pose_from_matrix", "rotation_error",
            "rotvec_matrix", "trapezoid"]
@@ -184,7 +184,7 @@ _GRIP_DEFAULTS: "weakref.WeakKeyDictionary[mujoco.MjModel, tuple[np.ndarray, ...
 
 
 def _mount_from_base(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
-    """(4, 4) world pose of the robot's mount frame (the frame of :mod:`sim.kinematics`)."""
+    """(4, 4) world pose of the robot's mount frame (the frame of :mod:`nrp.sim.kinematics`)."""
     bid = model.body(R.BASE_BODY).id
     base = np.eye(4)
     base[:3, :3] = data.xmat[bid].reshape(3, 3)
@@ -196,8 +196,8 @@ class Controller:
     """Steps a scene's physics and controls its UR5e + 2F-85 (see the module docs).
 
     Args:
-        scene: a :class:`sim.scene.Scene`, or any object with ``model`` and ``data`` (MuJoCo)
-            whose model holds the robot without a name prefix (:func:`sim.robot.attach_robot`).
+        scene: a :class:`nrp.sim.scene.Scene`, or any object with ``model`` and ``data`` (MuJoCo)
+            whose model holds the robot without a name prefix (:func:`nrp.sim.robot.attach_robot`).
         rate: recording rate (Hz); ``1 / (rate * timestep)`` must be a whole number of steps.
         control_steps: physics steps per control tick of the Cartesian and force controllers.
         record: record trajectories (``False``: :meth:`end_record` returns an empty array).
@@ -669,6 +669,6 @@ class Controller:
         return q0 + u * (q1 - q0)
 
     def world_to_mount(self, T_world: np.ndarray) -> np.ndarray:
-        """A world pose (4, 4) in the robot's mount frame (the frame of :mod:`sim.kinematics`)."""
+        """A world pose (4, 4) in the robot's mount frame (the frame of :mod:`nrp.sim.kinematics`)."""
         return np.linalg.inv(self.mount) @ T_world
 

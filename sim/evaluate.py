@@ -3,7 +3,7 @@ the seed's Table 4.1/4.2 analog over a folder of demonstrations.
 
 ::
 
-    from sim.evaluate import goal_for, evaluate_demos
+    from nrp.sim.evaluate import goal_for, evaluate_demos
     goal = goal_for(program, scene)     # {"relation": "hangs_on", "object": salve_iri, "target": bar_iri}
     rows = evaluate_demos(kb, "examples/demos", scene)
     print(table(rows))
@@ -75,7 +75,7 @@ def _is_free(scene, iri: str) -> bool:
 
 
 def _is_robot(scene, iri: str) -> bool:
-    from sim.goals import _robot_bodies
+    from nrp.sim.goals import _robot_bodies
 
     ind = scene.individuals.get(iri)
     if ind is None:
@@ -159,10 +159,10 @@ class DemoResult:
 def evaluate_demo(kb, path: str | Path, scene, *, perturb_seeds: int = 0, max_candidates: int = 4,
                   max_failures: int = 5) -> DemoResult:
     """Synthesize all programs of one demonstration and execute them (module docs)."""
-    from sim.execute import run_program
-    from sim.perturb import unperturb
-    from synth.abstraction import abstract
-    from synth.synthesis import synthesize
+    from nrp.sim.execute import run_program
+    from nrp.sim.perturb import unperturb
+    from nrp.synth.abstraction import abstract
+    from nrp.synth.synthesis import synthesize
 
     path = Path(path)
     unperturb(scene)

@@ -1,9 +1,9 @@
-"""Execute a source program (:class:`synth.program.Program`) in the MuJoCo physics.
+"""Execute a source program (:class:`nrp.synth.program.Program`) in the MuJoCo physics.
 
 ::
 
-    from synth.program import Program
-    from sim.execute import run_program
+    from nrp.synth.program import Program
+    from nrp.sim.execute import run_program
     program = Program.load("tests/data/sim/lab_hang.json")
     goal = {"relation": "hangs_on", "object": scene.iri("HealingSalve_0"), "target": scene.iri("ShelfMountingBar_0")}
     report = run_program(program, scene, perturb_seed=3, goal=goal)
@@ -12,9 +12,9 @@
     save_trajectories("run.npz", report.skill_results)       # for training
 
 The scene is reset to its initial state (keyframe ``home``, bars at their nominal places)
-and, with ``perturb_seed``, perturbed (:func:`sim.perturb.perturb`). Skills run in program
-order (subprograms, then their skills) on one :class:`sim.control.Controller`; execution stops
-at the first failing skill. With a ``goal`` (see :func:`sim.goals.check_goal`) the physics runs
+and, with ``perturb_seed``, perturbed (:func:`nrp.sim.perturb.perturb`). Skills run in program
+order (subprograms, then their skills) on one :class:`nrp.sim.control.Controller`; execution stops
+at the first failing skill. With a ``goal`` (see :func:`nrp.sim.goals.check_goal`) the physics runs
 on for ``settle`` s after the last skill and the goal is checked (``task_success``); without one
 ``task_success`` is ``None``. The physics state is left as the execution ended.
 """
@@ -24,10 +24,10 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
-from sim.control import Controller
-from sim.goals import GoalCheck, check_goal
-from sim.perturb import Perturbation, perturb, unperturb
-from sim.skills import SkillResult, execute_skill, load_trajectories, save_trajectories
+from nrp.sim.control import Controller
+from nrp.sim.goals import GoalCheck, check_goal
+from nrp.sim.perturb import Perturbation, perturb, unperturb
+from nrp.sim.skills import SkillResult, execute_skill, load_trajectories, save_trajectories
 
 __all__ = ["ExecutionReport", "load_trajectories", "run_program", "save_trajectories"]
 
@@ -75,13 +75,13 @@ def run_program(program, scene, *, perturb_seed: int | None = None, record: bool
 
     Args:
         program: the source program.
-        scene: a :class:`sim.scene.Scene` (or a ``model``/``data`` holder with our robot).
+        scene: a :class:`nrp.sim.scene.Scene` (or a ``model``/``data`` holder with our robot).
         perturb_seed: perturb the initial world with this seed (``None``: nominal world).
         record: record the skills' trajectories.
         goal: the task's goal, checked after the execution.
         reset: start from the scene's initial state (and nominal bar positions).
         settle: seconds the physics runs on before the goal check.
-        perturbation: keyword arguments of :func:`sim.perturb.perturb` (``bar_tip``, ``product``).
+        perturbation: keyword arguments of :func:`nrp.sim.perturb.perturb` (``bar_tip``, ``product``).
         controller: run on this controller instead of a new one (``reset`` must be False).
     """
     if program.scene and getattr(scene, "name", None) and program.scene != scene.name:

@@ -3,12 +3,12 @@ stand on a surface?
 
 Each check returns a :class:`GoalCheck`, true when the relation holds, with the reason::
 
-    from sim.goals import check_goal, product_hangs_on_bar
+    from nrp.sim.goals import check_goal, product_hangs_on_bar
     ok = product_hangs_on_bar(scene, scene.iri("HealingSalve_0"), scene.iri("ShelfMountingBar_0"))
     bool(ok), ok.reason          # (True, 'the bar passes through the hole 82 mm from the tip; ...')
     check_goal(scene, {"relation": "hangs_on", "object": salve_iri, "target": bar_iri})
 
-Things are named by their IRIs in a :class:`sim.scene.Scene` (or, for a bare ``model``/``data``
+Things are named by their IRIs in a :class:`nrp.sim.scene.Scene` (or, for a bare ``model``/``data``
 holder, by MJCF body names; features are then the sites ``<body>_hole`` / ``<body>_tip``).
 
 All relations require the product to be **at rest** (< 1 cm/s, < 0.3 rad/s), **not touching
@@ -35,8 +35,8 @@ from typing import Any, Callable, Mapping, Sequence
 import mujoco
 import numpy as np
 
-from sim import robot as R
-from sim.demo_env import HOLE_H, HOLE_W
+from nrp.sim import robot as R
+from nrp.sim.demo_env import HOLE_H, HOLE_W
 
 __all__ = ["GoalCheck", "RELATIONS", "bar_through_hole", "check_goal", "product_hangs_on_bar", "product_in_basket",
            "product_on"]

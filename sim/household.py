@@ -6,7 +6,7 @@ edge of each compartment's floor) stands on the table to its left (+y), its open
 the robot. The transfer motion takes the grasped, lifted cup to
 a pre-place pose inside a compartment (the cup 4 cm above the board, upright)::
 
-    from sim.household import household_cell, TARGETS
+    from nrp.sim.household import household_cell, TARGETS
     cell = household_cell()                     # .model, .data (keyframe home), .spec
     cell.targets                                # (4, 7) world TCP pre-place poses
     cell.pick(ctl)                              # open, approach, grasp and lift the cup
@@ -30,7 +30,7 @@ from types import SimpleNamespace
 import mujoco
 import numpy as np
 
-from sim import robot as R
+from nrp.sim import robot as R
 
 __all__ = ["CUP_HALF_HEIGHT", "CUP_RADIUS", "CUP_START", "TARGETS", "cup_spheres", "demonstrations", "household_cell", "resample",
            "tcp_pose"]
@@ -83,7 +83,7 @@ TARGETS = _targets()
 def cup_spheres() -> np.ndarray:
     """(K, 4) spheres ``[x, y, z, r]`` in the TCP frame covering the grasped cup (its axis along
     TCP y = world -z, its centre ``CUP_BELOW_TCP`` below the TCP), for the planner's ``attached``."""
-    from shadow.planner import cylinder_spheres
+    from nrp.shadow.planner import cylinder_spheres
 
     T = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, CUP_BELOW_TCP], [0, -1.0, 0, 0], [0, 0, 0, 1.0]])
     return cylinder_spheres(CUP_RADIUS, CUP_HALF_HEIGHT, T)
@@ -126,7 +126,7 @@ def household_cell() -> SimpleNamespace:
 
     def pick(ctl) -> list:
         """Open, approach from -y, move in, grasp and lift the cup (sim.skills results)."""
-        from sim import skills as S
+        from nrp.sim import skills as S
 
         x, y = CUP_START
         z = GRASP_HEIGHT

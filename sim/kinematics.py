@@ -1,7 +1,7 @@
 """Batched UR5e kinematics (FK, Jacobian, multi-seed IK) with pytorch-kinematics.
 
 The pytorch-kinematics chain is built from the very model the simulator
-uses (:func:`sim.robot.robot_spec`: the UR5e of ``sim/robots/ur5e.xml`` with
+uses (:func:`nrp.sim.robot.robot_spec`: the UR5e of ``sim/robots/ur5e.xml`` with
 the gripper of ``sim/robots/gripper_2f85.xml``, compiled by MuJoCo), so the
 geometry has one source of truth.  :func:`chain_from_mjmodel` does what
 ``pk.build_chain_from_mjcf`` does, in float64 (see there why).
@@ -15,20 +15,20 @@ and IK therefore run single-threaded for batches of up to
 Conventions
 -----------
 * Poses are in the robot MOUNT frame (the model root / ``base_pose`` frame,
-  see :mod:`sim.robot`); world pose = ``base_pose @ fk(q)``.
+  see :mod:`nrp.sim.robot`); world pose = ``base_pose @ fk(q)``.
 * The end effector is the ``tcp`` site (fingertip centre with the gripper,
   the flange without).
 * 7-vectors are ``[x, y, z, qx, qy, qz, qw]`` (scalar-LAST quaternion).
 * Jacobian rows are ``[v_x, v_y, v_z, w_x, w_y, w_z]`` of the tcp origin in
   the mount frame (geometric Jacobian), columns are the six arm joints in
-  :data:`sim.robot.ARM_JOINT_NAMES` order.
+  :data:`nrp.sim.robot.ARM_JOINT_NAMES` order.
 
 IK
 --
 Damped least squares (Levenberg-Marquardt style damping that grows with the
 error, step-length limit, projection onto the joint limits) run in parallel
 from ``seeds`` start configurations per target (the first one is ``q0`` if
-given, else :data:`sim.robot.HOME_Q`; the rest are uniform random).  Targets
+given, else :data:`nrp.sim.robot.HOME_Q`; the rest are uniform random).  Targets
 leave the batch as soon as one of their seeds has converged; the seeds of
 targets still unsolved are re-sampled every ``restart_every`` iterations
 (keeping the best).  Among the seeds that reach the tolerances the one
@@ -52,8 +52,8 @@ import pytorch_kinematics as pk
 import torch
 from pytorch_kinematics.transforms import rotation_conversions as rc
 
-from sim import robot as R
-from sim.rotations import matrix_to_quaternion, matrix_to_rotvec
+from nrp.sim import robot as R
+from nrp.sim.rotations import matrix_to_quaternion, matrix_to_rotvec
 
 __all__ = ["IKResult", "Kinematics", "one_thread", "pose7_to_matrix", "matrix_to_pose7", "pose_error"]
 
@@ -127,7 +127,7 @@ def matrix_to_pose7(T: torch.Tensor) -> torch.Tensor:
     """(B, 4, 4) -> (B, 7) ``[x, y, z, qx, qy, qz, qw]`` (qw >= 0).
 
     Gradient-safe at every orientation, axis-aligned ones included (Shepperd's method,
-    :func:`sim.rotations.matrix_to_quaternion`)::
+    :func:`nrp.sim.rotations.matrix_to_quaternion`)::
 
         T = torch.eye(4, dtype=torch.float64).requires_grad_(True)
         matrix_to_pose7(T)[6].backward()          # T.grad is finite
@@ -141,7 +141,7 @@ def pose_error(T_target: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
     """(N, 6) error ``[p_t - p, rotvec(R_t R^T)]`` in the mount frame.
 
     Matches the Jacobian convention: for small errors ``err ~ J dq``.  The rotation vector is
-    :func:`sim.rotations.matrix_to_rotvec` (finite gradients at 0 and 180 degrees)::
+    :func:`nrp.sim.rotations.matrix_to_rotvec` (finite gradients at 0 and 180 degrees)::
 
         err = pose_error(kin.fk(q_goal), kin.fk(q))       # (N, 6)
     """
@@ -381,7 +381,7 @@ class Kinematics:
         """Distinct IK solutions of one TCP target, nearest ``q_ref`` first.
 
         ``target``: (4, 4) or (7,) mount-frame pose; ``q_ref``: (6,). The IK starts from
-        ``q_ref``, :data:`sim.robot.HOME_Q` and ``extra`` random configurations (seeded), each
+        ``q_ref``, :data:`nrp.sim.robot.HOME_Q` and ``extra`` random configurations (seeded), each
         solution is shifted by multiples of 2 pi towards ``q_ref`` inside the limits, and
         solutions within 0.01 rad of an earlier one are dropped. Returns (6,) arrays sorted
         by L1 distance to ``q_ref`` (empty if the pose is unreachable). Motion planners try

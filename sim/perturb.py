@@ -3,7 +3,7 @@
 The same program then meets a slightly different world on every seed, as on the real cell
 where the bar tip's position varied by up to 1 cm after each reset (seed, 4.1.7.1)::
 
-    from sim.perturb import perturb, unperturb
+    from nrp.sim.perturb import perturb, unperturb
     scene.reset()
     p = perturb(scene, seed=3)          # bars and products moved; p.offsets: body name -> (3,) shift (m)
     ...                                 # execute
@@ -76,7 +76,7 @@ def _free_products(scene) -> list[int]:
 
 def _hangs_on(scene, d: mujoco.MjData, product: int, bars: list[int]) -> int | None:
     """The bar that passes through ``product``'s hole in ``d`` (a hanging product), if any."""
-    from sim.goals import bar_through_hole
+    from nrp.sim.goals import bar_through_hole
 
     m = scene.model
     if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, m.body(product).name + "_hole") < 0:

@@ -36,7 +36,7 @@ it with ``<attach model="ur5e" body="base" prefix=""/>`` inside a posed
 
 Frames
 ------
-All poses returned by :mod:`sim.kinematics` are in the robot MOUNT frame:
+All poses returned by :mod:`nrp.sim.kinematics` are in the robot MOUNT frame:
 the frame given by ``base_pose`` (the model root, identical to the MuJoCo
 Menagerie UR5e world frame).  The UR controller / teach-pendant base frame
 (DH frame 0) is ``T_MOUNT_URBASE`` in the mount frame.

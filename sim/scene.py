@@ -13,8 +13,8 @@ A scene is two files with the same stem in :data:`SCENE_DIR` (``sim/scenes/``), 
 
 Usage::
 
-    from kb.bridge import KnowledgeBase
-    from sim.scene import load_scene
+    from nrp.kb.bridge import KnowledgeBase
+    from nrp.sim.scene import load_scene
 
     with KnowledgeBase() as kb:
         scene = load_scene(kb, "lab")            # or a path to lab.xml / lab.ttl
@@ -40,8 +40,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from kb.bridge import PREFIXES, KnowledgeBase, quote_atom
-from sim import robot as R
+from nrp.kb.bridge import PREFIXES, KnowledgeBase, quote_atom
+from nrp.sim import robot as R
 
 __all__ = ["SCENE_DIR", "SCENE_NS", "Individual", "Scene", "SceneError", "list_scenes", "load_scene",
            "read_scene", "scene_graph", "scene_namespace", "grasp_tcp_pose", "prehang_tcp_pose"]
@@ -178,7 +178,7 @@ class Scene:
         return self.robots[0]
 
     def robot_mount_matrix(self, robot: str | None = None) -> np.ndarray:
-        """(4, 4) world pose of a robot's mount frame, the frame of :mod:`sim.kinematics`."""
+        """(4, 4) world pose of a robot's mount frame, the frame of :mod:`nrp.sim.kinematics`."""
         iri = self.robot if robot is None else self.iri(robot)
         ind = self.individuals[iri]
         if ind.frame != R.BASE_BODY and not ind.frame.endswith("/" + R.BASE_BODY):

@@ -1,12 +1,12 @@
-"""The skills of :data:`synth.program.SKILL_TYPES`, executed in the MuJoCo physics.
+"""The skills of :data:`nrp.synth.program.SKILL_TYPES`, executed in the MuJoCo physics.
 
 Each skill is a function ``skill(ctl, **params) -> SkillResult`` taking exactly the parameters
 of its registry entry (same names, the registry's units: metres, m/s, N; poses are world TCP
 poses ``[x, y, z, qx, qy, qz, qw]``, directions and axes are in the TCP frame at the skill's
 start)::
 
-    from sim.control import Controller
-    from sim.skills import execute_skill, move_linear_relative_contact
+    from nrp.sim.control import Controller
+    from nrp.sim.skills import execute_skill, move_linear_relative_contact
     ctl = Controller(scene)
     result = move_linear_relative_contact(ctl, direction=(0, 0, 1), max_distance=0.05, force_threshold=5,
                                           vel=0.01, acc=0.1)
@@ -14,14 +14,14 @@ start)::
     execute_skill(ctl, skill)            # a synth.program.Skill
 
 What each skill does (forces are those the tool exerts on the environment, tared at the
-skill's start when the tool touches nothing, see :mod:`sim.control`):
+skill's start when the tool touches nothing, see :mod:`nrp.sim.control`):
 
 ``move_to_point``
-    With a ``path`` (joint waypoints planned e.g. by :mod:`shadow.planner`): the path must start
+    With a ``path`` (joint waypoints planned e.g. by :mod:`nrp.shadow.planner`): the path must start
     at the current configuration and end at the goal (2 mm, 0.01 rad); the polyline through it
     is checked for contacts like below and followed with a trapezoidal profile in path length
     (peak TCP speed ``vel``, acceleration ``acc``, joint speed <= 1 rad/s). Without one:
-    IK of the goal (batched DLS of :mod:`sim.kinematics` from several seeds), the solutions
+    IK of the goal (batched DLS of :mod:`nrp.sim.kinematics` from several seeds), the solutions
     ordered by joint distance from the current configuration; the first whose straight
     joint-space path is free of unexpected contacts (:meth:`Controller.path_contacts`, the
     held object carried along) is executed with a trapezoidal profile whose peak TCP speed
@@ -62,7 +62,7 @@ skill's start when the tool touches nothing, see :mod:`sim.control`):
     Samples ``attempts`` goal poses in the box (the centre first, then uniform), and moves
     like ``move_to_point`` to the first reachable one with a collision-free path.
 
-Every skill records its trajectory (:data:`sim.control.COLUMNS`, 50 Hz);
+Every skill records its trajectory (:data:`nrp.sim.control.COLUMNS`, 50 Hz);
 :func:`save_trajectories` writes many to one ``.npz`` and :func:`load_trajectories` reads it.
 """
 from __future__ import annotations
@@ -79,8 +79,8 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from sim import robot as R
-from sim.control import COLUMNS, Controller, Trapezoid, rotation_error, rotvec_matrix, trapezoid
+from nrp.sim import robot as R
+from nrp.sim.control import COLUMNS, Controller, Trapezoid, rotation_error, rotvec_matrix, trapezoid
 
 __all__ = ["SKILLS", "SkillResult", "TrajectoryBatch", "execute_skill", "grasp", "insert", "load_trajectories",
            "close_gripper", "move_linear", "move_linear_relative_contact", "move_to_point", "move_to_region",
@@ -100,7 +100,7 @@ INSERT_GAIN = 0.002        # lateral admittance of insert (m/s per N)
 class SkillResult:
     """The outcome of one skill execution.
 
-    ``trajectory`` is (T, 22) with the columns :data:`sim.control.COLUMNS` (EOS token 1 on
+    ``trajectory`` is (T, 22) with the columns :data:`nrp.sim.control.COLUMNS` (EOS token 1 on
     the last row, success token on every row); ``duration`` is simulated seconds (``start_time``
     the simulation time at the start, ``wall_time`` the wall-clock seconds it took); ``skill``,
     ``name`` and ``params`` (plain values) say what ran; ``info`` holds skill-specific
@@ -179,7 +179,7 @@ def _ticks(ctl: Controller) -> float:
 
 @functools.lru_cache(maxsize=1)
 def _kinematics():
-    from sim.kinematics import Kinematics
+    from nrp.sim.kinematics import Kinematics
 
     return Kinematics()
 
@@ -215,7 +215,7 @@ def _wrap_near(q: np.ndarray, ref: np.ndarray, lower: np.ndarray, upper: np.ndar
 
 def _ik_candidates(ctl: Controller, T_goal: np.ndarray, extra: int = 4) -> list[np.ndarray]:
     """Distinct IK solutions (6,) of the world TCP pose ``T_goal`` (4, 4), closest to the current
-    joint targets first (L1 distance): :meth:`sim.kinematics.Kinematics.ik_solutions`, each
+    joint targets first (L1 distance): :meth:`nrp.sim.kinematics.Kinematics.ik_solutions`, each
     polished on the physics model."""
     q_now = ctl.q_cmd.copy()
     found: list[np.ndarray] = []
@@ -278,7 +278,7 @@ def _plan_to(ctl: Controller, T_goal: np.ndarray) -> tuple[np.ndarray | None, np
 def move_to_point(ctl: Controller, goal: Sequence[float], vel: float = 0.25, acc: float = 0.5,
                   path: Sequence[Sequence[float]] | None = None, *, name: str | None = None) -> SkillResult:
     """Collision-checked joint-space motion of the TCP to ``goal`` (7,) (world); along the joint
-    waypoints ``path`` (K, 6) (a planned path, e.g. by :mod:`shadow.planner`) when given."""
+    waypoints ``path`` (K, 6) (a planned path, e.g. by :mod:`nrp.shadow.planner`) when given."""
     params = {"goal": goal, "vel": vel, "acc": acc} | ({} if path is None else {"path": path})
 
     def body() -> None:
@@ -708,7 +708,7 @@ def open_gripper(ctl: Controller, width: float = 0.085, *, name: str | None = No
 # --------------------------------------------------------------------------- dispatch
 
 
-#: The skill functions by skill type; their parameters are those of :data:`synth.program.SKILL_TYPES`.
+#: The skill functions by skill type; their parameters are those of :data:`nrp.synth.program.SKILL_TYPES`.
 SKILLS: Mapping[str, Callable[..., SkillResult]] = {
     "move_to_point": move_to_point,
     "move_linear": move_linear,
@@ -730,7 +730,7 @@ def skill_parameters(skill_type: str) -> tuple[str, ...]:
 
 
 def execute_skill(ctl: Controller, skill) -> SkillResult:
-    """Execute a :class:`synth.program.Skill` (its type's function with its parameter values)."""
+    """Execute a :class:`nrp.synth.program.Skill` (its type's function with its parameter values)."""
     if skill.type not in SKILLS:
         raise ValueError(f"no simulation of skill type {skill.type!r}")
     values = {k: p.value for k, p in skill.params.items()}

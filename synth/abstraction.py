@@ -6,8 +6,8 @@ values with their explanations.
 
 Usage::
 
-    from synth import neem
-    from synth.abstraction import abstract
+    from nrp.synth import neem
+    from nrp.synth.abstraction import abstract
 
     neem.ingest(kb, "examples/demos/hang_healingsalve_00.json")
     result = abstract(kb, "hang_healingsalve_s0100", max_candidates=20)
@@ -21,8 +21,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from kb.bridge import KnowledgeBase, curie, quote_atom
-from synth.neem import trace_local
+from nrp.kb.bridge import KnowledgeBase, curie, quote_atom
+from nrp.synth.neem import trace_local
 
 
 @dataclass(frozen=True)
@@ -222,7 +222,7 @@ def abstract(kb: KnowledgeBase, trace_id: str, *, max_candidates: int = 100,
              timeout: float | None = None) -> Abstraction:
     """All candidate task sequences (at most ``max_candidates``) of the NEEM of ``trace_id``.
 
-    The NEEM must be in the knowledge base (:func:`synth.neem.ingest`). Raises
+    The NEEM must be in the knowledge base (:func:`nrp.synth.neem.ingest`). Raises
     ``LookupError`` if it is not.
     """
     names = _Names(trace_id)

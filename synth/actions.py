@@ -2,9 +2,9 @@
 
 Every task type that abstraction yields has one grounding rule here (:data:`GROUNDINGS`).
 A rule gets the task, the scene objects its parameters resolved to, the task that comes
-next, and the kinematic :class:`~synth.world.World` as it is after the previous tasks; it
+next, and the kinematic :class:`~nrp.synth.world.World` as it is after the previous tasks; it
 yields alternative groundings lazily, each a world after the motions and the motions
-(:class:`~synth.designators.MotionDesignator`). An alternative whose motion is
+(:class:`~nrp.synth.designators.MotionDesignator`). An alternative whose motion is
 unreachable or collides is dropped with its reason; the search (``synth.synthesis``)
 backtracks over what is left.
 
@@ -22,12 +22,12 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from kb.bridge import expand
-from sim import robot as R
-from sim.scene import Scene, grasp_tcp_pose, prehang_tcp_pose
-from synth.abstraction import TaskCandidate
-from synth.designators import Knowledge, MotionDesignator, ObjectGrounding
-from synth.world import Infeasible, World, body_aabb
+from nrp.kb.bridge import expand
+from nrp.sim import robot as R
+from nrp.sim.scene import Scene, grasp_tcp_pose, prehang_tcp_pose
+from nrp.synth.abstraction import TaskCandidate
+from nrp.synth.designators import Knowledge, MotionDesignator, ObjectGrounding
+from nrp.synth.world import Infeasible, World, body_aabb
 
 TCP_Z = (0.0, 0.0, 1.0)  # the approach axis in the TCP frame
 DEPART = 0.08            # m backed off along the approach axis after the last release (default clearance)

@@ -23,9 +23,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Iterator
 
-from kb.bridge import KnowledgeBase, curie, quote_atom
-from sim.scene import Scene
-from synth.program import Provenance, Skill
+from nrp.kb.bridge import KnowledgeBase, curie, quote_atom
+from nrp.sim.scene import Scene
+from nrp.synth.program import Provenance, Skill
 
 
 @dataclass(frozen=True)
@@ -101,7 +101,7 @@ class MotionDesignator:
     kb_facts: tuple[str, ...] = ()
 
     def to_skill(self, task: Provenance) -> Skill:
-        """The :class:`~synth.program.Skill`: its provenance is the task's (type, actions, trace
+        """The :class:`~nrp.synth.program.Skill`: its provenance is the task's (type, actions, trace
         states) with this motion's own KB facts and note."""
         prov = Provenance(task.task_type, task.actions, task.trace_states, self.kb_facts, self.note)
         return Skill(self.skill, self.name, self.params, prov)

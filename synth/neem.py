@@ -35,7 +35,7 @@ triples as Turtle or JSON-LD.
 
 Usage::
 
-    from synth.neem import ingest, ingest_batch, neem_triples
+    from nrp.synth.neem import ingest, ingest_batch, neem_triples
     neem_triples(trace)                              # [(subject, predicate, object), ...]
     graph = ingest(kb, trace)                        # 'neem/<id>'; all or nothing
     ingested, errors = ingest_batch(kb, paths)       # bad traces reported, the rest kept
@@ -52,8 +52,8 @@ from urllib.parse import quote, unquote
 
 import numpy as np
 
-from kb.bridge import PREFIXES, KnowledgeBase, PrologError, expand, quote_atom
-from synth.trace import Trace, TraceError, read_trace
+from nrp.kb.bridge import PREFIXES, KnowledgeBase, PrologError, expand, quote_atom
+from nrp.synth.trace import Trace, TraceError, read_trace
 
 NEEM_NS = "http://w3id.org/nrp/neem/"
 

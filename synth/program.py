@@ -5,7 +5,7 @@ parameterised skills (seed, section 2.3.2). Every parameter is a typed, unit-car
 :class:`Param`, checked against the skill-type registry :data:`SKILL_TYPES`, whose numeric
 domains are the box SPI optimises in. Parameters a skill omits take the registry default:
 
->>> from synth.program import NRP, Program, Skill, Subprogram, to_text, from_text
+>>> from nrp.synth.program import NRP, Program, Skill, Subprogram, to_text, from_text
 >>> approach = Skill("move_to_point", "approach", {"goal": (0.45, -0.2, 0.95, 1, 0, 0, 0)})
 >>> approach.params["vel"]
 Param(value=0.25, unit='m/s', kind='scalar')

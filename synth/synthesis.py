@@ -6,7 +6,7 @@ candidate task sequences (most specific first), and grounds each in the scene:
 1. object designators for the demonstrated objects (with what the tasks need of them) are
    resolved in the scene by the knowledge base, relaxing types when needed;
 2. each task's action designator yields alternative motion sequences, validated in the
-   kinematic :class:`~synth.world.World` (IK, joint limits, collision-free paths, gripper
+   kinematic :class:`~nrp.synth.world.World` (IK, joint limits, collision-free paths, gripper
    opening);
 
 an unreachable or colliding motion makes the search try the task's next grounding, then
@@ -16,7 +16,7 @@ says what was tried and why each rejected attempt was rejected.
 
 Usage::
 
-    from synth.synthesis import synthesize
+    from nrp.synth.synthesis import synthesize
     result = synthesize(kb, "examples/demos/hang_healingsalve_00.json", "lab")
     result.program            # synth.program.Program, or None
     print(result.report.text())
@@ -29,15 +29,15 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from kb.bridge import KnowledgeBase, curie, expand, quote_atom
-from sim.scene import Scene, load_scene
-from synth import neem
-from synth.abstraction import TaskCandidate, abstract
-from synth.actions import GROUNDINGS, OBJECT_REQUIREMENTS, ROLE_REQUIREMENTS, TASK_REQUIREMENTS, Context
-from synth.designators import Knowledge, ObjectDesignator, ObjectGrounding, resolve_objects
-from synth.program import Program, Provenance, Subprogram
-from synth.trace import Trace, read_trace
-from synth.world import World
+from nrp.kb.bridge import KnowledgeBase, curie, expand, quote_atom
+from nrp.sim.scene import Scene, load_scene
+from nrp.synth import neem
+from nrp.synth.abstraction import TaskCandidate, abstract
+from nrp.synth.actions import GROUNDINGS, OBJECT_REQUIREMENTS, ROLE_REQUIREMENTS, TASK_REQUIREMENTS, Context
+from nrp.synth.designators import Knowledge, ObjectDesignator, ObjectGrounding, resolve_objects
+from nrp.synth.program import Program, Provenance, Subprogram
+from nrp.synth.trace import Trace, read_trace
+from nrp.synth.world import World
 
 
 @dataclass

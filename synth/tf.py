@@ -6,7 +6,7 @@ and comes back as NaN.
 
 Usage::
 
-    from synth.tf import TFStore
+    from nrp.synth.tf import TFStore
     store = TFStore.from_trace(trace)
     store.pose("right_hand", 1.25)                      # (7,)
     store.poses("right_hand", np.linspace(0, 2, 1000))  # (1000, 7)
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from synth.trace import Trace
+from nrp.synth.trace import Trace
 
 
 def slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:

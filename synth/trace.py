@@ -4,7 +4,7 @@ A trace is what a demonstration recorder (VR engine, motion capture, simulator) 
 after segmenting one episode into force-dynamic states; the contract is
 ``spec/demonstration-trace.md``. Read one file, or several without stopping on a bad one:
 
->>> from synth.trace import read_trace, read_traces, TraceError
+>>> from nrp.synth.trace import read_trace, read_traces, TraceError
 >>> trace = read_trace("tests/data/traces/valid_hang.json")
 >>> trace.objects[0].type_iri
 'http://w3id.org/nrp/shop#HangingDummy'

@@ -24,10 +24,10 @@ import mujoco
 import numpy as np
 import torch
 
-from sim import robot as R
-from sim.control import PATH_CONTACT_TOLERANCE, PATH_STEP
-from sim.kinematics import Kinematics
-from sim.scene import Scene
+from nrp.sim import robot as R
+from nrp.sim.control import PATH_CONTACT_TOLERANCE, PATH_STEP
+from nrp.sim.kinematics import Kinematics
+from nrp.sim.scene import Scene
 
 _KINEMATICS: Kinematics | None = None
 
@@ -43,7 +43,7 @@ DEEPER = 0.002
 
 
 def kinematics() -> Kinematics:
-    """The shared :class:`~sim.kinematics.Kinematics` (building the chain takes a moment)."""
+    """The shared :class:`~nrp.sim.kinematics.Kinematics` (building the chain takes a moment)."""
     global _KINEMATICS
     if _KINEMATICS is None:
         _KINEMATICS = Kinematics()
@@ -214,7 +214,7 @@ class World:
 
     def _check_path(self, qs: list[np.ndarray], ignore: frozenset[str]) -> None:
         """Raise :class:`Infeasible` at the first unexpected contact along ``qs``. As in the
-        physics' check (:meth:`sim.control.Controller.path_contacts`), pairs already in contact
+        physics' check (:meth:`nrp.sim.control.Controller.path_contacts`), pairs already in contact
         where the path starts (a product leaving what it stands on) count only if they get
         :data:`DEEPER` deeper."""
         start = self._contacts(self.q, ignore)

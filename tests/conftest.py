@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from kb.bridge import KnowledgeBase
+from nrp.kb.bridge import KnowledgeBase
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
@@ -25,7 +25,7 @@ def require_shared(path: Path) -> Path:
 def _torch_on_one_thread():
     """Torch on one intra-op thread for the whole run: on the shared 2-core CPU the small
     batched ops of kinematics, shadow skills and the planner are many times faster so."""
-    from sim.kinematics import one_thread
+    from nrp.sim.kinematics import one_thread
 
     with one_thread():
         yield

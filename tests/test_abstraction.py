@@ -16,9 +16,9 @@ from pathlib import Path
 
 import pytest
 
-from synth import neem
-from synth.abstraction import abstract
-from synth.trace import load_trace
+from nrp.synth import neem
+from nrp.synth.abstraction import abstract
+from nrp.synth.trace import load_trace
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMOS = ROOT / "examples" / "demos"
@@ -120,7 +120,7 @@ CASES = {
 
 
 def interpretations(kb, data: dict) -> set[str]:
-    from kb.bridge import curie
+    from nrp.kb.bridge import curie
 
     trace = load_trace(data, source="mini", known_class=neem.known_class_checker(kb))
     neem.ingest(kb, trace)
@@ -131,7 +131,7 @@ def interpretations(kb, data: dict) -> set[str]:
 def test_there_are_at_least_twenty_task_types_each_documented(kb):
     types = kb.query("task_types(Ts)")[0]["Ts"]
     assert len(types) >= 20
-    from kb.bridge import curie
+    from nrp.kb.bridge import curie
     assert {curie(t) for t in types} == set(CASES)
     for t in types:
         info = kb.query_one(f"holds('{t}', nrp:taskDescription, D), holds('{t}', nrp:taskParameters, L), rdf_list(L, Roles)")
@@ -243,20 +243,20 @@ def test_explanations_name_situations_and_trace_states(clean_kb):
 
 
 def test_abstract_command(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "api.cli", "abstract", str(DEMOS / "place_healingsalve_00.json"),
+    proc = subprocess.run([sys.executable, "-m", "nrp.api.cli", "abstract", str(DEMOS / "place_healingsalve_00.json"),
                            "--json", "--max", "3"], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert 1 <= len(out["candidates"]) <= 3 and out["failure"] is None
     glitch = glob.glob(str(DEMOS / "special" / "hang_glitch_*.json"))[0]
-    proc = subprocess.run([sys.executable, "-m", "api.cli", "abstract", glitch], capture_output=True, text=True,
+    proc = subprocess.run([sys.executable, "-m", "nrp.api.cli", "abstract", glitch], capture_output=True, text=True,
                           cwd=ROOT, timeout=120)
     assert proc.returncode == 1
     assert "no consistent interpretation" in proc.stdout
 
 
 def nrp_abstract(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "api.cli", "abstract", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "nrp.api.cli", "abstract", *args], capture_output=True, text=True,
                           cwd=ROOT, timeout=120)
 
 

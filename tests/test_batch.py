@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from synth.program import Program
+from nrp.synth.program import Program
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMOS = ROOT / "examples" / "demos"
@@ -22,7 +22,7 @@ VALID = ["hang_healingsalve_00", "hang_batterypack_01", "place_hangingdummy_00",
 
 
 def nrp(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "api.cli", *args], capture_output=True, text=True, cwd=ROOT,
+    return subprocess.run([sys.executable, "-m", "nrp.api.cli", *args], capture_output=True, text=True, cwd=ROOT,
                           timeout=600, env={**os.environ, "COLUMNS": "200"})
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-NRP = [sys.executable, "-m", "api.cli"]
+NRP = [sys.executable, "-m", "nrp.api.cli"]
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -123,7 +123,7 @@ def test_optimize_trajectories_runs_spi_dp_over_the_planned_motions(tmp_path):
                "-o", str(optimised), env={"MUJOCO_GL": "osmesa"})
     assert proc.returncode == 0, proc.stderr
     assert "SPI-DP over" in proc.stdout and "NOT planned" not in proc.stdout
-    from synth.program import Program
+    from nrp.synth.program import Program
     before, after = Program.load(out / "program.json"), Program.load(optimised)
     moves = [(sub.name, skill) for sub, skill in after.skills() if skill.type == "move_to_point"]
     assert moves and all("path" in skill.params for _, skill in moves)
@@ -164,7 +164,7 @@ FILE_OUTPUTS = [
 
 @pytest.mark.parametrize("argv", FILE_OUTPUTS, ids=lambda a: " ".join(a[:2]) + " " + a[-2])
 def test_output_files_need_an_existing_folder(argv, tmp_path, capsys):
-    from api.cli import main
+    from nrp.api.cli import main
 
     missing = tmp_path / "missing" / "out.file"
     args = [a.format(out=missing, ok=tmp_path / "ok.json") for a in argv]
@@ -179,7 +179,7 @@ def test_output_files_need_an_existing_folder(argv, tmp_path, capsys):
                                      ["batch", "examples/demos", "--scene", "lab"],
                                      ["shadow", "train", "data.npz"]], ids=lambda c: c[0])
 def test_output_folders_are_made_but_not_over_a_file(command, tmp_path, capsys):
-    from api.cli import main
+    from nrp.api.cli import main
 
     a_file = tmp_path / "taken"
     a_file.write_text("")
@@ -188,7 +188,7 @@ def test_output_folders_are_made_but_not_over_a_file(command, tmp_path, capsys):
 
 
 def test_an_output_file_may_not_be_a_folder(tmp_path, capsys):
-    from api.cli import main
+    from nrp.api.cli import main
 
     assert main(["neem", "export", "examples/demos/hang_healingsalve_00.json", "-o", str(tmp_path)]) == 2
     assert capsys.readouterr().err == f"nrp: -o {tmp_path}: is a folder, expected a file name\n"

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from sim.evaluate import evaluate_demos, goal_for, parse_goal, plot, summarize, table, variant_of, write_csv
-from sim.execute import run_program
-from sim.scene import load_scene
-from synth.synthesis import synthesize
+from nrp.sim.evaluate import evaluate_demos, goal_for, parse_goal, plot, summarize, table, variant_of, write_csv
+from nrp.sim.execute import run_program
+from nrp.sim.scene import load_scene
+from nrp.synth.synthesis import synthesize
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMOS = ROOT / "examples" / "demos"
@@ -67,18 +67,18 @@ def test_nrp_run(programs, tmp_path):
     programs["place_healingsalve_00.json"].save(path)
     png = tmp_path / "final.png"
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "osmesa"))
-    proc = subprocess.run([sys.executable, "-m", "api.cli", "run", str(path), "--scene", "lab", "--render", str(png)],
+    proc = subprocess.run([sys.executable, "-m", "nrp.api.cli", "run", str(path), "--scene", "lab", "--render", str(png)],
                           cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "goal: HealingSalve_0 on Table_0" in proc.stdout
     assert "placing/put_down" in proc.stdout and "task_success=yes" in proc.stdout
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # an explicit goal that does not hold: exit status 1
-    proc = subprocess.run([sys.executable, "-m", "api.cli", "run", str(path), "--scene", "lab",
+    proc = subprocess.run([sys.executable, "-m", "nrp.api.cli", "run", str(path), "--scene", "lab",
                            "--goal", "in:HealingSalve_0:ShoppingBasket_0"],
                           cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 1 and "task_success=no" in proc.stdout, proc.stdout + proc.stderr
-    proc = subprocess.run([sys.executable, "-m", "api.cli", "run", str(tmp_path / "missing.json"), "--scene", "lab"],
+    proc = subprocess.run([sys.executable, "-m", "nrp.api.cli", "run", str(tmp_path / "missing.json"), "--scene", "lab"],
                           cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2 and "missing.json" in proc.stderr
 

@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.execute import ExecutionReport, run_program
-from sim.goals import GoalCheck, check_goal, product_hangs_on_bar, product_in_basket, product_on
-from sim.perturb import perturb, unperturb
-from sim.scene import load_scene
-from sim.skills import load_trajectories, save_trajectories
-from synth.program import Program, Skill
+from nrp.sim.execute import ExecutionReport, run_program
+from nrp.sim.goals import GoalCheck, check_goal, product_hangs_on_bar, product_in_basket, product_on
+from nrp.sim.perturb import perturb, unperturb
+from nrp.sim.scene import load_scene
+from nrp.sim.skills import load_trajectories, save_trajectories
+from nrp.synth.program import Program, Skill
 
 PROGRAM = Path(__file__).resolve().parent / "data" / "sim" / "lab_hang.json"
 

@@ -24,13 +24,13 @@ import pytest
 import rdflib
 import rdflib.compare
 
-from kb.bridge import PrologError, quote_atom
-from sim.scene import load_scene
-from synth import neem
-from synth.abstraction import abstract
-from synth.program import from_text, to_text
-from synth.synthesis import synthesize
-from synth.trace import TraceError, load_trace
+from nrp.kb.bridge import PrologError, quote_atom
+from nrp.sim.scene import load_scene
+from nrp.synth import neem
+from nrp.synth.abstraction import abstract
+from nrp.synth.program import from_text, to_text
+from nrp.synth.synthesis import synthesize
+from nrp.synth.trace import TraceError, load_trace
 
 from conftest import DATA, ROOT
 
@@ -309,7 +309,7 @@ def test_nrp_neem_export_round_trips_a_hostile_trace(tmp_path):
     data, _, _ = renamed(json.loads(HANG.read_text()), wrapper("'\r\"" + ALLOWED["ttl-injection"]))
     (tmp_path / "demo.json").write_text(json.dumps(data))
     for name in ("neem.ttl", "neem.jsonld"):
-        proc = subprocess.run([sys.executable, "-m", "api.cli", "neem", "export", str(tmp_path / "demo.json"),
+        proc = subprocess.run([sys.executable, "-m", "nrp.api.cli", "neem", "export", str(tmp_path / "demo.json"),
                                "-o", str(tmp_path / name)], capture_output=True, text=True, cwd=ROOT, timeout=300)
         assert proc.returncode == 0, proc.stdout + proc.stderr
     trace = load_trace(data)

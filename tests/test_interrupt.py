@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-NRP = [sys.executable, "-m", "api.cli"]
+NRP = [sys.executable, "-m", "nrp.api.cli"]
 ENV = {**os.environ, "MUJOCO_GL": "osmesa"}
 GIVE_UP = 600          # seconds to wait for the first saved work before failing (not a timing check)
 
@@ -72,8 +72,8 @@ def test_an_interrupted_collection_keeps_its_executions_and_resumes(tmp_path):
 
 
 def test_a_partial_collection_of_other_settings_is_not_mixed_in(tmp_path, capsys):
-    from api.cli import main
-    from shadow.data import Checkpoint, peg_search_program
+    from nrp.api.cli import main
+    from nrp.shadow.data import Checkpoint, peg_search_program
 
     out = tmp_path / "spiral.npz"
     Checkpoint(tmp_path / "spiral.npz.partial", {"n": 3, "seed": 1}, peg_search_program()).load()

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from kb.bridge import KnowledgeBase, PrologError, QueryTimeout, curie, expand, quote_atom
+from nrp.kb.bridge import KnowledgeBase, PrologError, QueryTimeout, curie, expand, quote_atom
 
 SHOP = "http://w3id.org/nrp/shop#"
 NRP = "http://w3id.org/nrp/robot#"

@@ -11,10 +11,10 @@ import pytest
 import rdflib
 import rdflib.compare
 
-from kb.bridge import PrologError, quote_atom
-from synth import neem
-from synth.tf import TFStore
-from synth.trace import TraceError, load_trace, read_trace
+from nrp.kb.bridge import PrologError, quote_atom
+from nrp.synth import neem
+from nrp.synth.tf import TFStore
+from nrp.synth.trace import TraceError, load_trace, read_trace
 
 from conftest import DATA, ROOT
 
@@ -223,7 +223,7 @@ def test_unload_removes_triples_and_tracks(hang):
 
 
 def test_recorded_hang_demo_becomes_the_expected_neem(clean_kb):
-    from sim.record import record
+    from nrp.sim.record import record
 
     kb = clean_kb
     data = record("hang", 3)

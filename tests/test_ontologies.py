@@ -8,8 +8,8 @@ import pytest
 import rdflib
 from rdflib import OWL, RDF, RDFS
 
-from kb.bridge import ONTOLOGY_DIR, KnowledgeBase
-from kb.consistency import check_consistency
+from nrp.kb.bridge import ONTOLOGY_DIR, KnowledgeBase
+from nrp.kb.consistency import check_consistency
 
 from conftest import SOMA_DIR, require_shared
 

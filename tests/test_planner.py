@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import torch
 
-from shadow.planner import (ArmModel, Planner, PlannerConfig, cylinder_spheres, interpolate,
+from nrp.shadow.planner import (ArmModel, Planner, PlannerConfig, cylinder_spheres, interpolate,
                             solve_block_tridiagonal, straight_line)
-from shadow.sdf import scene_sdf
-from sim import robot as R
-from sim.control import Controller
+from nrp.shadow.sdf import scene_sdf
+from nrp.sim import robot as R
+from nrp.sim.control import Controller
 
 POST = dict(pos=[0.5, 0.0, 0.2], size=[0.06, 0.06, 0.2])     # a 12 x 12 x 40 cm post on the floor
 CFG = PlannerConfig(n_states=30, duration=3.0)

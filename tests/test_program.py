@@ -12,7 +12,7 @@ import pytest
 from jsonschema.validators import validator_for
 from rdflib import Graph, Namespace
 
-from synth.program import (
+from nrp.synth.program import (
     KINDS,
     NRP,
     SCHEMA,

@@ -7,7 +7,7 @@ import subprocess
 
 import pytest
 
-from kb.bridge import PROLOG_DIR
+from nrp.kb.bridge import PROLOG_DIR
 
 
 def test_plunit_suites_pass():

@@ -7,7 +7,7 @@ import asyncio
 
 import pytest
 
-from kb.query_service import QueryBusy, QueryService, QueryServiceDown
+from nrp.kb.query_service import QueryBusy, QueryService, QueryServiceDown
 
 
 @pytest.fixture(scope="module")

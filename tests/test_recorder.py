@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim import demo_env as E
-from sim.record import SCENARIOS, main_record, record, save_trace
-from sim.recorder import MIN_GAP, MIN_RUN, debounce
+from nrp.sim import demo_env as E
+from nrp.sim.record import SCENARIOS, main_record, record, save_trace
+from nrp.sim.recorder import MIN_GAP, MIN_RUN, debounce
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMOS = ROOT / "examples" / "demos"
@@ -360,7 +360,7 @@ def _known_classes() -> set[str]:
 
 def _reader():
     try:
-        from synth.trace import load_trace, read_trace
+        from nrp.synth.trace import load_trace, read_trace
     except ImportError:                                  # pragma: no cover
         pytest.skip("synth.trace is not available")
     return load_trace, read_trace

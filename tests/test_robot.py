@@ -21,8 +21,8 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from sim import robot as R
-from sim.kinematics import IKResult, Kinematics, matrix_to_pose7, pose_error
+from nrp.sim import robot as R
+from nrp.sim.kinematics import IKResult, Kinematics, matrix_to_pose7, pose_error
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 MENAGERIE_UR5E = SHARED / "robots" / "menagerie_ur5e" / "ur5e.xml"

@@ -12,11 +12,11 @@ import pytest
 import torch
 from pytorch_kinematics.transforms import rotation_conversions as rc
 
-from shadow.objectives import quaternion_distance
-from shadow.planner import _rot_angle, to_matrix
-from shadow.priors import linear, slerp
-from sim.kinematics import Kinematics, matrix_to_pose7, pose7_to_matrix, pose_error
-from sim.rotations import matrix_to_quaternion, matrix_to_rotvec, quaternion_angle, quaternion_to_rotvec, sinc
+from nrp.shadow.objectives import quaternion_distance
+from nrp.shadow.planner import _rot_angle, to_matrix
+from nrp.shadow.priors import linear, slerp
+from nrp.sim.kinematics import Kinematics, matrix_to_pose7, pose7_to_matrix, pose_error
+from nrp.sim.rotations import matrix_to_quaternion, matrix_to_rotvec, quaternion_angle, quaternion_to_rotvec, sinc
 
 F64 = torch.float64
 

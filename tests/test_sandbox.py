@@ -14,7 +14,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from api.server import MAX_GOAL_LENGTH, ServerProcess
+from nrp.api.server import MAX_GOAL_LENGTH, ServerProcess
 
 DATA = Path(__file__).parent / "data"
 CORPUS = json.loads((DATA / "queries" / "hostile.json").read_text())["goals"]

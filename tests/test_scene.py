@@ -9,9 +9,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from sim import demo_env as E
-from sim import robot as R
-from sim.scene import (SCENE_DIR, Individual, Scene, SceneError, grasp_tcp_pose, list_scenes, load_scene,
+from nrp.sim import demo_env as E
+from nrp.sim import robot as R
+from nrp.sim.scene import (SCENE_DIR, Individual, Scene, SceneError, grasp_tcp_pose, list_scenes, load_scene,
                        prehang_tcp_pose, scene_namespace)
 
 NRP = "http://w3id.org/nrp/robot#"
@@ -30,7 +30,7 @@ def quat_mat(pose7) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def kin():
-    from sim.kinematics import Kinematics
+    from nrp.sim.kinematics import Kinematics
 
     return Kinematics()
 
@@ -262,7 +262,7 @@ def test_lab_reachability(clean_kb, kin):
         world = R.pose_to_matrix(scene.robot_base_pose) @ kin.fk(res.q[:1]).numpy()[0]
         assert np.allclose(world[:3, 3], pose[:3], atol=1e-4)
         if label != "grasp":   # at the grasp the fingertips go below the product's middle
-            from sim.scenes.build_scenes import robot_contacts
+            from nrp.sim.scenes.build_scenes import robot_contacts
 
             assert robot_contacts(scene, res.q[0].numpy()) == [], label
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from shadow.sdf import geom_distance, scene_sdf, static_geoms
-from sim import robot as R
+from nrp.shadow.sdf import geom_distance, scene_sdf, static_geoms
+from nrp.sim import robot as R
 
 BOX_POS = np.array([0.4, 0.1, 0.3])
 BOX_HALF = np.array([0.1, 0.05, 0.08])

@@ -11,8 +11,8 @@ from pathlib import Path
 import httpx
 import pytest
 
-from api.server import ServerProcess
-from synth.program import Program, from_text
+from nrp.api.server import ServerProcess
+from nrp.synth.program import Program, from_text
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMOS = ROOT / "examples" / "demos"

@@ -6,11 +6,11 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from shadow.adapters import Adaptation, MinMax, NeuralAdapter, interpolate_windows, window_means
-from shadow.data import SkillDataset
-from shadow.skills import ShadowSkill
-from shadow.tensors import POS, QUAT, SUCCESS
-from shadow.train import TrainConfig, evaluate, train_skill
+from nrp.shadow.adapters import Adaptation, MinMax, NeuralAdapter, interpolate_windows, window_means
+from nrp.shadow.data import SkillDataset
+from nrp.shadow.skills import ShadowSkill
+from nrp.shadow.tensors import POS, QUAT, SUCCESS
+from nrp.shadow.train import TrainConfig, evaluate, train_skill
 
 STEPS, DT = 40, 0.25
 

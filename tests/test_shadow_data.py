@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-from api.cli import main
-from shadow.blackbox import cma_es, random_search
-from shadow.data import (SkillDataset, collect, load_executions, peg_search_program, sample_values,
+from nrp.api.cli import main
+from nrp.shadow.blackbox import cma_es, random_search
+from nrp.shadow.data import (SkillDataset, collect, load_executions, peg_search_program, sample_values,
                          save_executions, summarize, worker_pool)
-from shadow.skills import ShadowSkill
-from sim.cells import HOLE_PLATE, HOLE_PLATE_GEOMS, PegCell
-from sim.skills import load_trajectories
-from synth.program import NRP, Program, Skill, Subprogram
+from nrp.shadow.skills import ShadowSkill
+from nrp.sim.cells import HOLE_PLATE, HOLE_PLATE_GEOMS, PegCell
+from nrp.sim.skills import load_trajectories
+from nrp.synth.program import NRP, Program, Skill, Subprogram
 
 BOX = {"peg/search.path_increment": (0.001, 0.003), "peg/search.vel": (0.01, 0.03), "peg/search.acc": (0.1, 0.3)}
 

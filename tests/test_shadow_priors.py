@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from shadow import priors as P
-from shadow.tensors import EOS, JOINTS, POS, QUAT, SUCCESS, pad, subsample
-from sim.control import trapezoid
-from sim.skills import spiral_points
+from nrp.shadow import priors as P
+from nrp.shadow.tensors import EOS, JOINTS, POS, QUAT, SUCCESS, pad, subsample
+from nrp.sim.control import trapezoid
+from nrp.sim.skills import spiral_points
 
 DOWN = (1.0, 0.0, 0.0, 0.0)          # TCP z = world -z, TCP y = world -y
 
@@ -124,7 +124,7 @@ def test_linear_and_circular_priors():
 
 
 def test_joint_space_prior_goes_through_the_fk():
-    from sim.kinematics import Kinematics
+    from nrp.sim.kinematics import Kinematics
 
     kin = Kinematics()
     q0 = torch.tensor([[0.0, -1.57, 1.57, -1.57, -1.57, 0.0]], dtype=torch.float64)

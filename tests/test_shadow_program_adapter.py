@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 import torch
 
-from api.cli import main
-from shadow.data import SEARCH_PARAMS, ProgramDataset, collect, peg_search_program, sample_values, save_executions
-from shadow.program import ShadowProgram
-from shadow.tensors import EOS, SUCCESS
-from shadow.train import TrainConfig, evaluate_adapter, train_adapter
-from sim.cells import PegCell
-from sim.skills import load_trajectories
-from synth.program import Program, Subprogram
+from nrp.api.cli import main
+from nrp.shadow.data import SEARCH_PARAMS, ProgramDataset, collect, peg_search_program, sample_values, save_executions
+from nrp.shadow.program import ShadowProgram
+from nrp.shadow.tensors import EOS, SUCCESS
+from nrp.shadow.train import TrainConfig, evaluate_adapter, train_adapter
+from nrp.sim.cells import PegCell
+from nrp.sim.skills import load_trajectories
+from nrp.synth.program import Program, Subprogram
 
 BOX = {"peg/search.extents_x": (0.002, 0.014), "peg/search.extents_y": (0.002, 0.014),
        "peg/search.path_increment": (0.001, 0.003), "peg/search.vel": (0.01, 0.03), "peg/search.acc": (0.1, 0.3)}
@@ -91,7 +91,7 @@ def test_data_that_does_not_fit_the_program_is_refused(path, tmp_path):
         ProgramDataset.load(path, small_shadow(other))
     with pytest.raises(ValueError, match=r"peg/touch: its shadow skill's dt 0.13 s is not a whole number"):
         ProgramDataset.load(path, ShadowProgram.build(peg_search_program(), steps=10, dt=0.13))
-    from sim.skills import save_trajectories
+    from nrp.sim.skills import save_trajectories
     bare = save_trajectories(tmp_path / "bare.npz", [])
     with pytest.raises(ValueError, match="no execution index per row"):
         ProgramDataset.load(bare, small_shadow())

@@ -11,16 +11,16 @@ import numpy as np
 import pytest
 import torch
 
-from shadow.adapters import Adaptation, MinMax, NeuralAdapter, trajectory_loss
-from shadow.data import SkillDataset, peg_search_program
-from shadow.objectives import parse_objective
-from shadow.params import ParamLayout
-from shadow.program import ShadowProgram
-from shadow.skills import ShadowSkill
-from shadow.spi import optimize
-from shadow.tensors import EOS, POS, QUAT, SUCCESS
-from shadow.train import TrainConfig, evaluate, train_skill
-from synth.program import NRP, Program, Skill, Subprogram, from_text, to_text
+from nrp.shadow.adapters import Adaptation, MinMax, NeuralAdapter, trajectory_loss
+from nrp.shadow.data import SkillDataset, peg_search_program
+from nrp.shadow.objectives import parse_objective
+from nrp.shadow.params import ParamLayout
+from nrp.shadow.program import ShadowProgram
+from nrp.shadow.skills import ShadowSkill
+from nrp.shadow.spi import optimize
+from nrp.shadow.tensors import EOS, POS, QUAT, SUCCESS
+from nrp.shadow.train import TrainConfig, evaluate, train_skill
+from nrp.synth.program import NRP, Program, Skill, Subprogram, from_text, to_text
 
 STEPS, DT = 40, 0.25
 

@@ -1,6 +1,6 @@
 """The skills of sim.skills in the MuJoCo physics, on a small test cell built with our robot.
 
-The cell (:func:`sim.cells.peg_cell`): the UR5e + 2F-85 at the world origin, a 16 mm square peg
+The cell (:func:`nrp.sim.cells.peg_cell`): the UR5e + 2F-85 at the world origin, a 16 mm square peg
 standing on a stand in front of it, a plate with a 20 mm square hole, a solid plate, and two
 tall walls across the arcs the arm sweeps to reach the side at -90 deg. The module fixture
 picks the peg up once; each test starts from that snapshot with the peg in the gripper.
@@ -12,11 +12,11 @@ import inspect
 import numpy as np
 import pytest
 
-from sim import robot as R
-from sim import skills as S
-from sim.cells import HOLE_HALF, HOLE_PLATE, PEG_HALF, PLATE_TOP, SOLID_PLATE, STAND_TOP, PegCell, above, down, peg_cell
-from sim.control import COLUMNS, Controller, trapezoid
-from synth.program import SKILL_TYPES, Skill
+from nrp.sim import robot as R
+from nrp.sim import skills as S
+from nrp.sim.cells import HOLE_HALF, HOLE_PLATE, PEG_HALF, PLATE_TOP, SOLID_PLATE, STAND_TOP, PegCell, above, down, peg_cell
+from nrp.sim.control import COLUMNS, Controller, trapezoid
+from nrp.synth.program import SKILL_TYPES, Skill
 
 
 @pytest.fixture(scope="module")

@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 import torch
 
-from shadow.planned_motion import PlannedMotion, plan_program
-from shadow.planner import ArmModel, Planner, PlannerConfig
-from shadow.sdf import scene_sdf
-from shadow.spi_dp import motion_constraint_cost, spi_dp
-from sim import robot as R
-from sim.control import COLUMNS
-from sim.execute import run_program
-from synth.program import NRP, Program, Skill, Subprogram, from_text, to_text
+from nrp.shadow.planned_motion import PlannedMotion, plan_program
+from nrp.shadow.planner import ArmModel, Planner, PlannerConfig
+from nrp.shadow.sdf import scene_sdf
+from nrp.shadow.spi_dp import motion_constraint_cost, spi_dp
+from nrp.sim import robot as R
+from nrp.sim.control import COLUMNS
+from nrp.sim.execute import run_program
+from nrp.synth.program import NRP, Program, Skill, Subprogram, from_text, to_text
 
 CFG = PlannerConfig(n_states=30, duration=3.0)
 
@@ -147,8 +147,8 @@ def hits_the_post(scene, traj: torch.Tensor) -> bool:
 
 
 def test_a_shadow_program_can_plan_its_move_to_point_with_the_planner(cell):
-    from shadow.params import ParamLayout
-    from shadow.program import ShadowProgram
+    from nrp.shadow.params import ParamLayout
+    from nrp.shadow.program import ShadowProgram
 
     program = Program("across", subprograms=[Subprogram("move", NRP + "Transporting", skills=[
         Skill("move_to_point", "across", {"goal": tuple(cell.goals[1].tolist())})])])
@@ -168,11 +168,11 @@ def test_a_shadow_program_can_plan_its_move_to_point_with_the_planner(cell):
 
 
 def test_the_demonstration_factor_pulls_planned_motions_toward_the_hand_path(kb):
-    from shadow.planned_motion import fit_ends, hand_paths
-    from sim.scene import load_scene
-    from synth.synthesis import synthesize
-    from synth.trace import read_trace
-    from synth.world import World
+    from nrp.shadow.planned_motion import fit_ends, hand_paths
+    from nrp.sim.scene import load_scene
+    from nrp.synth.synthesis import synthesize
+    from nrp.synth.trace import read_trace
+    from nrp.synth.world import World
 
     demo = "examples/demos/place_healingsalve_00.json"
     scene = load_scene(kb, "lab")

@@ -11,10 +11,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from sim import robot as R
-from sim.scene import load_scene
-from synth.program import Program, from_text, to_text
-from synth.synthesis import synthesize
+from nrp.sim import robot as R
+from nrp.sim.scene import load_scene
+from nrp.synth.program import Program, from_text, to_text
+from nrp.synth.synthesis import synthesize
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMOS = ROOT / "examples" / "demos"
@@ -156,7 +156,7 @@ def test_inconsistent_demo_gives_no_program_and_says_why(kb, scenes):
 
 def test_synth_command(tmp_path):
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "api.cli", "synth", str(DEMOS / "place_hangingdummy_00.json"),
+    proc = subprocess.run([sys.executable, "-m", "nrp.api.cli", "synth", str(DEMOS / "place_hangingdummy_00.json"),
                            "--scene", "lab", "-o", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert proc.returncode == 0, proc.stderr
     program = Program.load(out / "program.json")

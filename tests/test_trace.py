@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from jsonschema.validators import validator_for
 
-from synth.trace import (
+from nrp.synth.trace import (
     MAX_DEPTH,
     SCHEMA,
     STANDARD_PREFIXES,

@@ -8,7 +8,7 @@ import signal
 
 import pytest
 
-from api.workers import WorkerCrashed, WorkerPool, exit_description
+from nrp.api.workers import WorkerCrashed, WorkerPool, exit_description
 
 
 def _exit_with(code: int) -> None:

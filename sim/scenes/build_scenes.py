@@ -1,18 +1,18 @@
 """Build the robot workcell scenes of ``sim/scenes/``: an MJCF model and a semantic map each.
 
-Run ``.venv/bin/python -m sim.scenes.build_scenes`` to (re)write ``lab.xml`` + ``lab.ttl`` and
+Run ``.venv/bin/python -m nrp.sim.scenes.build_scenes`` to (re)write ``lab.xml`` + ``lab.ttl`` and
 ``supermarket.xml`` + ``supermarket.ttl`` next to this file; ``--check`` also loads them into
 a knowledge base and prints the robot's reachability (IK) of the scene's targets.
 
 The models are built with ``mujoco.MjSpec``: furniture here, the products with the product
-builder of :mod:`sim.demo_env` (hanging tab whose hole a bar passes through) and the robot
-with :func:`sim.robot.attach_robot`, under a body named after the robot individual at its
-mount frame (the frame of :mod:`sim.kinematics`). The written ``.xml`` is self-contained.
+builder of :mod:`nrp.sim.demo_env` (hanging tab whose hole a bar passes through) and the robot
+with :func:`nrp.sim.robot.attach_robot`, under a body named after the robot individual at its
+mount frame (the frame of :mod:`nrp.sim.kinematics`). The written ``.xml`` is self-contained.
 MJCF bodies and sites are named after the individuals of the map (body ``HealingSalve_0``,
 sites ``HealingSalve_0_hole``, ``HealingSalve_0_grasp``, ``ShelfMountingBar_0_tip``).
 
 Frames: world z up, metres. A bar's frame is at its root on the wall, the bar extends along
-the frame's -y (as in :mod:`sim.demo_env`). A product's frame is the centre of its bounding
+the frame's -y (as in :mod:`nrp.sim.demo_env`). A product's frame is the centre of its bounding
 box, x = width, y = thickness (the hole's axis), z = height (tab on top); "lying" means on
 its back (thickness axis down, tab horizontal).
 
@@ -44,8 +44,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from sim import demo_env as E
-from sim import robot as R
+from nrp.sim import demo_env as E
+from nrp.sim import robot as R
 
 SCENE_DIR = Path(__file__).resolve().parent
 SCENE_NS = "http://w3id.org/nrp/scene/"
@@ -532,7 +532,7 @@ def targets(scene) -> list[tuple[str, np.ndarray]]:
     back a grasp with the fingertips clear of the support and a pre-grasp 10 cm above it,
     a frontal grasp of each hanging product, and for each bar the pre-hang pose of the
     first healing salve 5 cm in front of the tip."""
-    from sim.scene import grasp_tcp_pose, prehang_tcp_pose
+    from nrp.sim.scene import grasp_tcp_pose, prehang_tcp_pose
 
     shop = "http://w3id.org/nrp/shop#"
     products = [i for i in scene.individuals.values()
@@ -600,9 +600,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.check:
         import torch
 
-        from kb.bridge import KnowledgeBase
-        from sim.kinematics import Kinematics
-        from sim.scene import load_scene
+        from nrp.kb.bridge import KnowledgeBase
+        from nrp.sim.kinematics import Kinematics
+        from nrp.sim.scene import load_scene
 
         torch.set_num_threads(1)
         kin = Kinematics()
