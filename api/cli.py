@@ -39,7 +39,8 @@ import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
-from nrp.kb.bridge import ONTOLOGY_DIR, PROLOG_DIR, PrologError, config_path, curie, soma_dir_setting
+from nrp.formats.namespaces import curie
+from nrp.kb.bridge import ONTOLOGY_DIR, PROLOG_DIR, PrologError, config_path, soma_dir_setting
 
 
 class UsageError(Exception):
@@ -200,7 +201,8 @@ def cmd_kb_use_upper(args: argparse.Namespace) -> int:
 def cmd_neem_export(args: argparse.Namespace) -> int:
     from nrp.kb.bridge import KnowledgeBase
     from nrp.synth import neem
-    from nrp.synth.trace import TraceError, read_trace
+    from nrp.formats.trace import TraceError
+    from nrp.formats.trace_reader import read_trace
 
     with KnowledgeBase() as kb:
         try:
@@ -236,7 +238,7 @@ def cmd_abstract(args: argparse.Namespace) -> int:
     from nrp.kb.bridge import KnowledgeBase
     from nrp.synth import neem
     from nrp.synth.abstraction import abstract
-    from nrp.synth.trace import TraceError
+    from nrp.formats.trace import TraceError
 
     with KnowledgeBase() as kb:
         try:
@@ -255,9 +257,9 @@ def cmd_abstract(args: argparse.Namespace) -> int:
 def cmd_synth(args: argparse.Namespace) -> int:
     from nrp.kb.bridge import KnowledgeBase
     from nrp.sim.scene import SceneError, load_scene
-    from nrp.synth.program import to_text
+    from nrp.formats.program_text import to_text
     from nrp.synth.synthesis import synthesize
-    from nrp.synth.trace import TraceError
+    from nrp.formats.trace import TraceError
 
     out = Path(args.output)
     plans = None
@@ -272,7 +274,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
             from nrp.shadow.planned_motion import hand_paths, plan_program
             from nrp.shadow.planner import PlannerConfig
-            from nrp.synth.trace import read_trace
+            from nrp.formats.trace_reader import read_trace
 
             config, demos = PlannerConfig(restarts=2), None
             if args.demo_weight > 0:      # pull the motions toward the demonstrated hand paths
@@ -310,7 +312,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from nrp.sim.evaluate import goal_for, parse_goal, render
     from nrp.sim.execute import run_program
     from nrp.sim.scene import SceneError, load_scene
-    from nrp.synth.program import Program, ProgramError
+    from nrp.formats.program import Program
+    from nrp.formats.values import ProgramError
 
     try:
         program = Program.load(args.program)
@@ -450,7 +453,8 @@ def cmd_shadow_collect(args: argparse.Namespace) -> int:
     """``nrp shadow collect``: executions are saved as they finish in ``OUTPUT.partial/``
     (:class:`nrp.shadow.data.Checkpoint`); after Ctrl-C the same command resumes from there."""
     from nrp.shadow.data import SEARCH_PARAMS, Checkpoint, HoleDistribution, collect, peg_search_program, save_executions
-    from nrp.synth.program import Program, ProgramError
+    from nrp.formats.program import Program
+    from nrp.formats.values import ProgramError
 
     try:
         program = Program.load(args.program) if args.program else peg_search_program()
@@ -543,7 +547,8 @@ def _train_adapter(args: argparse.Namespace, batch, config) -> int:
     from nrp.shadow.data import ProgramDataset, data_hash
     from nrp.shadow.program import ShadowProgram
     from nrp.shadow.train import evaluate_adapter, train_adapter
-    from nrp.synth.program import Program, ProgramError
+    from nrp.formats.program import Program
+    from nrp.formats.values import ProgramError
 
     skill_only = [flag for flag, value in (("--skill", args.skill), ("--steps", args.steps), ("--stride", args.stride),
                                            ("--max-steps", args.max_steps)) if value is not None]
@@ -650,7 +655,7 @@ def _eval_adapters(models: Path, args: argparse.Namespace) -> dict[str, dict[str
     from nrp.shadow.program import ShadowProgram
     from nrp.shadow.train import evaluate_adapter
     from nrp.sim.skills import load_trajectories
-    from nrp.synth.program import Program
+    from nrp.formats.program import Program
 
     batch = load_trajectories(args.data)
     if "program" not in batch.meta:
@@ -674,7 +679,9 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     from nrp.shadow.objectives import parse_objective
     from nrp.shadow.plots import plot_optimization
     from nrp.shadow.spi import optimize
-    from nrp.synth.program import Program, ProgramError, to_text
+    from nrp.formats.program import Program
+    from nrp.formats.program_text import to_text
+    from nrp.formats.values import ProgramError
 
     try:
         program = Program.load(args.program)
@@ -717,7 +724,8 @@ def _optimize_trajectories(program, args: argparse.Namespace) -> int:
     from nrp.kb.bridge import KnowledgeBase
     from nrp.shadow.spi_dp import optimize_trajectories
     from nrp.sim.scene import SceneError, load_scene
-    from nrp.synth.program import diff, to_text
+    from nrp.formats.program import diff
+    from nrp.formats.program_text import to_text
 
     if not args.scene:
         raise UsageError("--trajectories needs --scene: the motions are planned in that workcell")

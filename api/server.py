@@ -264,7 +264,7 @@ class QueryRequest(BaseModel):
 
 def _json_body(model: type[BaseModel]) -> Any:
     """A dependency giving the request body as ``model``: the JSON read as strictly as a trace
-    (``synth.trace.parse_json``: no duplicate keys, NaN, over-long integers or deep nesting),
+    (``nrp.formats.json_text.parse_json``: no duplicate keys, NaN, over-long integers or deep nesting),
     then validated; every problem is a 422 that names its place (``body.scene``)."""
 
     async def parse(request: Request) -> BaseModel:
@@ -545,8 +545,9 @@ def _invalid_request(errors: list[dict[str, Any]], prefix: str = "") -> ApiError
 
 
 def _parse_json_text(raw: bytes, what: str) -> Any:
-    """JSON text read as strictly as a trace (``synth.trace.parse_json``); 422 naming the place."""
-    from nrp.synth.trace import TraceError, parse_json
+    """JSON text read as strictly as a trace (``nrp.formats.json_text.parse_json``); 422 naming the place."""
+    from nrp.formats.errors import InputError
+    from nrp.formats.json_text import parse_json
 
     kind = "invalid_trace" if what == "trace" else "invalid_request"
     try:
@@ -555,7 +556,7 @@ def _parse_json_text(raw: bytes, what: str) -> Any:
         raise ApiError(422, kind, f"{what}: byte {exc.start}: not valid UTF-8", place=f"{what}: byte {exc.start}") from None
     try:
         return parse_json(text, what)
-    except TraceError as exc:
+    except InputError as exc:
         if what == "trace":
             raise _trace_error(exc) from None
         raise ApiError(422, kind, f"{what}: {exc.place}: {exc.message}", place=f"{what}: {exc.place}") from None
@@ -576,7 +577,8 @@ def _trace_error(exc: Exception) -> ApiError:
 async def _store_trace(state: Any, data: Any) -> tuple[str, bool, dict[str, Any]]:
     """Validate a parsed trace with the server's KB (known classes) and store it."""
     from nrp.synth import neem
-    from nrp.synth.trace import TraceError, load_trace
+    from nrp.formats.trace import TraceError
+    from nrp.formats.trace_reader import load_trace
 
     def validate() -> Any:
         return load_trace(data, source="trace", known_class=neem.known_class_checker(state.kb))

@@ -54,7 +54,7 @@ def _forget_demonstrations(kb) -> None:
 
 
 def _programs_json(programs) -> list[dict[str, Any]]:
-    from nrp.synth.program import to_text
+    from nrp.formats.program_text import to_text
 
     return [{"program": p.to_json(), "text": to_text(p)} for p in programs]
 
@@ -70,7 +70,7 @@ def synthesize_trace(ctx: TaskContext, *, trace: dict[str, Any], scene: str, max
     """
     from nrp.synth import neem
     from nrp.synth.synthesis import synthesize
-    from nrp.synth.trace import load_trace
+    from nrp.formats.trace_reader import load_trace
 
     kb = ctx.kb
     ctx.progress(0, 3, f"loading scene {scene}")
@@ -98,7 +98,8 @@ def optimize_program(ctx: TaskContext, *, program: dict[str, Any], objective: st
     SPIResult.to_json() without the program}``.
     """
     from nrp.shadow.spi import optimize
-    from nrp.synth.program import Program, to_text
+    from nrp.formats.program import Program
+    from nrp.formats.program_text import to_text
 
     source = Program.from_json(program, source="program")
 
@@ -144,9 +145,9 @@ def convert_trace(ctx: TaskContext, *, path: str, scene: str, out_dir: str, simu
 
     from nrp.sim.evaluate import evaluate_demo
     from nrp.synth import neem
-    from nrp.synth.program import to_text
+    from nrp.formats.program_text import to_text
     from nrp.synth.synthesis import synthesize
-    from nrp.synth.trace import read_trace
+    from nrp.formats.trace_reader import read_trace
 
     src, out = Path(path), Path(out_dir)
     t0 = time.perf_counter()

@@ -20,7 +20,7 @@ from pathlib import Path
 from nrp.kb.bridge import KnowledgeBase
 from nrp.synth import neem
 from nrp.synth.abstraction import abstract
-from nrp.synth.trace import load_trace
+from nrp.formats.trace_reader import load_trace
 
 ROOT = Path(__file__).resolve().parents[1]
 

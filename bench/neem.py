@@ -19,7 +19,7 @@ import numpy as np
 from nrp.kb.bridge import KnowledgeBase, quote_atom
 from nrp.synth import neem
 from nrp.synth.tf import TFStore
-from nrp.synth.trace import read_trace
+from nrp.formats.trace_reader import read_trace
 
 ROOT = Path(__file__).resolve().parents[1]
 

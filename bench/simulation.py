@@ -42,7 +42,7 @@ def main() -> None:
     from nrp.kb.bridge import KnowledgeBase
     from nrp.sim.execute import run_program
     from nrp.sim.scene import load_scene
-    from nrp.synth.program import Program
+    from nrp.formats.program import Program
 
     program = Program.load(args.program)
     print(f"program {program.name} ({args.program}), {sum(len(s.skills) for s in program.subprograms)} skills; "

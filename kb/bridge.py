@@ -7,7 +7,7 @@ boundary as text, answers come back as one JSON document (see
 ``kb/prolog/bridge.pl``), so values are plain Python ones:
 
 - IRIs are **full IRI strings** (``"http://w3id.org/nrp/shop#HealingSalve"``),
-  never CURIEs; use :func:`curie` to shorten one for display;
+  never CURIEs; use :func:`nrp.formats.namespaces.curie` to shorten one for display;
 - numbers are ``int``/``float``, strings and other atoms ``str``, lists
   ``list``, unbound variables ``None``, other compound terms
   ``{"functor": str, "args": [...]}``.
@@ -41,18 +41,6 @@ from typing import Any, Callable, Iterable
 
 PROLOG_DIR = Path(__file__).resolve().parent / "prolog"
 ONTOLOGY_DIR = Path(__file__).resolve().parent / "ontologies"
-
-#: The prefixes registered in the knowledge base, for :func:`curie`.
-PREFIXES: dict[str, str] = {
-    "soma": "http://www.ease-crc.org/ont/SOMA.owl#",
-    "dul": "http://www.ontologydesignpatterns.org/ont/dul/DUL.owl#",
-    "nrp": "http://w3id.org/nrp/robot#",
-    "shop": "http://w3id.org/nrp/shop#",
-    "rdf": "http://www.w3.org/1999/02/22-rdf-syntax-ns#",
-    "rdfs": "http://www.w3.org/2000/01/rdf-schema#",
-    "owl": "http://www.w3.org/2002/07/owl#",
-    "xsd": "http://www.w3.org/2001/XMLSchema#",
-}
 
 Answer = dict[str, Any]
 
@@ -98,27 +86,6 @@ def quote_atom(text: str) -> str:
     if not escaped.isprintable():  # every character of _ATOM_ESCAPED is unprintable
         escaped = _ATOM_ESCAPED.sub(lambda m: f"\\x{ord(m[0]):x}\\", escaped)
     return "'" + escaped + "'"
-
-
-def curie(iri: str) -> str:
-    """Shorten a full IRI with the known prefixes: ``soma:Grasping``; unknown ones unchanged."""
-    for prefix, ns in PREFIXES.items():
-        if iri.startswith(ns):
-            return f"{prefix}:{iri[len(ns):]}"
-    return iri
-
-
-def expand(term: str) -> str:
-    """Expand a CURIE (``shop:HealingSalve``) to its full IRI; full IRIs pass unchanged.
-
-    Raises ``ValueError`` for an unknown prefix.
-    """
-    if term.startswith(("http://", "https://", "urn:")):
-        return term
-    prefix, sep, local = term.partition(":")
-    if not sep or prefix not in PREFIXES:
-        raise ValueError(f"unknown prefix in {term!r}; known: {', '.join(PREFIXES)}")
-    return PREFIXES[prefix] + local
 
 
 def soma_dir_setting() -> Path | None:

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import rdflib
 
-from nrp.kb.bridge import ONTOLOGY_DIR, curie
+from nrp.formats.namespaces import curie
+from nrp.kb.bridge import ONTOLOGY_DIR
 
 OUR_ONTOLOGIES = ("nrp.ttl", "shop.ttl", "skills.ttl")
 

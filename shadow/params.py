@@ -3,8 +3,8 @@
 The flat vector ``x`` (P,) of a program holds every numeric parameter of every skill, in
 execution order, each over its components (a scalar or int 1, a vector3 3, a pose 7, a bool
 1). :class:`ParamLayout` knows where each path lives, its declared domain (the box of
-:data:`nrp.synth.program.SKILL_TYPES`) and which components SPI may move; it reads ``x`` from a
-:class:`nrp.synth.program.Program` and writes optimised values back into a new one::
+:data:`nrp.formats.skill_types.SKILL_TYPES`) and which components SPI may move; it reads ``x`` from a
+:class:`nrp.formats.program.Program` and writes optimised values back into a new one::
 
     from nrp.shadow.params import ParamLayout
     layout = ParamLayout.of(program)
@@ -22,7 +22,9 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from nrp.synth.program import SKILL_TYPES, Program, ProgramError
+from nrp.formats.program import Program
+from nrp.formats.skill_types import SKILL_TYPES
+from nrp.formats.values import ProgramError
 
 __all__ = ["ParamLayout", "skill_params"]
 

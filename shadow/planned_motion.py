@@ -122,11 +122,11 @@ def hand_paths(program, trace) -> dict[str, np.ndarray]:
     """The demonstrated hand positions (K, 3) behind each ``move_to_point`` of ``program``.
 
     A skill's subprogram names the NEEM actions it was grounded from (its provenance); their
-    time span (:func:`nrp.synth.neem.timeline`) cuts the hand's track (the first agent part's tf
+    time span (:func:`nrp.formats.timeline.timeline`) cuts the hand's track (the first agent part's tf
     frame) of the :class:`nrp.synth.trace.Trace`. The positions are in the demonstration's frame:
     :func:`fit_ends` moves them onto a motion's start and goal (``plan_program(fit=True)``).
     """
-    from nrp.synth.neem import timeline
+    from nrp.formats.timeline import timeline
 
     spans = {seg.local: (seg.start, seg.end) for seg in timeline(trace)}
     hand = trace.tf[trace.agents[0].parts[0].frame]
@@ -210,7 +210,7 @@ def plan_program(program, scene, config: PlannerConfig | None = None, voxel: flo
     """Plan every ``move_to_point`` of ``program`` with DGPMP2-ND (module docs).
 
     Args:
-        program: a :class:`nrp.synth.program.Program`.
+        program: a :class:`nrp.formats.program.Program`.
         scene: a :class:`nrp.sim.scene.Scene` or ``model``/``data`` holder with our robot; it is
             reset (keyframe ``home``) first unless ``reset=False``, and left where the run ended.
         config: planner configuration (default: 50 states, 4 s, step 0.5, 2 restarts).

@@ -12,7 +12,7 @@ Primitive planners (all batched over ``B``, differentiable in their tensor argum
   :func:`joint_space` (joint interpolation through the differentiable FK of
   :class:`nrp.sim.kinematics.Kinematics`).
 
-:data:`PRIORS` maps each skill type of :data:`nrp.synth.program.SKILL_TYPES` to its prior
+:data:`PRIORS` maps each skill type of :data:`nrp.formats.skill_types.SKILL_TYPES` to its prior
 ``prior(params, start, steps, dt) -> (B, L, 22)``: ``params`` maps parameter names to
 tensors ((B,) for scalars, (B, 3) / (B, 7) for vectors and poses), ``start`` is the (B, 22)
 state the skill starts in, the result a trajectory tensor (:mod:`nrp.shadow.tensors`) whose

@@ -1,6 +1,6 @@
 """Shadow programs: the differentiable twin of a source program (seed 2.4.4, Listing 2.4).
 
-:meth:`ShadowProgram.build` walks a :class:`nrp.synth.program.Program` and gives every skill its
+:meth:`ShadowProgram.build` walks a :class:`nrp.formats.program.Program` and gives every skill its
 shadow skill: a trained checkpoint from the ``models`` folder if there is one
 (``<subprogram>.<skill>.pt`` for that very skill, else ``<skill_type>.pt``), else the prior
 alone. Parameters map both ways by name through :class:`nrp.shadow.params.ParamLayout`. The
@@ -44,7 +44,7 @@ from nrp.shadow.adapters import Adaptation
 from nrp.shadow.params import ParamLayout
 from nrp.shadow.skills import ShadowSkill, read_checkpoint
 from nrp.shadow.tensors import WIDTH
-from nrp.synth.program import Program
+from nrp.formats.program import Program
 
 __all__ = ["ADAPTER_FORMAT", "DEFAULT_DT", "DEFAULT_STEPS", "PROGRAM", "ShadowProgram", "default_models_dir"]
 

@@ -39,7 +39,7 @@ class ShadowSkill(nn.Module):
     """The shadow of one skill type (module docs).
 
     Args:
-        skill_type: a key of :data:`nrp.synth.program.SKILL_TYPES`.
+        skill_type: a key of :data:`nrp.formats.skill_types.SKILL_TYPES`.
         steps: L, the trajectory length it predicts.
         dt: seconds per step.
         adaptation: the neural adapter with its normalisations, or ``None`` for the prior alone.

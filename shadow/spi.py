@@ -36,7 +36,8 @@ import torch
 
 from nrp.shadow.objectives import Objective, parse_objective
 from nrp.shadow.program import ShadowProgram, default_models_dir
-from nrp.synth.program import Program, diff, to_text
+from nrp.formats.program import Program, diff
+from nrp.formats.program_text import to_text
 
 __all__ = ["ONE_THREAD_STARTS", "SPIResult", "invert", "optimize", "prune"]
 

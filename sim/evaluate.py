@@ -41,11 +41,11 @@ from typing import Any, Iterable, Mapping
 
 import mujoco
 
+from nrp.formats.namespaces import NRP, SOMA
+
 __all__ = ["GOAL_TASKS", "Checkpoint", "DemoResult", "evaluate_demo", "evaluate_demos", "goal_for", "parse_goal", "plot", "render",
            "summarize", "table", "variant_of", "write_csv"]
 
-NRP = "http://w3id.org/nrp/robot#"
-SOMA = "http://www.ease-crc.org/ont/SOMA.owl#"
 
 #: Task types (full IRIs) whose end state is the task's goal.
 GOAL_TASKS = tuple(NRP + t for t in ("InsertHoleOntoPeg", "PegInHoleInsertion", "PuttingInto", "Stacking")) + \

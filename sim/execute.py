@@ -1,8 +1,8 @@
-"""Execute a source program (:class:`nrp.synth.program.Program`) in the MuJoCo physics.
+"""Execute a source program (:class:`nrp.formats.program.Program`) in the MuJoCo physics.
 
 ::
 
-    from nrp.synth.program import Program
+    from nrp.formats.program import Program
     from nrp.sim.execute import run_program
     program = Program.load("tests/data/sim/lab_hang.json")
     goal = {"relation": "hangs_on", "object": scene.iri("HealingSalve_0"), "target": scene.iri("ShelfMountingBar_0")}

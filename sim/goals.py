@@ -35,13 +35,13 @@ from typing import Any, Callable, Mapping, Sequence
 import mujoco
 import numpy as np
 
+from nrp.formats.namespaces import NRP
 from nrp.sim import robot as R
 from nrp.sim.demo_env import HOLE_H, HOLE_W
 
 __all__ = ["GoalCheck", "RELATIONS", "bar_through_hole", "check_goal", "product_hangs_on_bar", "product_in_basket",
            "product_on"]
 
-NRP = "http://w3id.org/nrp/robot#"
 REST_LIN = 0.01          # m/s
 REST_ANG = 0.3           # rad/s
 STABLE_MOVE = 0.005      # m

@@ -40,14 +40,15 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from nrp.kb.bridge import PREFIXES, KnowledgeBase, quote_atom
+from nrp.formats.namespaces import scene_namespace
+from nrp.formats.namespaces import PREFIXES
+from nrp.kb.bridge import KnowledgeBase, quote_atom
 from nrp.sim import robot as R
 
-__all__ = ["SCENE_DIR", "SCENE_NS", "Individual", "Scene", "SceneError", "list_scenes", "load_scene",
-           "read_scene", "scene_graph", "scene_namespace", "grasp_tcp_pose", "prehang_tcp_pose"]
+__all__ = ["SCENE_DIR", "Individual", "Scene", "SceneError", "list_scenes", "load_scene",
+           "read_scene", "scene_graph", "grasp_tcp_pose", "prehang_tcp_pose"]
 
 SCENE_DIR = Path(__file__).resolve().parent / "scenes"
-SCENE_NS = "http://w3id.org/nrp/scene/"
 
 RDF_TYPE = PREFIXES["rdf"] + "type"
 FRAME_NAME = PREFIXES["nrp"] + "hasFrameName"
@@ -85,11 +86,6 @@ class Individual:
     types: list[str]            # asserted rdf:types (full IRIs, owl/rdf/rdfs ones left out)
     frame: str                  # MJCF body or site name
     kind: str                   # 'body' | 'site'
-
-
-def scene_namespace(name: str) -> str:
-    """The namespace of scene ``name``'s individuals: ``http://w3id.org/nrp/scene/<name>#``."""
-    return f"{SCENE_NS}{name}#"
 
 
 def scene_graph(name: str) -> str:

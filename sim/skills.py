@@ -1,4 +1,4 @@
-"""The skills of :data:`nrp.synth.program.SKILL_TYPES`, executed in the MuJoCo physics.
+"""The skills of :data:`nrp.formats.skill_types.SKILL_TYPES`, executed in the MuJoCo physics.
 
 Each skill is a function ``skill(ctl, **params) -> SkillResult`` taking exactly the parameters
 of its registry entry (same names, the registry's units: metres, m/s, N; poses are world TCP
@@ -11,7 +11,7 @@ start)::
     result = move_linear_relative_contact(ctl, direction=(0, 0, 1), max_distance=0.05, force_threshold=5,
                                           vel=0.01, acc=0.1)
     result.success, result.reason, result.duration, result.trajectory.shape   # (True, '...', 1.2, (61, 22))
-    execute_skill(ctl, skill)            # a synth.program.Skill
+    execute_skill(ctl, skill)            # a nrp.formats.program.Skill
 
 What each skill does (forces are those the tool exerts on the environment, tared at the
 skill's start when the tool touches nothing, see :mod:`nrp.sim.control`):
@@ -708,7 +708,7 @@ def open_gripper(ctl: Controller, width: float = 0.085, *, name: str | None = No
 # --------------------------------------------------------------------------- dispatch
 
 
-#: The skill functions by skill type; their parameters are those of :data:`nrp.synth.program.SKILL_TYPES`.
+#: The skill functions by skill type; their parameters are those of :data:`nrp.formats.skill_types.SKILL_TYPES`.
 SKILLS: Mapping[str, Callable[..., SkillResult]] = {
     "move_to_point": move_to_point,
     "move_linear": move_linear,
@@ -730,7 +730,7 @@ def skill_parameters(skill_type: str) -> tuple[str, ...]:
 
 
 def execute_skill(ctl: Controller, skill) -> SkillResult:
-    """Execute a :class:`nrp.synth.program.Skill` (its type's function with its parameter values)."""
+    """Execute a :class:`nrp.formats.program.Skill` (its type's function with its parameter values)."""
     if skill.type not in SKILLS:
         raise ValueError(f"no simulation of skill type {skill.type!r}")
     values = {k: p.value for k, p in skill.params.items()}

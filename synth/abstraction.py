@@ -21,7 +21,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from nrp.kb.bridge import KnowledgeBase, curie, quote_atom
+from nrp.formats.namespaces import curie
+from nrp.kb.bridge import KnowledgeBase, quote_atom
 from nrp.synth.neem import trace_local
 
 

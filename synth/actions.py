@@ -22,7 +22,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from nrp.kb.bridge import expand
+from nrp.formats.namespaces import expand
 from nrp.sim import robot as R
 from nrp.sim.scene import Scene, grasp_tcp_pose, prehang_tcp_pose
 from nrp.synth.abstraction import TaskCandidate

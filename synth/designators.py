@@ -23,9 +23,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Iterator
 
-from nrp.kb.bridge import KnowledgeBase, curie, quote_atom
+from nrp.formats.namespaces import curie
+from nrp.kb.bridge import KnowledgeBase, quote_atom
 from nrp.sim.scene import Scene
-from nrp.synth.program import Provenance, Skill
+from nrp.formats.program import Provenance, Skill
 
 
 @dataclass(frozen=True)
@@ -101,7 +102,7 @@ class MotionDesignator:
     kb_facts: tuple[str, ...] = ()
 
     def to_skill(self, task: Provenance) -> Skill:
-        """The :class:`~nrp.synth.program.Skill`: its provenance is the task's (type, actions, trace
+        """The :class:`~nrp.formats.program.Skill`: its provenance is the task's (type, actions, trace
         states) with this motion's own KB facts and note."""
         prov = Provenance(task.task_type, task.actions, task.trace_states, self.kb_facts, self.note)
         return Skill(self.skill, self.name, self.params, prov)

@@ -18,7 +18,7 @@ Usage::
 
     from nrp.synth.synthesis import synthesize
     result = synthesize(kb, "examples/demos/hang_healingsalve_00.json", "lab")
-    result.program            # synth.program.Program, or None
+    result.program            # nrp.formats.program.Program, or None
     print(result.report.text())
 """
 
@@ -29,14 +29,16 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from nrp.kb.bridge import KnowledgeBase, curie, expand, quote_atom
+from nrp.formats.namespaces import curie, expand
+from nrp.kb.bridge import KnowledgeBase, quote_atom
 from nrp.sim.scene import Scene, load_scene
 from nrp.synth import neem
 from nrp.synth.abstraction import TaskCandidate, abstract
 from nrp.synth.actions import GROUNDINGS, OBJECT_REQUIREMENTS, ROLE_REQUIREMENTS, TASK_REQUIREMENTS, Context
 from nrp.synth.designators import Knowledge, ObjectDesignator, ObjectGrounding, resolve_objects
-from nrp.synth.program import Program, Provenance, Subprogram
-from nrp.synth.trace import Trace, read_trace
+from nrp.formats.program import Program, Provenance, Subprogram
+from nrp.formats.trace import Trace
+from nrp.formats.trace_reader import read_trace
 from nrp.synth.world import World
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nrp.synth.trace import Trace
+from nrp.formats.trace import Trace
 
 
 def slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:

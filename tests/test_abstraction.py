@@ -16,9 +16,10 @@ from pathlib import Path
 
 import pytest
 
+from nrp.formats.namespaces import neem_namespace
 from nrp.synth import neem
 from nrp.synth.abstraction import abstract
-from nrp.synth.trace import load_trace
+from nrp.formats.trace_reader import load_trace
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMOS = ROOT / "examples" / "demos"
@@ -120,18 +121,18 @@ CASES = {
 
 
 def interpretations(kb, data: dict) -> set[str]:
-    from nrp.kb.bridge import curie
+    from nrp.formats.namespaces import curie
 
     trace = load_trace(data, source="mini", known_class=neem.known_class_checker(kb))
     neem.ingest(kb, trace)
-    action = neem.neem_namespace("mini") + "a1"
+    action = neem_namespace("mini") + "a1"
     return {curie(a["T"]) for a in kb.query(f"interpretation('{action}', T, _, _)")}
 
 
 def test_there_are_at_least_twenty_task_types_each_documented(kb):
     types = kb.query("task_types(Ts)")[0]["Ts"]
     assert len(types) >= 20
-    from nrp.kb.bridge import curie
+    from nrp.formats.namespaces import curie
     assert {curie(t) for t in types} == set(CASES)
     for t in types:
         info = kb.query_one(f"holds('{t}', nrp:taskDescription, D), holds('{t}', nrp:taskParameters, L), rdf_list(L, Roles)")
@@ -164,7 +165,7 @@ def test_negated_conditions_quantify_over_all_situations(clean_kb):
 def test_interprets_to_yields_a_parameterised_task_individual(clean_kb):
     kb = clean_kb
     interpretations(kb, mini_trace([grasp(e=1.5), contact("Prod", "Bar", 1.2), support("Prod", "Bar", 1.5)]))
-    action = neem.neem_namespace("mini") + "a1"
+    action = neem_namespace("mini") + "a1"
     tasks = [a["T"] for a in kb.query(f"interprets_to('{action}', T)")]
     hang = next(t for t in tasks if "InsertHoleOntoPeg" in t)
     assert kb.ask(f"instance_of('{hang}', nrp:'InsertHoleOntoPeg'), holds('{hang}', dul:isExecutedIn, '{action}')")

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from nrp.synth.program import Program
+from nrp.formats.program import Program
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMOS = ROOT / "examples" / "demos"

@@ -123,7 +123,7 @@ def test_optimize_trajectories_runs_spi_dp_over_the_planned_motions(tmp_path):
                "-o", str(optimised), env={"MUJOCO_GL": "osmesa"})
     assert proc.returncode == 0, proc.stderr
     assert "SPI-DP over" in proc.stdout and "NOT planned" not in proc.stdout
-    from nrp.synth.program import Program
+    from nrp.formats.program import Program
     before, after = Program.load(out / "program.json"), Program.load(optimised)
     moves = [(sub.name, skill) for sub, skill in after.skills() if skill.type == "move_to_point"]
     assert moves and all("path" in skill.params for _, skill in moves)

@@ -20,7 +20,7 @@ from nrp.sim.goals import GoalCheck, check_goal, product_hangs_on_bar, product_i
 from nrp.sim.perturb import perturb, unperturb
 from nrp.sim.scene import load_scene
 from nrp.sim.skills import load_trajectories, save_trajectories
-from nrp.synth.program import Program, Skill
+from nrp.formats.program import Program, Skill
 
 PROGRAM = Path(__file__).resolve().parent / "data" / "sim" / "lab_hang.json"
 

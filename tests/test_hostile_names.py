@@ -24,13 +24,15 @@ import pytest
 import rdflib
 import rdflib.compare
 
+from nrp.formats.namespaces import neem_namespace
 from nrp.kb.bridge import PrologError, quote_atom
 from nrp.sim.scene import load_scene
 from nrp.synth import neem
 from nrp.synth.abstraction import abstract
-from nrp.synth.program import from_text, to_text
+from nrp.formats.program_text import from_text, to_text
 from nrp.synth.synthesis import synthesize
-from nrp.synth.trace import TraceError, load_trace
+from nrp.formats.trace import TraceError
+from nrp.formats.trace_reader import load_trace
 
 from conftest import DATA, ROOT
 
@@ -111,7 +113,7 @@ def named_back(triples: set[tuple], trace_id: str, back: dict[str, str]) -> set[
     """``triples`` with every renamed id and frame mapped ``back``: in the literals, and in the
     (decoded) local names of the NEEM's individuals, which start with the id they are made for.
     Equal for two NEEMs that differ in these names only."""
-    ns = neem.neem_namespace(trace_id)
+    ns = neem_namespace(trace_id)
     renames = sorted(back.items(), key=lambda item: -len(item[0]))
 
     def local(text: str) -> str:
@@ -131,7 +133,7 @@ def named_back(triples: set[tuple], trace_id: str, back: dict[str, str]) -> set[
 def anonymised(triples: set[tuple], trace_id: str, back: dict[str, str]) -> rdflib.Graph:
     """``triples`` with the NEEM's individuals as blank nodes and renamed literals mapped ``back``:
     isomorphic for two NEEMs that differ in names only, however their individuals are named."""
-    ns = neem.neem_namespace(trace_id)
+    ns = neem_namespace(trace_id)
     nodes: dict[str, rdflib.BNode] = {}
 
     def term(value):
@@ -208,7 +210,7 @@ def neem_kb(kb, lab):
 def normalised_program(doc, trace_id: str, back: dict[str, str]):
     """A program document with renamed ids mapped ``back`` (also inside its texts) and task
     IRIs without their hash (made from the IRIs of the task's parameters, which carry the names)."""
-    ns = neem.neem_namespace(trace_id)
+    ns = neem_namespace(trace_id)
     renames = sorted(back.items(), key=lambda item: -len(item[0]))
 
     def text(value: str) -> str:

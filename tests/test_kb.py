@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from nrp.kb.bridge import KnowledgeBase, PrologError, QueryTimeout, curie, expand, quote_atom
+from nrp.formats.namespaces import NRP, curie, expand
+from nrp.kb.bridge import KnowledgeBase, PrologError, QueryTimeout, quote_atom
 
 SHOP = "http://w3id.org/nrp/shop#"
-NRP = "http://w3id.org/nrp/robot#"
 
 
 def test_bundled_ontologies_are_loaded(kb):

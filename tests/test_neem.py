@@ -11,10 +11,13 @@ import pytest
 import rdflib
 import rdflib.compare
 
+from nrp.formats.timeline import timeline
+from nrp.formats.namespaces import neem_namespace
 from nrp.kb.bridge import PrologError, quote_atom
 from nrp.synth import neem
 from nrp.synth.tf import TFStore
-from nrp.synth.trace import TraceError, load_trace, read_trace
+from nrp.formats.trace import TraceError
+from nrp.formats.trace_reader import load_trace, read_trace
 
 from conftest import DATA, ROOT
 
@@ -89,7 +92,7 @@ def test_anonymous_actions_for_every_state_change():
     data = json.loads(HANG.read_text())
     data["actions"] = []
     trace = load_trace(data)
-    segments = neem.timeline(trace)
+    segments = timeline(trace)
     # breakpoints 0, 0.8, 0.9, 1.2, 2.5, 2.6, 2.7, 2.9, 3.0 -> 8 stretches
     assert [(s.start, s.end) for s in segments] == [(0.0, 0.8), (0.8, 0.9), (0.9, 1.2), (1.2, 2.5),
                                                     (2.5, 2.6), (2.6, 2.7), (2.7, 2.9), (2.9, 3.0)]
@@ -229,7 +232,7 @@ def test_recorded_hang_demo_becomes_the_expected_neem(clean_kb):
     data = record("hang", 3)
     trace = load_trace(data, source="recorder", known_class=neem.known_class_checker(kb))
     neem.ingest(kb, trace)
-    ns = neem.neem_namespace(trace.id)
+    ns = neem_namespace(trace.id)
     episode = kb.query_one(f"neem_episode('{trace.id}', E)")["E"]
     actions = kb.query_one(f"neem_actions('{episode}', A)")["A"]
     product = next(o.id for o in trace.objects if o.type_iri.endswith(("HealingSalve", "HangingDummy", "BatteryPack")))

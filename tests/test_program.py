@@ -12,23 +12,11 @@ import pytest
 from jsonschema.validators import validator_for
 from rdflib import Graph, Namespace
 
-from nrp.synth.program import (
-    KINDS,
-    NRP,
-    SCHEMA,
-    SKILL_TYPES,
-    SOMA,
-    UNITS,
-    Param,
-    Program,
-    ProgramError,
-    Provenance,
-    Skill,
-    Subprogram,
-    diff,
-    from_text,
-    to_text,
-)
+from nrp.formats.namespaces import NRP, SOMA
+from nrp.formats.program import SCHEMA, Program, Provenance, Skill, Subprogram, diff
+from nrp.formats.program_text import from_text, to_text
+from nrp.formats.skill_types import SKILL_TYPES
+from nrp.formats.values import KINDS, UNITS, Param, ProgramError
 
 PROGRAMS = Path(__file__).parent / "data" / "programs"
 EXAMPLES = sorted(PROGRAMS.glob("*.json"))
@@ -130,7 +118,7 @@ def _skill(data, sub, index):
     (lambda d: _skill(d, 0, 1)["params"]["goal"].update(unit="N"),
      "subprograms[0].skills[1].params.goal.unit: expected 'm', got 'N'"),
     (lambda d: _skill(d, 0, 4)["params"]["attempts"].update(value=True),
-     "subprograms[0].skills[4].params.attempts.value: expected an integer, got True"),
+     "subprograms[0].skills[4].params.attempts.value: expected an integer, got true"),
     (lambda d: _skill(d, 0, 1)["provenance"].update(actions="a1"),
      "subprograms[0].skills[1].provenance.actions: expected an array, got 'a1'"),
 ], ids=lambda value: value if isinstance(value, str) else "")

@@ -360,7 +360,7 @@ def _known_classes() -> set[str]:
 
 def _reader():
     try:
-        from nrp.synth.trace import load_trace, read_trace
+        from nrp.formats.trace_reader import load_trace, read_trace
     except ImportError:                                  # pragma: no cover
         pytest.skip("synth.trace is not available")
     return load_trace, read_trace

@@ -11,10 +11,10 @@ import pytest
 
 from nrp.sim import demo_env as E
 from nrp.sim import robot as R
+from nrp.formats.namespaces import NRP, scene_namespace
 from nrp.sim.scene import (SCENE_DIR, Individual, Scene, SceneError, grasp_tcp_pose, list_scenes, load_scene,
-                       prehang_tcp_pose, scene_namespace)
+                           prehang_tcp_pose)
 
-NRP = "http://w3id.org/nrp/robot#"
 SHOP = "http://w3id.org/nrp/shop#"
 LAB = scene_namespace("lab")
 SM = scene_namespace("supermarket")

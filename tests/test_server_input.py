@@ -13,7 +13,8 @@ import httpx
 import pytest
 
 from nrp.api.server import ServerProcess
-from nrp.synth.program import Program, from_text
+from nrp.formats.program import Program
+from nrp.formats.program_text import from_text
 
 ROOT = Path(__file__).resolve().parents[1]
 HANG = ROOT / "examples" / "demos" / "hang_healingsalve_00.json"

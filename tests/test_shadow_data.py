@@ -15,7 +15,8 @@ from nrp.shadow.data import (SkillDataset, collect, load_executions, peg_search_
 from nrp.shadow.skills import ShadowSkill
 from nrp.sim.cells import HOLE_PLATE, HOLE_PLATE_GEOMS, PegCell
 from nrp.sim.skills import load_trajectories
-from nrp.synth.program import NRP, Program, Skill, Subprogram
+from nrp.formats.namespaces import NRP
+from nrp.formats.program import Program, Skill, Subprogram
 
 BOX = {"peg/search.path_increment": (0.001, 0.003), "peg/search.vel": (0.01, 0.03), "peg/search.acc": (0.1, 0.3)}
 

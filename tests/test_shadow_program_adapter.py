@@ -16,7 +16,7 @@ from nrp.shadow.tensors import EOS, SUCCESS
 from nrp.shadow.train import TrainConfig, evaluate_adapter, train_adapter
 from nrp.sim.cells import PegCell
 from nrp.sim.skills import load_trajectories
-from nrp.synth.program import Program, Subprogram
+from nrp.formats.program import Program, Subprogram
 
 BOX = {"peg/search.extents_x": (0.002, 0.014), "peg/search.extents_y": (0.002, 0.014),
        "peg/search.path_increment": (0.001, 0.003), "peg/search.vel": (0.01, 0.03), "peg/search.acc": (0.1, 0.3)}

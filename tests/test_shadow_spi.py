@@ -20,7 +20,9 @@ from nrp.shadow.skills import ShadowSkill
 from nrp.shadow.spi import optimize
 from nrp.shadow.tensors import EOS, POS, QUAT, SUCCESS
 from nrp.shadow.train import TrainConfig, evaluate, train_skill
-from nrp.synth.program import NRP, Program, Skill, Subprogram, from_text, to_text
+from nrp.formats.namespaces import NRP
+from nrp.formats.program import Program, Skill, Subprogram
+from nrp.formats.program_text import from_text, to_text
 
 STEPS, DT = 40, 0.25
 

@@ -16,7 +16,8 @@ from nrp.sim import robot as R
 from nrp.sim import skills as S
 from nrp.sim.cells import HOLE_HALF, HOLE_PLATE, PEG_HALF, PLATE_TOP, SOLID_PLATE, STAND_TOP, PegCell, above, down, peg_cell
 from nrp.sim.control import COLUMNS, Controller, trapezoid
-from nrp.synth.program import SKILL_TYPES, Skill
+from nrp.formats.program import Skill
+from nrp.formats.skill_types import SKILL_TYPES
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,9 @@ from nrp.shadow.spi_dp import motion_constraint_cost, spi_dp
 from nrp.sim import robot as R
 from nrp.sim.control import COLUMNS
 from nrp.sim.execute import run_program
-from nrp.synth.program import NRP, Program, Skill, Subprogram, from_text, to_text
+from nrp.formats.namespaces import NRP
+from nrp.formats.program import Program, Skill, Subprogram
+from nrp.formats.program_text import from_text, to_text
 
 CFG = PlannerConfig(n_states=30, duration=3.0)
 
@@ -171,7 +173,7 @@ def test_the_demonstration_factor_pulls_planned_motions_toward_the_hand_path(kb)
     from nrp.shadow.planned_motion import fit_ends, hand_paths
     from nrp.sim.scene import load_scene
     from nrp.synth.synthesis import synthesize
-    from nrp.synth.trace import read_trace
+    from nrp.formats.trace_reader import read_trace
     from nrp.synth.world import World
 
     demo = "examples/demos/place_healingsalve_00.json"

@@ -13,7 +13,8 @@ import pytest
 
 from nrp.sim import robot as R
 from nrp.sim.scene import load_scene
-from nrp.synth.program import Program, from_text, to_text
+from nrp.formats.program import Program
+from nrp.formats.program_text import from_text, to_text
 from nrp.synth.synthesis import synthesize
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -44,11 +44,11 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from nrp.formats.namespaces import SCENE_NS
 from nrp.sim import demo_env as E
 from nrp.sim import robot as R
 
 SCENE_DIR = Path(__file__).resolve().parent
-SCENE_NS = "http://w3id.org/nrp/scene/"
 
 #: contact parameters of the demonstration environment (its default geom class)
 CONTACT = dict(friction=[1.0, 0.005, 0.0001], solref=[0.004, 1.0], solimp=[0.95, 0.99, 0.001, 0.5, 2.0])
