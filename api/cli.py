@@ -39,12 +39,16 @@ import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
+from nrp.formats.errors import InputError, NrpError
 from nrp.formats.namespaces import curie
 from nrp.kb.bridge import ONTOLOGY_DIR, PROLOG_DIR, PrologError, config_path, soma_dir_setting
 
 
-class UsageError(Exception):
+class UsageError(InputError):
     """A mistake the user can fix; printed as one line, exit status 2."""
+
+    def __init__(self, message: str):
+        super().__init__("", message)
 
 
 class Interrupted(Exception):
@@ -500,7 +504,7 @@ def cmd_shadow_train(args: argparse.Namespace) -> int:
 
     from nrp.shadow.data import SkillDataset, data_hash
     from nrp.shadow.train import TrainConfig, evaluate, train_skill
-    from nrp.sim.skills import load_trajectories
+    from nrp.formats.trajectories import load_trajectories
 
     try:
         batch = load_trajectories(args.data)
@@ -654,7 +658,7 @@ def _eval_adapters(models: Path, args: argparse.Namespace) -> dict[str, dict[str
     from nrp.shadow.data import ProgramDataset, data_hash
     from nrp.shadow.program import ShadowProgram
     from nrp.shadow.train import evaluate_adapter
-    from nrp.sim.skills import load_trajectories
+    from nrp.formats.trajectories import load_trajectories
     from nrp.formats.program import Program
 
     batch = load_trajectories(args.data)
@@ -1019,9 +1023,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         check_outputs(args)
         return func(args)
-    except UsageError as exc:
+    except InputError as exc:           # a usage mistake, a bad trace, program or scene
         print(f"nrp: {exc}", file=sys.stderr)
         return 2
+    except NrpError as exc:             # something nrp could not do, said in one line
+        print(f"nrp: {exc}", file=sys.stderr)
+        return 1
     except Interrupted as exc:
         print(f"nrp: {exc}", file=sys.stderr)
         return 130

@@ -88,9 +88,10 @@ from nrp.api import tasks
 from nrp.api.jobs import JobRunner
 from nrp.api.store import Store, check_id
 from nrp.api.workers import TaskCancelled, TaskFailed, WorkerCrashed, WorkerPool
+from nrp.formats.errors import InputError, NrpError, Unavailable
 from nrp.kb.query_service import QueryBusy, QueryService, QueryServiceDown
 
-__all__ = ["ApiError", "HeaderDeadline", "ServerProcess", "create_app", "default_data_dir", "serve"]
+__all__ = ["ApiError", "HeaderDeadline", "ServerProcess", "create_app", "default_data_dir", "http_status", "serve"]
 
 DEFAULT_MAX_BODY = 16 * 1024 * 1024
 MAX_GOAL_LENGTH = 10_000
@@ -106,13 +107,28 @@ def default_data_dir() -> Path:
     return Path(os.environ.get("XDG_DATA_HOME", Path.home() / ".local" / "share")) / "nrp"
 
 
-class ApiError(Exception):
+class ApiError(NrpError):
     """An error answered as ``{"error": {"type": ..., "message": ..., **extra}}`` with ``status``."""
 
     def __init__(self, status: int, type: str, message: str, **extra: Any):
-        super().__init__(message)
+        super().__init__(str(extra.get("place", "")), message)
         self.status = status
         self.body = {"type": type, "message": message, **extra}
+
+
+def http_status(error: NrpError) -> int:
+    """The HTTP status of an error that reaches the boundary: its class decides.
+
+    >>> http_status(InputError("body.scene", "no scene 'moon'")), http_status(Unavailable("", "restarting"))
+    (422, 503)
+    """
+    if isinstance(error, ApiError):
+        return error.status
+    if isinstance(error, InputError):
+        return 422
+    if isinstance(error, Unavailable):
+        return 503
+    return 500
 
 
 class _BodyTooLarge(Exception):
@@ -503,6 +519,10 @@ def _add_error_handlers(app: FastAPI, max_body: int) -> None:
         headers = {"Retry-After": str(retry)} if retry is not None else None
         return JSONResponse({"error": exc.body}, status_code=exc.status, headers=headers)
 
+    @app.exception_handler(NrpError)
+    async def nrp_error(request: Request, exc: NrpError) -> JSONResponse:   # one that no route mapped itself
+        return JSONResponse({"error": exc.to_json()}, status_code=http_status(exc))
+
     @app.exception_handler(_BodyTooLarge)
     async def body_too_large(request: Request, exc: _BodyTooLarge) -> JSONResponse:
         return _too_large(max_body)
@@ -546,7 +566,6 @@ def _invalid_request(errors: list[dict[str, Any]], prefix: str = "") -> ApiError
 
 def _parse_json_text(raw: bytes, what: str) -> Any:
     """JSON text read as strictly as a trace (``nrp.formats.json_text.parse_json``); 422 naming the place."""
-    from nrp.formats.errors import InputError
     from nrp.formats.json_text import parse_json
 
     kind = "invalid_trace" if what == "trace" else "invalid_request"
@@ -628,8 +647,8 @@ def _synthesis_future(state: Any, key: str, data: Any, scene: str, options: dict
             ids = state.store.add_synthesis(trace=key, scene=scene, options=options, output=output)
             loop.call_soon_threadsafe(settle, (ids, output))
         except TaskFailed as exc:
-            loop.call_soon_threadsafe(settle, None, ApiError(422 if exc.type in ("TraceError", "SceneError") else 500,
-                                                             "synthesis_failed", f"{exc.type}: {exc.message}"))
+            status = 422 if isinstance(exc.cause, InputError) else 500
+            loop.call_soon_threadsafe(settle, None, ApiError(status, "synthesis_failed", f"{exc.type}: {exc.message}"))
         except (TaskCancelled, WorkerCrashed) as exc:
             loop.call_soon_threadsafe(settle, None, ApiError(503, "synthesis_failed", str(exc)))
         except Exception as exc:

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from nrp.api.workers import TaskContext
+from nrp.formats.errors import InputError
 
 __all__ = ["convert_trace", "optimize_program", "synthesize_trace"]
 
@@ -180,8 +181,7 @@ def convert_trace(ctx: TaskContext, *, path: str, scene: str, out_dir: str, simu
             result["evaluation"] = asdict(row)
     except Exception as exc:  # every failure is an entry of the error report, never the end of the batch
         result["status"] = "error"
-        result["error"] = str(exc) if type(exc).__name__ in ("TraceError", "SceneError") \
-            else f"{type(exc).__name__}: {exc}"
+        result["error"] = str(exc) if isinstance(exc, InputError) else f"{type(exc).__name__}: {exc}"
     finally:
         _forget_demonstrations(ctx.kb)
     result["time"] = round(time.perf_counter() - t0, 3)

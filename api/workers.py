@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import pickle
 import queue
 import signal
 import threading
@@ -49,27 +50,37 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+from nrp.formats.errors import NrpError, Unavailable
+
 __all__ = ["Task", "TaskCancelled", "TaskContext", "TaskFailed", "WorkerCrashed", "WorkerPool"]
 
 ProgressCallback = Callable[[float, float, str], None]
 
 
-class TaskCancelled(Exception):
+class TaskCancelled(NrpError):
     """The task was cancelled before it finished."""
 
+    def __init__(self, message: str):
+        super().__init__("", message)
 
-class TaskFailed(Exception):
-    """The task function raised: ``type`` is the exception's class name."""
 
-    def __init__(self, type: str, message: str, details: str = ""):
-        super().__init__(message)
+class TaskFailed(NrpError):
+    """The task function raised: ``type`` is the exception's class name, ``cause`` the exception
+    itself when it could be sent from the worker (every :class:`~nrp.formats.errors.NrpError`
+    can), so that callers tell failures apart by class: ``isinstance(exc.cause, InputError)``."""
+
+    def __init__(self, type: str, message: str, details: str = "", cause: BaseException | None = None):
+        super().__init__("", message)
         self.type = type
-        self.message = message
         self.details = details
+        self.cause = cause
 
 
-class WorkerCrashed(Exception):
+class WorkerCrashed(Unavailable):
     """The worker process running the task died."""
+
+    def __init__(self, message: str):
+        super().__init__("", message)
 
 
 class TaskContext:
@@ -121,7 +132,7 @@ def _worker_main(conn: Any, stop: Any, nice: int, parent: int) -> None:
         try:
             result = func(ctx, **kwargs)
         except Exception as exc:  # reported to the caller, the worker lives on
-            conn.send(("error", type(exc).__name__, str(exc), traceback.format_exc()))
+            conn.send(("error", type(exc).__name__, str(exc), traceback.format_exc(), _picklable(exc)))
         else:
             conn.send(("done", result))
 
@@ -138,6 +149,15 @@ class Task:
     future: Future = field(default_factory=Future)
     state: str = "queued"
     cancel_requested: bool = False
+
+
+def _picklable(exc: BaseException) -> BaseException | None:
+    """``exc`` if it survives pickling (to send it to the parent), else ``None``."""
+    try:
+        pickle.loads(pickle.dumps(exc))
+    except Exception:
+        return None
+    return exc
 
 
 def exit_description(process: Any, wait: float = 2.0) -> str:

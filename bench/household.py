@@ -28,7 +28,8 @@ from nrp.shadow.planner import ArmModel, Planner, PlannerConfig, interpolate, st
 from nrp.shadow.sdf import scene_sdf
 from nrp.sim import household as H
 from nrp.sim import skills as S
-from nrp.sim.control import COLUMNS, Controller
+from nrp.formats.trajectories import COLUMNS
+from nrp.sim.control import Controller
 
 BOUNDS = ([-0.45, -0.65, -0.1], [1.05, 1.05, 1.1])
 

@@ -91,7 +91,7 @@ def main() -> None:
     from nrp.shadow.skills import ShadowSkill
     from nrp.shadow.spi import optimize
     from nrp.shadow.train import TrainConfig, evaluate, train_skill
-    from nrp.sim.skills import load_trajectories
+    from nrp.formats.trajectories import load_trajectories
 
     torch.set_num_threads(1)
     out = Path(args.out)

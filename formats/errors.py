@@ -14,7 +14,8 @@ The boundaries (the command line, the HTTP service, batch conversion) tell error
 by class, never by name: :class:`InputError` (a bad trace, program, scene or request: the
 user can fix it; HTTP 422, exit status 2), :class:`Unavailable` (try again later; HTTP
 503), any other :class:`NrpError` (nrp could not do it; HTTP 500). ``InputError`` is also
-a ``ValueError``, as the errors it replaced were.
+a ``ValueError``, as the errors it replaced were. Errors pickle with their attributes, so a
+worker process can hand one to its parent, which tells it apart by class as well.
 """
 
 from __future__ import annotations
@@ -35,12 +36,22 @@ class NrpError(Exception):
         where = ":".join(str(part) for part in (self.source, self.line, self.column) if part is not None)
         return ": ".join(part for part in (where, self.place, self.message) if part)
 
+    def __reduce__(self):  # pickled as its attributes, whatever a subclass's constructor takes
+        return (_rebuilt, (type(self), self.args, self.__dict__))
+
     def to_json(self) -> dict[str, object]:
         """``{"type": <class name>, "message": str(self), "place": ...}`` for reports and answers."""
         out: dict[str, object] = {"type": type(self).__name__, "message": str(self)}
         if self.place:
             out["place"] = self.place
         return out
+
+
+def _rebuilt(cls: type[NrpError], args: tuple, state: dict) -> NrpError:
+    error = cls.__new__(cls)
+    Exception.__init__(error, *args)
+    error.__dict__.update(state)
+    return error
 
 
 class InputError(NrpError, ValueError):

@@ -39,13 +39,15 @@ from concurrent.futures import Future
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
+from nrp.formats.errors import NrpError
+
 PROLOG_DIR = Path(__file__).resolve().parent / "prolog"
 ONTOLOGY_DIR = Path(__file__).resolve().parent / "ontologies"
 
 Answer = dict[str, Any]
 
 
-class PrologError(RuntimeError):
+class PrologError(NrpError):
     """A goal raised a Prolog exception.
 
     ``type`` is the formal error's name (``"existence_error"``,
@@ -53,10 +55,9 @@ class PrologError(RuntimeError):
     ``term`` the exception term as Prolog prints it.
     """
 
-    def __init__(self, type: str, message: str, term: str):
-        super().__init__(message)
+    def __init__(self, type: str, message: str, term: str = ""):
+        super().__init__("", message)
         self.type = type
-        self.message = message
         self.term = term
 
 

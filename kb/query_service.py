@@ -36,6 +36,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from nrp.formats.errors import Unavailable
 from nrp.kb.bridge import PROLOG_DIR
 
 __all__ = ["QueryBusy", "QueryService", "QueryServiceDown"]
@@ -44,12 +45,18 @@ __all__ = ["QueryBusy", "QueryService", "QueryServiceDown"]
 MAX_INT_DIGITS = 4300
 
 
-class QueryBusy(RuntimeError):
+class QueryBusy(Unavailable):
     """Every query thread is busy and the backlog is full: try again in a moment."""
 
+    def __init__(self, message: str):
+        super().__init__("", message)
 
-class QueryServiceDown(RuntimeError):
+
+class QueryServiceDown(Unavailable):
     """The query process is not answering (it died, or is starting again)."""
+
+    def __init__(self, message: str):
+        super().__init__("", message)
 
 
 class _IntegerTooLong(ValueError):

@@ -39,7 +39,8 @@ import torch
 
 from nrp.shadow.params import ParamLayout, skill_params
 from nrp.shadow.tensors import EOS, SUCCESS, pad
-from nrp.sim.skills import SkillResult, TrajectoryBatch, load_trajectories, save_trajectories
+from nrp.formats.trajectories import TrajectoryBatch, load_trajectories, save_trajectories
+from nrp.sim.skills import SkillResult
 from nrp.formats.namespaces import NRP
 from nrp.formats.program import Program, Skill, Subprogram
 from nrp.formats.skill_types import SKILL_TYPES

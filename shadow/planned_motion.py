@@ -2,7 +2,7 @@
 
 :class:`PlannedMotion` is a shadow skill whose prior is the planner (seed 3.3.1.2): from the
 start configurations and goal poses of B motions it plans (differentiably) and returns the
-trajectory tensor in the column layout of :data:`nrp.sim.control.COLUMNS`::
+trajectory tensor in the column layout of :data:`nrp.formats.trajectories.COLUMNS`::
 
     motion = PlannedMotion(planner, rate=50)
     out = motion(start_q, goal)                  # start_q (B, 6), goal (B, 7) world
@@ -38,7 +38,8 @@ from nrp.shadow.planner import (ArmModel, PlanResult, Planner, PlannerConfig, _g
                             straight_line)
 from nrp.shadow.sdf import SignedDistanceField, scene_sdf
 from nrp.sim import robot as R
-from nrp.sim.control import COLUMNS, Controller
+from nrp.formats.trajectories import COLUMNS
+from nrp.sim.control import Controller
 from nrp.sim.kinematics import matrix_to_pose7
 
 __all__ = ["MotionPlan", "PlannedMotion", "PlannedMotionOutput", "fit_ends", "hand_paths", "held_spheres",
@@ -47,7 +48,7 @@ __all__ = ["MotionPlan", "PlannedMotion", "PlannedMotionOutput", "fit_ends", "ha
 
 @dataclass
 class PlannedMotionOutput:
-    """``trajectory`` (B, T, 22) in :data:`nrp.sim.control.COLUMNS`; ``result`` the plan."""
+    """``trajectory`` (B, T, 22) in :data:`nrp.formats.trajectories.COLUMNS`; ``result`` the plan."""
 
     trajectory: torch.Tensor
     result: PlanResult

@@ -1,6 +1,6 @@
 """Trajectory tensors ``(B, L, D)``: the layout shared by shadow skills, programs and objectives.
 
-A trajectory is a time series of ``D = 22`` wide rows in :data:`nrp.sim.control.COLUMNS` order::
+A trajectory is a time series of ``D = 22`` wide rows in :data:`nrp.formats.trajectories.COLUMNS` order::
 
     [eos, success, x y z qx qy qz qw, q1..q6, gripper, fx fy fz tx ty tz]
 
@@ -25,7 +25,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from nrp.sim.control import COLUMNS
+from nrp.formats.trajectories import COLUMNS
 
 __all__ = ["COLUMNS", "EOS", "GRIPPER", "JOINTS", "POS", "QUAT", "STATE", "SUCCESS", "WIDTH", "WRENCH",
            "FORCE", "pad", "subsample", "valid_steps"]

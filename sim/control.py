@@ -9,7 +9,7 @@ robot's state at a fixed rate. Everything the skills (:mod:`nrp.sim.skills`) do 
     q_goal = ...                                # (6,) joint goal
     ctl.begin_record()
     ctl.move_joints(q_goal, duration=2.0)       # interpolated joint targets for the position servos
-    rows = ctl.end_record(success=True)         # (T, 22) trajectory, see COLUMNS
+    rows = ctl.end_record(success=True)         # (T, 22) trajectory, see nrp.formats.trajectories.COLUMNS
 
 Joint-space control
     The arm's actuators are position servos (gravity compensated by the model). The controller
@@ -40,7 +40,7 @@ Gripper
 
 Recording
     :attr:`Controller.rate` Hz (50 by default), rows ``[eos, success, tcp x y z qx qy qz qw,
-    6 arm joints, gripper opening, fx fy fz tx ty tz]`` (:data:`COLUMNS`); the wrench is the
+    6 arm joints, gripper opening, fx fy fz tx ty tz]`` (:data:`nrp.formats.trajectories.COLUMNS`); the wrench is the
     tared one of :meth:`wrench` (unfiltered). Skills start and end on the sampling grid, so a
     skill's trajectory has its first row at its start and its last row at its end.
 
@@ -57,20 +57,17 @@ from typing import Callable
 import mujoco
 import numpy as np
 
+from nrp.formats.trajectories import COLUMNS
 from nrp.sim import robot as R
 
-__all__ = ["COLUMNS", "Contact", "Controller", "Trapezoid", "pose_from_matrix", "rotation_error",
+__all__ = ["Contact", "Controller", "Trapezoid", "pose_from_matrix", "rotation_error",
            "rotvec_matrix", "trapezoid"]
 
-#: The columns of a recorded trajectory row.
 #: Contacts shallower than this (m) along a planned path are touching, not colliding.
 PATH_CONTACT_TOLERANCE = 5e-4
 #: Largest joint step (rad) between the samples of a joint path that are checked for contacts.
 PATH_STEP = 0.005
 
-COLUMNS: tuple[str, ...] = ("eos", "success", "x", "y", "z", "qx", "qy", "qz", "qw",
-                            *(f"q{i}" for i in range(1, 7)), "gripper",
-                            "fx", "fy", "fz", "tx", "ty", "tz")
 
 #: Geoms of the gripper that may touch a held object (its pads and finger links).
 FINGER_GEOMS = ("left_pad", "right_pad", "left_finger_link", "right_finger_link")

@@ -8,7 +8,7 @@
     goal = {"relation": "hangs_on", "object": scene.iri("HealingSalve_0"), "target": scene.iri("ShelfMountingBar_0")}
     report = run_program(program, scene, perturb_seed=3, goal=goal)
     report.success, report.task_success, report.failed     # (True, True, None)
-    report.skill_results[0].trajectory.shape                 # (T, 22), see sim.control.COLUMNS
+    report.skill_results[0].trajectory.shape                 # (T, 22), see nrp.formats.trajectories.COLUMNS
     save_trajectories("run.npz", report.skill_results)       # for training
 
 The scene is reset to its initial state (keyframe ``home``, bars at their nominal places)
@@ -27,7 +27,8 @@ from typing import Any, Mapping, Sequence
 from nrp.sim.control import Controller
 from nrp.sim.goals import GoalCheck, check_goal
 from nrp.sim.perturb import Perturbation, perturb, unperturb
-from nrp.sim.skills import SkillResult, execute_skill, load_trajectories, save_trajectories
+from nrp.formats.trajectories import load_trajectories, save_trajectories
+from nrp.sim.skills import SkillResult, execute_skill
 
 __all__ = ["ExecutionReport", "load_trajectories", "run_program", "save_trajectories"]
 

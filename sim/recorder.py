@@ -46,6 +46,8 @@ import numpy as np
 from . import demo_env as E
 from .hand import ScriptedHand, Segment, quat_angle
 
+from nrp.formats.errors import NrpError
+
 SAMPLE_HZ = 30
 SUPPORT_LIN = 0.02          # m/s
 SUPPORT_ANG = 0.5           # rad/s
@@ -62,8 +64,11 @@ ROUND = 5
 G = 9.81
 
 
-class RecordingError(RuntimeError):
+class RecordingError(NrpError):
     """A scripted demonstration did not do what it should have done in the physics."""
+
+    def __init__(self, message: str):
+        super().__init__("", message)
 
 
 def debounce(x: np.ndarray, min_run: int = MIN_RUN, min_gap: int = MIN_GAP) -> np.ndarray:

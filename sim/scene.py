@@ -40,6 +40,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from nrp.formats.errors import InputError
 from nrp.formats.namespaces import scene_namespace
 from nrp.formats.namespaces import PREFIXES
 from nrp.kb.bridge import KnowledgeBase, quote_atom
@@ -65,7 +66,7 @@ TCP_IN_PRODUCT = np.array([[1.0, 0.0, 0.0],
                            [0.0, -1.0, 0.0]])
 
 
-class SceneError(ValueError):
+class SceneError(InputError):
     """A scene's files are missing, malformed or inconsistent.
 
     ``file`` is the file at fault, ``problems`` the list of problems found (the message
@@ -75,7 +76,10 @@ class SceneError(ValueError):
     def __init__(self, file: str | Path, problems: list[str] | str):
         self.file = Path(file)
         self.problems = [problems] if isinstance(problems, str) else list(problems)
-        super().__init__("\n".join(f"{self.file.name}: {p}" for p in self.problems))
+        super().__init__("", "\n".join(f"{self.file.name}: {p}" for p in self.problems), str(self.file))
+
+    def __str__(self) -> str:
+        return self.message
 
 
 @dataclass(frozen=True)

@@ -62,31 +62,28 @@ skill's start when the tool touches nothing, see :mod:`nrp.sim.control`):
     Samples ``attempts`` goal poses in the box (the centre first, then uniform), and moves
     like ``move_to_point`` to the first reachable one with a collision-free path.
 
-Every skill records its trajectory (:data:`nrp.sim.control.COLUMNS`, 50 Hz);
+Every skill records its trajectory (:data:`nrp.formats.trajectories.COLUMNS`, 50 Hz);
 :func:`save_trajectories` writes many to one ``.npz`` and :func:`load_trajectories` reads it.
 """
 from __future__ import annotations
 
 import functools
 import inspect
-import json
 import math
 import time
 import zlib
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from nrp.sim import robot as R
-from nrp.sim.control import COLUMNS, Controller, Trapezoid, rotation_error, rotvec_matrix, trapezoid
+from nrp.sim.control import Controller, Trapezoid, rotation_error, rotvec_matrix, trapezoid
 
-__all__ = ["SKILLS", "SkillResult", "TrajectoryBatch", "execute_skill", "grasp", "insert", "load_trajectories",
+__all__ = ["SKILLS", "SkillResult", "execute_skill", "grasp", "insert",
            "close_gripper", "move_linear", "move_linear_relative_contact", "move_to_point", "move_to_region",
-           "open_gripper", "release", "save_trajectories", "spiral_search_relative", "spiral_points"]
+           "open_gripper", "release", "spiral_search_relative", "spiral_points"]
 
-TRAJECTORY_FORMAT = "nrp-trajectories/1"
 POS_TOL = 0.002            # arrival tolerances of the motion skills (m, rad)
 ROT_TOL = 0.01
 JOINT_VEL = 1.0            # joint speed / acceleration limits of joint-space motions (rad/s, rad/s^2)
@@ -100,7 +97,7 @@ INSERT_GAIN = 0.002        # lateral admittance of insert (m/s per N)
 class SkillResult:
     """The outcome of one skill execution.
 
-    ``trajectory`` is (T, 22) with the columns :data:`nrp.sim.control.COLUMNS` (EOS token 1 on
+    ``trajectory`` is (T, 22) with the columns :data:`nrp.formats.trajectories.COLUMNS` (EOS token 1 on
     the last row, success token on every row); ``duration`` is simulated seconds (``start_time``
     the simulation time at the start, ``wall_time`` the wall-clock seconds it took); ``skill``,
     ``name`` and ``params`` (plain values) say what ran; ``info`` holds skill-specific
@@ -735,95 +732,3 @@ def execute_skill(ctl: Controller, skill) -> SkillResult:
         raise ValueError(f"no simulation of skill type {skill.type!r}")
     values = {k: p.value for k, p in skill.params.items()}
     return SKILLS[skill.type](ctl, **values, name=skill.name)
-
-
-# --------------------------------------------------------------------------- trajectories on disk
-
-
-@dataclass
-class TrajectoryBatch:
-    """Trajectories read by :func:`load_trajectories`.
-
-    ``trajectories`` is (N, L, 22): each padded to the longest by repeating its last row (EOS
-    token 1), ``lengths`` (N,) the real lengths; ``columns`` names the 22 columns.
-    """
-
-    trajectories: np.ndarray
-    lengths: np.ndarray
-    columns: tuple[str, ...]
-    skill_types: list[str]
-    skill_names: list[str]
-    params: list[dict[str, Any]]
-    success: np.ndarray
-    reasons: list[str]
-    durations: np.ndarray
-    rate: float
-    meta: dict[str, Any]
-
-    def __len__(self) -> int:
-        return len(self.lengths)
-
-    def trajectory(self, i: int) -> np.ndarray:
-        """(lengths[i], 22) the ``i``-th trajectory without padding."""
-        return self.trajectories[i, :self.lengths[i]]
-
-
-def _flatten(results: Iterable[Any]) -> list[SkillResult]:
-    out: list[SkillResult] = []
-    for r in results:
-        if isinstance(r, SkillResult):
-            out.append(r)
-        elif hasattr(r, "skill_results"):
-            out.extend(r.skill_results)
-        else:
-            out.extend(_flatten(r))
-    return out
-
-
-def save_trajectories(path: str | Path, results: Iterable[Any], meta: Mapping[str, Any] | None = None,
-                      rate: float = 50.0) -> Path:
-    """Write skill trajectories to an ``.npz`` (no pickles) and return its path.
-
-    ``results``: :class:`SkillResult` s, execution reports (their ``skill_results``) or lists of
-    them. Arrays: ``trajectories`` (N, L, 22) padded with the last row, ``lengths``, ``columns``,
-    ``skill_types``, ``skill_names``, ``params`` (JSON), ``success``, ``reasons``, ``durations``,
-    ``rate``, ``meta`` (JSON), ``format``.
-
-    >>> save_trajectories("/tmp/run.npz", report.skill_results)        # doctest: +SKIP
-    >>> load_trajectories("/tmp/run.npz").trajectory(0)[:, 2:5]        # doctest: +SKIP
-    """
-    items = _flatten([results] if isinstance(results, SkillResult) or hasattr(results, "skill_results") else results)
-    lengths = np.array([len(r.trajectory) for r in items], dtype=np.int64)
-    width = len(COLUMNS)
-    L = int(lengths.max()) if len(items) else 0
-    batch = np.zeros((len(items), L, width))
-    for i, r in enumerate(items):
-        t = np.asarray(r.trajectory, float).reshape(-1, width)
-        if len(t):
-            batch[i, :len(t)] = t
-            batch[i, len(t):] = t[-1]
-            batch[i, len(t):, 0] = 1.0
-    path = Path(path)
-    np.savez_compressed(
-        path, format=np.array(TRAJECTORY_FORMAT), trajectories=batch, lengths=lengths,
-        columns=np.array(COLUMNS), skill_types=np.array([r.skill for r in items], dtype=str),
-        skill_names=np.array([r.name for r in items], dtype=str),
-        params=np.array([json.dumps(r.params) for r in items], dtype=str),
-        success=np.array([r.success for r in items], dtype=bool),
-        reasons=np.array([r.reason for r in items], dtype=str),
-        durations=np.array([r.duration for r in items], dtype=float),
-        rate=np.array(float(rate)), meta=np.array(json.dumps(dict(meta or {}))))
-    return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
-
-
-def load_trajectories(path: str | Path) -> TrajectoryBatch:
-    """Read a file written by :func:`save_trajectories`."""
-    with np.load(path, allow_pickle=False) as z:
-        if str(z["format"]) != TRAJECTORY_FORMAT:
-            raise ValueError(f"{path}: not an {TRAJECTORY_FORMAT} file")
-        return TrajectoryBatch(
-            trajectories=z["trajectories"], lengths=z["lengths"], columns=tuple(str(c) for c in z["columns"]),
-            skill_types=[str(s) for s in z["skill_types"]], skill_names=[str(s) for s in z["skill_names"]],
-            params=[json.loads(str(p)) for p in z["params"]], success=z["success"],
-            reasons=[str(s) for s in z["reasons"]], durations=z["durations"], rate=float(z["rate"]),
-            meta=json.loads(str(z["meta"])))

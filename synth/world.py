@@ -24,6 +24,7 @@ import mujoco
 import numpy as np
 import torch
 
+from nrp.formats.errors import NrpError
 from nrp.sim import robot as R
 from nrp.sim.control import PATH_CONTACT_TOLERANCE, PATH_STEP
 from nrp.sim.kinematics import Kinematics
@@ -82,8 +83,11 @@ def clear_ik_cache() -> None:
     _IK_CACHE.clear()
 
 
-class Infeasible(Exception):
+class Infeasible(NrpError):
     """A motion or grasp that the robot cannot do in this scene; the message says why."""
+
+    def __init__(self, message: str):
+        super().__init__("", message)
 
 
 @dataclass

@@ -19,7 +19,7 @@ from nrp.sim.execute import ExecutionReport, run_program
 from nrp.sim.goals import GoalCheck, check_goal, product_hangs_on_bar, product_in_basket, product_on
 from nrp.sim.perturb import perturb, unperturb
 from nrp.sim.scene import load_scene
-from nrp.sim.skills import load_trajectories, save_trajectories
+from nrp.formats.trajectories import load_trajectories, save_trajectories
 from nrp.formats.program import Program, Skill
 
 PROGRAM = Path(__file__).resolve().parent / "data" / "sim" / "lab_hang.json"

@@ -14,7 +14,7 @@ from nrp.shadow.data import (SkillDataset, collect, load_executions, peg_search_
                          save_executions, summarize, worker_pool)
 from nrp.shadow.skills import ShadowSkill
 from nrp.sim.cells import HOLE_PLATE, HOLE_PLATE_GEOMS, PegCell
-from nrp.sim.skills import load_trajectories
+from nrp.formats.trajectories import load_trajectories
 from nrp.formats.namespaces import NRP
 from nrp.formats.program import Program, Skill, Subprogram
 

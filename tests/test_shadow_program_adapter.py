@@ -15,7 +15,7 @@ from nrp.shadow.program import ShadowProgram
 from nrp.shadow.tensors import EOS, SUCCESS
 from nrp.shadow.train import TrainConfig, evaluate_adapter, train_adapter
 from nrp.sim.cells import PegCell
-from nrp.sim.skills import load_trajectories
+from nrp.formats.trajectories import load_trajectories
 from nrp.formats.program import Program, Subprogram
 
 BOX = {"peg/search.extents_x": (0.002, 0.014), "peg/search.extents_y": (0.002, 0.014),
@@ -91,7 +91,7 @@ def test_data_that_does_not_fit_the_program_is_refused(path, tmp_path):
         ProgramDataset.load(path, small_shadow(other))
     with pytest.raises(ValueError, match=r"peg/touch: its shadow skill's dt 0.13 s is not a whole number"):
         ProgramDataset.load(path, ShadowProgram.build(peg_search_program(), steps=10, dt=0.13))
-    from nrp.sim.skills import save_trajectories
+    from nrp.formats.trajectories import save_trajectories
     bare = save_trajectories(tmp_path / "bare.npz", [])
     with pytest.raises(ValueError, match="no execution index per row"):
         ProgramDataset.load(bare, small_shadow())

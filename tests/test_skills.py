@@ -15,7 +15,8 @@ import pytest
 from nrp.sim import robot as R
 from nrp.sim import skills as S
 from nrp.sim.cells import HOLE_HALF, HOLE_PLATE, PEG_HALF, PLATE_TOP, SOLID_PLATE, STAND_TOP, PegCell, above, down, peg_cell
-from nrp.sim.control import COLUMNS, Controller, trapezoid
+from nrp.formats.trajectories import COLUMNS, load_trajectories, save_trajectories
+from nrp.sim.control import Controller, trapezoid
 from nrp.formats.program import Skill
 from nrp.formats.skill_types import SKILL_TYPES
 
@@ -238,8 +239,8 @@ def test_trajectories_have_the_seed_layout_and_round_trip(cell, tmp_path):
         assert np.allclose(np.linalg.norm(t[:, 5:9], axis=1), 1.0)
     assert results[0].name == "approach" and results[0].skill == "move_to_point"
     assert np.allclose(results[1].trajectory[0, 2:9], results[0].trajectory[-1, 2:9], atol=1e-3)
-    path = S.save_trajectories(tmp_path / "run.npz", results, meta={"program": "test"})
-    back = S.load_trajectories(path)
+    path = save_trajectories(tmp_path / "run.npz", results, meta={"program": "test"})
+    back = load_trajectories(path)
     assert len(back) == 2 and back.columns == COLUMNS and back.meta == {"program": "test"}
     assert back.skill_types == ["move_to_point", "move_linear_relative_contact"]
     assert back.params[1]["max_distance"] == 0.005 and back.params[0]["goal"][3:] == [1.0, 0.0, 0.0, 0.0]

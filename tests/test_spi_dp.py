@@ -14,7 +14,7 @@ from nrp.shadow.planner import ArmModel, Planner, PlannerConfig
 from nrp.shadow.sdf import scene_sdf
 from nrp.shadow.spi_dp import motion_constraint_cost, spi_dp
 from nrp.sim import robot as R
-from nrp.sim.control import COLUMNS
+from nrp.formats.trajectories import COLUMNS
 from nrp.sim.execute import run_program
 from nrp.formats.namespaces import NRP
 from nrp.formats.program import Program, Skill, Subprogram
