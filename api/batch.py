@@ -201,7 +201,7 @@ def _write_csv(path: Path, results: list[dict[str, Any]]) -> None:
 
 def summary_table(summary: BatchSummary) -> str:
     """The table printed at the end: per product variant, or Table 4.1/4.2 when simulated."""
-    from nrp.sim.evaluate import DemoResult, table, variant_of
+    from nrp.synth.evaluate import DemoResult, table, variant_of
 
     rows = [r for r in summary.results if r.get("evaluation")]
     lines = []

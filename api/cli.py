@@ -313,8 +313,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.render:
         os.environ.setdefault("MUJOCO_GL", "osmesa")   # before mujoco is imported
     from nrp.kb.bridge import KnowledgeBase
-    from nrp.sim.evaluate import goal_for, parse_goal, render
-    from nrp.sim.execute import run_program
+    from nrp.synth.evaluate import goal_for, parse_goal, render
+    from nrp.sim.skills.execute import run_program
     from nrp.sim.scene import SceneError, load_scene
     from nrp.formats.program import Program
     from nrp.formats.values import ProgramError
@@ -351,7 +351,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     import time
 
     from nrp.kb.bridge import KnowledgeBase
-    from nrp.sim.evaluate import Checkpoint, evaluate_demos, plot, table, write_csv
+    from nrp.synth.evaluate import Checkpoint, evaluate_demos, plot, table, write_csv
     from nrp.sim.scene import SceneError, load_scene
 
     folder = Path(args.folder)
@@ -406,7 +406,7 @@ def _write(path: Path, text: str) -> None:
 
 # --------------------------------------------------------------------- record
 def cmd_record(args: argparse.Namespace) -> int:
-    from nrp.sim.record import RecordingError, main_record
+    from nrp.sim.demo.record import RecordingError, main_record
 
     try:
         trace = main_record(args.scenario, args.seed, args.output, interrupt=args.interrupt, glitch=args.glitch)

@@ -144,7 +144,7 @@ def convert_trace(ctx: TaskContext, *, path: str, scene: str, out_dir: str, simu
     """
     from dataclasses import asdict
 
-    from nrp.sim.evaluate import evaluate_demo
+    from nrp.synth.evaluate import evaluate_demo
     from nrp.synth import neem
     from nrp.formats.program_text import to_text
     from nrp.synth.synthesis import synthesize

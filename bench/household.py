@@ -26,8 +26,9 @@ import torch
 
 from nrp.shadow.planner import ArmModel, Planner, PlannerConfig, interpolate, straight_line
 from nrp.shadow.sdf import scene_sdf
-from nrp.sim import household as H
+from nrp.sim.cells import household as H
 from nrp.sim import skills as S
+from nrp.sim.skills import joint as J
 from nrp.formats.trajectories import COLUMNS
 from nrp.sim.control import Controller
 
@@ -80,7 +81,7 @@ def main() -> None:
     ctl.held = ctl.between_pads()
     init_hits = []
     for t in range(n_t):
-        hits = ctl.path_contacts(S._densify(init[t * n_d, :, :6].numpy()))
+        hits = ctl.path_contacts(J._densify(init[t * n_d, :, :6].numpy()))
         init_hits.append(hits[0] if hits else None)
     t0 = time.perf_counter()
     result = planner.plan(start, goals, init=init, demo=demo)

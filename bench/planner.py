@@ -25,7 +25,7 @@ import torch
 
 from nrp.shadow.planner import ArmModel, Planner, PlannerConfig, straight_line
 from nrp.shadow.sdf import scene_sdf
-from nrp.sim import household as H
+from nrp.sim.cells import household as H
 from nrp.sim.control import Controller
 
 BOUNDS = ([-0.45, -0.65, -0.1], [1.05, 1.05, 1.1])

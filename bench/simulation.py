@@ -40,7 +40,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from nrp.kb.bridge import KnowledgeBase
-    from nrp.sim.execute import run_program
+    from nrp.sim.skills.execute import run_program
     from nrp.sim.scene import load_scene
     from nrp.formats.program import Program
 

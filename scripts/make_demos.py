@@ -22,8 +22,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from nrp.sim.demo_env import VARIANTS  # noqa: E402
-from nrp.sim.record import RecordingError, record, save_trace  # noqa: E402
+from nrp.sim.demo.env import VARIANTS
+from nrp.sim.demo.record import RecordingError, record, save_trace
 
 PER_VARIANT = {"hang": 4, "unhang": 3, "place": 3}
 SPECIAL = [("hang", "interrupted", {"interrupt": True}, "hangingdummy"),

@@ -40,7 +40,7 @@ import torch
 from nrp.shadow.params import ParamLayout, skill_params
 from nrp.shadow.tensors import EOS, SUCCESS, pad
 from nrp.formats.trajectories import TrajectoryBatch, load_trajectories, save_trajectories
-from nrp.sim.skills import SkillResult
+from nrp.sim.skills.outcome import SkillResult
 from nrp.formats.namespaces import NRP
 from nrp.formats.program import Program, Skill, Subprogram
 from nrp.formats.skill_types import SKILL_TYPES
@@ -187,7 +187,7 @@ def _run_one(job: tuple[int, dict, dict, list[float]]) -> tuple[int, list[dict]]
     """Worker: execute the program of ``job = (index, program, values, offset)`` in this
     process's peg cell; returns ``(index, skill results as plain dicts)``."""
     global _WORKER_CELL
-    from nrp.sim.cells import PegCell
+    from nrp.sim.cells.peg import PegCell
 
     index, program_json, values, offset = job
     if _WORKER_CELL is None:
@@ -241,7 +241,7 @@ def collect(program: Program, n: int, *, vary: Sequence[str] = SEARCH_PARAMS,
 
     todo = [i for i in range(n) if i not in runs]
     if workers <= 1:
-        from nrp.sim.cells import PegCell
+        from nrp.sim.cells.peg import PegCell
 
         cell = cell or PegCell()
         for i in todo:

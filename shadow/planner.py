@@ -60,7 +60,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Iterable, NamedTuple, Optional, Sequence
+from typing import NamedTuple, Sequence
 
 import mujoco
 import numpy as np
@@ -68,9 +68,10 @@ import torch
 
 from nrp.shadow.sdf import SignedDistanceField
 from nrp.sim import robot as R
+from nrp.sim.geometry import cylinder_spheres, pose_to_matrix
 
 __all__ = ["ArmModel", "ArmState", "FactorErrors", "PlanResult", "Planner", "PlannerConfig",
-           "cylinder_spheres", "interpolate", "retarget", "sample", "solve_block_tridiagonal", "straight_line", "to_matrix"]
+           "interpolate", "retarget", "sample", "solve_block_tridiagonal", "straight_line", "to_matrix"]
 
 DOF = 6
 STATE = 2 * DOF
@@ -246,27 +247,6 @@ def retarget(theta: torch.Tensor, goal_q: torch.Tensor, duration: float) -> torc
     return theta + straight_line(torch.zeros_like(delta), delta, N, duration)
 
 
-def cylinder_spheres(radius: float, half_length: float, pose=None, spacing: float | None = None) -> np.ndarray:
-    """(K, 4) spheres ``[x, y, z, r]`` covering a cylinder (axis = z of ``pose`` (4, 4) or (7,)).
-
-    The axis is cut into K equal pieces no longer than ``spacing`` (default ``radius``, at most
-    5 cm); a sphere sits at the middle of each with radius ``sqrt(radius^2 + (piece/2)^2)``, so
-    the union contains the cylinder (flat caps included) and pokes out of each cap by less
-    than ``0.62 radius``.
-
-    >>> cylinder_spheres(0.04, 0.06).shape
-    (3, 4)
-    """
-    s = min(radius, 0.05) if spacing is None else spacing
-    n = max(int(math.ceil(2 * half_length / s - 1e-9)), 1)
-    piece = 2 * half_length / n
-    z = -half_length + piece * (np.arange(n) + 0.5)
-    T = R.pose_to_matrix(pose)
-    centres = (T[:3, :3] @ np.stack([np.zeros(n), np.zeros(n), z]) + T[:3, 3:4]).T
-    r = math.sqrt(radius ** 2 + (piece / 2) ** 2)
-    return np.concatenate([centres, np.full((n, 1), r)], axis=1)
-
-
 # --------------------------------------------------------------------------- robot model
 
 
@@ -347,7 +327,7 @@ class ArmModel:
         self.dtype, self.device = dtype, torch.device(device)
         self.kin = Kinematics(dtype=dtype, device=device, gripper=gripper)
         m = self.kin.model
-        self.mount = torch.as_tensor(R.pose_to_matrix(mount), dtype=dtype, device=self.device)
+        self.mount = torch.as_tensor(pose_to_matrix(mount), dtype=dtype, device=self.device)
         data = mujoco.MjData(m)
         mujoco.mj_kinematics(m, data)     # qpos0: arm at zero, fingers open
         chain_frames = list(self.kin.chain.get_frame_names(exclude_fixed=False))

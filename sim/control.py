@@ -59,9 +59,9 @@ import numpy as np
 
 from nrp.formats.trajectories import COLUMNS
 from nrp.sim import robot as R
+from nrp.sim.geometry import descends, matrix_to_pose, robot_bodies, rotation_error
 
-__all__ = ["Contact", "Controller", "Trapezoid", "pose_from_matrix", "rotation_error",
-           "rotvec_matrix", "trapezoid"]
+__all__ = ["Contact", "Controller", "Trapezoid", "trapezoid"]
 
 #: Contacts shallower than this (m) along a planned path are touching, not colliding.
 PATH_CONTACT_TOLERANCE = 5e-4
@@ -79,34 +79,6 @@ FINGER_GEOMS = ("left_pad", "right_pad", "left_finger_link", "right_finger_link"
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product of two 3-vectors (``np.cross`` is slow for single vectors)."""
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
-def pose_from_matrix(T: np.ndarray) -> np.ndarray:
-    """(4, 4) -> (7,) ``[x, y, z, qx, qy, qz, qw]``."""
-    return R.matrix_to_pose(T)
-
-
-def rotation_error(R_target: np.ndarray, R_now: np.ndarray) -> np.ndarray:
-    """(3,) rotation vector (world frame) that turns ``R_now`` (3, 3) into ``R_target`` (3, 3)."""
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R_target @ R_now.T).reshape(9))
-    if q[0] < 0:
-        q = -q
-    v = np.zeros(3)
-    mujoco.mju_quat2Vel(v, q, 1.0)
-    return v
-
-
-def rotvec_matrix(v: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation of the rotation vector ``v`` (3,) (axis * angle)."""
-    angle = float(np.linalg.norm(v))
-    if angle < 1e-12:
-        return np.eye(3)
-    q = np.zeros(4)
-    mujoco.mju_axisAngle2Quat(q, np.asarray(v, float) / angle, angle)
-    m = np.zeros(9)
-    mujoco.mju_quat2Mat(m, q)
-    return m.reshape(3, 3)
 
 
 @dataclass(frozen=True)
@@ -243,12 +215,11 @@ class Controller:
             m.actuator_gainprm[self.grip_act].copy(), m.actuator_biasprm[self.grip_act].copy(),
             m.actuator_forcerange[self.grip_act].copy()))
         # bodies: the robot's subtree (from its base), the fingers
-        base = m.body(R.BASE_BODY).id
-        self.robot_bodies = frozenset(b for b in range(m.nbody) if self._descends(b, base))
+        self.robot_bodies = robot_bodies(m, R.BASE_BODY)
         self.finger_geoms = frozenset(m.geom(g).id for g in FINGER_GEOMS)
         self.pad_geoms = (m.geom(R.GRIPPER_PAD_GEOMS[0]).id, m.geom(R.GRIPPER_PAD_GEOMS[1]).id)
         gripper = m.body(R.GRIPPER_BASE_BODY).id
-        self.tool_bodies = frozenset(b for b in range(m.nbody) if self._descends(b, gripper))
+        self.tool_bodies = frozenset(b for b in range(m.nbody) if descends(m, b, gripper))
         self.scratch = mujoco.MjData(m)
         self._jp, self._jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
         mujoco.mj_forward(m, d)
@@ -264,13 +235,6 @@ class Controller:
         self._bias_com = np.zeros(3)    # lever of the bias force (sensor frame)
         self._filtered = np.zeros(6)
         self.tare()
-
-    def _descends(self, body: int, root: int) -> bool:
-        while body > 0:
-            if body == root:
-                return True
-            body = int(self.model.body_parentid[body])
-        return body == root
 
     # ------------------------------------------------------------------ state
 
@@ -293,7 +257,7 @@ class Controller:
 
     def tcp_pose(self) -> np.ndarray:
         """(7,) world pose of the TCP (measured)."""
-        return pose_from_matrix(self.tcp_matrix())
+        return matrix_to_pose(self.tcp_matrix())
 
     def gripper_opening(self) -> float:
         """Pad-to-pad opening (m)."""

@@ -50,10 +50,11 @@ import functools
 
 import re
 from pathlib import Path
-from typing import Sequence
 
 import mujoco
 import numpy as np
+
+from nrp.sim.geometry import pose_to_matrix
 
 ROBOTS_DIR = Path(__file__).resolve().parent / "robots"
 UR5E_XML = ROBOTS_DIR / "ur5e.xml"
@@ -134,49 +135,6 @@ GRIPPER_MASS = 0.9
 T_MOUNT_URBASE = np.array(
     [[0.0, 1.0, 0.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
 )
-
-
-# ---------------------------------------------------------------- poses
-def quat_xyzw_to_wxyz(q: Sequence[float]) -> np.ndarray:
-    q = np.asarray(q, dtype=float)
-    return np.array([q[3], q[0], q[1], q[2]])
-
-
-def quat_wxyz_to_xyzw(q: Sequence[float]) -> np.ndarray:
-    q = np.asarray(q, dtype=float)
-    return np.array([q[1], q[2], q[3], q[0]])
-
-
-def pose_to_matrix(pose) -> np.ndarray:
-    """Pose -> (4, 4) homogeneous matrix.
-
-    Accepts ``None`` (identity), a (3,) position, a (7,) ``[x, y, z, qx, qy,
-    qz, qw]`` pose (scalar-last quaternion) or a (4, 4) matrix.
-    """
-    if pose is None:
-        return np.eye(4)
-    p = np.asarray(pose, dtype=float)
-    if p.shape == (4, 4):
-        return p.copy()
-    T = np.eye(4)
-    if p.shape == (3,):
-        T[:3, 3] = p
-        return T
-    if p.shape == (7,):
-        T[:3, 3] = p[:3]
-        mat = np.zeros(9)
-        mujoco.mju_quat2Mat(mat, quat_xyzw_to_wxyz(p[3:]) / np.linalg.norm(p[3:]))
-        T[:3, :3] = mat.reshape(3, 3)
-        return T
-    raise ValueError(f"pose must be None, (3,), (7,) or (4,4); got shape {p.shape}")
-
-
-def matrix_to_pose(T: np.ndarray) -> np.ndarray:
-    """(4, 4) matrix -> (7,) ``[x, y, z, qx, qy, qz, qw]``."""
-    T = np.asarray(T, dtype=float)
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(T[:3, :3]).reshape(9))
-    return np.concatenate([T[:3, 3], quat_wxyz_to_xyzw(q)])
 
 
 # ---------------------------------------------------------------- specs

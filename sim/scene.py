@@ -45,6 +45,7 @@ from nrp.formats.namespaces import scene_namespace
 from nrp.formats.namespaces import PREFIXES
 from nrp.kb.bridge import KnowledgeBase, quote_atom
 from nrp.sim import robot as R
+from nrp.sim.geometry import matrix_to_pose, pose_to_matrix
 
 __all__ = ["SCENE_DIR", "Individual", "Scene", "SceneError", "list_scenes", "load_scene",
            "read_scene", "scene_graph", "grasp_tcp_pose", "prehang_tcp_pose"]
@@ -101,12 +102,6 @@ def list_scenes(directory: str | Path = SCENE_DIR) -> list[str]:
     """The names of the scenes in ``directory`` (stems with both a ``.xml`` and a ``.ttl``)."""
     d = Path(directory)
     return sorted(p.stem for p in d.glob("*.xml") if p.with_suffix(".ttl").exists())
-
-
-def _quat_xyzw(m: np.ndarray) -> np.ndarray:
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(m, dtype=float).reshape(9))
-    return R.quat_wxyz_to_xyzw(q)
 
 
 @dataclass
@@ -168,7 +163,7 @@ class Scene:
     def pose(self, iri: str, data: mujoco.MjData | None = None) -> np.ndarray:
         """(7,) world pose ``[x, y, z, qx, qy, qz, qw]`` of an individual's body or site."""
         T = self.frame_matrix(iri, data)
-        return np.concatenate([T[:3, 3], _quat_xyzw(T[:3, :3])])
+        return matrix_to_pose(T)
 
     @property
     def robot(self) -> str:
@@ -190,12 +185,12 @@ class Scene:
     def robot_base_pose(self) -> np.ndarray:
         """(7,) world pose of the robot's mount frame: ``world_T_tcp = base @ Kinematics().fk(q)``."""
         T = self.robot_mount_matrix()
-        return np.concatenate([T[:3, 3], _quat_xyzw(T[:3, :3])])
+        return matrix_to_pose(T)
 
     def to_robot(self, pose_world, robot: str | None = None) -> np.ndarray:
         """A world pose (7,) or (4, 4) as a (7,) pose in the robot's mount (kinematics) frame."""
-        T = np.linalg.inv(self.robot_mount_matrix(robot)) @ R.pose_to_matrix(pose_world)
-        return np.concatenate([T[:3, 3], _quat_xyzw(T[:3, :3])])
+        T = np.linalg.inv(self.robot_mount_matrix(robot)) @ pose_to_matrix(pose_world)
+        return matrix_to_pose(T)
 
     def unload(self, kb: KnowledgeBase) -> None:
         """Drop the scene's graph from the knowledge base."""
@@ -203,10 +198,6 @@ class Scene:
 
 
 # ------------------------------------------------------------------ tool poses
-def _pose7(T: np.ndarray) -> np.ndarray:
-    return np.concatenate([T[:3, 3], _quat_xyzw(T[:3, :3])])
-
-
 def grasp_tcp_pose(scene: Scene, product: str, standoff: float = 0.0,
                    data: mujoco.MjData | None = None) -> np.ndarray:
     """(7,) world TCP pose grasping ``product`` at its grasp point (its ``nrp:GraspPoint`` site).
@@ -220,7 +211,7 @@ def grasp_tcp_pose(scene: Scene, product: str, standoff: float = 0.0,
     T = scene.frame_matrix(grasp, data)
     T[:3, :3] = T[:3, :3] @ TCP_IN_PRODUCT
     T[:3, 3] -= standoff * T[:3, 2]
-    return _pose7(T)
+    return matrix_to_pose(T)
 
 
 def prehang_tcp_pose(scene: Scene, product: str, bar: str, standoff: float = 0.05,
@@ -249,7 +240,7 @@ def prehang_tcp_pose(scene: Scene, product: str, bar: str, standoff: float = 0.0
     T = np.eye(4)
     T[:3, :3] = Rp @ TCP_IN_PRODUCT
     T[:3, 3] = origin + Rp @ grasp
-    return _pose7(T)
+    return matrix_to_pose(T)
 
 
 def _feature(scene: Scene, thing: str, local_type: str) -> str:

@@ -24,6 +24,7 @@ import numpy as np
 
 from nrp.formats.namespaces import expand
 from nrp.sim import robot as R
+from nrp.sim.geometry import matrix_to_pose, pose_to_matrix
 from nrp.sim.scene import Scene, grasp_tcp_pose, prehang_tcp_pose
 from nrp.synth.abstraction import TaskCandidate
 from nrp.synth.designators import Knowledge, MotionDesignator, ObjectGrounding
@@ -158,7 +159,7 @@ class Plan:
 
 
 def _pose(T: np.ndarray) -> tuple[float, ...]:
-    return tuple(round(float(v), 5) for v in R.matrix_to_pose(T))
+    return tuple(round(float(v), 5) for v in matrix_to_pose(T))
 
 
 def _along_tcp_z(T: np.ndarray, d: float) -> np.ndarray:
@@ -198,7 +199,7 @@ def _grasp_poses(ctx: Context, world: World, product: str, standoff: float) -> I
     The grasp is backed off along the approach axis until the fingertips clear what the
     product rests on (2 mm), so they close on the product, not on its support.
     """
-    grasp = R.pose_to_matrix(grasp_tcp_pose(ctx.scene, product))
+    grasp = pose_to_matrix(grasp_tcp_pose(ctx.scene, product))
     for flip in (np.eye(4), FLIP):
         G = grasp @ flip
         try:
@@ -233,8 +234,8 @@ def _touch_approach(T: np.ndarray) -> np.ndarray:
 
 def _prehang(ctx: Context, world: World, product: str, bar: str, standoff: float) -> np.ndarray:
     """The TCP matrix with the held product's hole on the bar's axis, ``standoff`` before the tip."""
-    nominal_tcp = R.pose_to_matrix(prehang_tcp_pose(ctx.scene, product, bar, standoff=standoff))
-    nominal_hold = np.linalg.inv(R.pose_to_matrix(grasp_tcp_pose(ctx.scene, product))) @ \
+    nominal_tcp = pose_to_matrix(prehang_tcp_pose(ctx.scene, product, bar, standoff=standoff))
+    nominal_hold = np.linalg.inv(pose_to_matrix(grasp_tcp_pose(ctx.scene, product))) @ \
         ctx.scene.frame_matrix(product)
     return _tcp_holding(world, nominal_tcp @ nominal_hold)
 

@@ -17,21 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from nrp.formats.trace import Trace
-
-
-def slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Spherical interpolation of unit quaternions ``q0``, ``q1`` (N, 4) at ``u`` (N,) -> (N, 4)."""
-    dot = np.einsum("ij,ij->i", q0, q1)
-    q1 = np.where(dot[:, None] < 0, -q1, q1)
-    dot = np.abs(dot)
-    theta = np.arccos(np.clip(dot, -1.0, 1.0))
-    sin = np.sin(theta)
-    near = dot > 0.9995
-    safe = np.where(near, 1.0, sin)
-    w0 = np.where(near, 1.0 - u, np.sin((1.0 - u) * theta) / safe)
-    w1 = np.where(near, u, np.sin(u * theta) / safe)
-    q = w0[:, None] * q0 + w1[:, None] * q1
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
+from nrp.sim.geometry import slerp
 
 
 class TFStore:

@@ -27,6 +27,7 @@ import torch
 from nrp.formats.errors import NrpError
 from nrp.sim import robot as R
 from nrp.sim.control import PATH_CONTACT_TOLERANCE, PATH_STEP
+from nrp.sim.geometry import descends, matrix_to_pose, pose_to_matrix, robot_bodies, slerp_matrix
 from nrp.sim.kinematics import Kinematics
 from nrp.sim.scene import Scene
 
@@ -105,14 +106,12 @@ class World:
         self._data = mujoco.MjData(m)
         self._data.qpos[:] = self.scene.data.qpos
         self._arm_qpos = np.array([m.jnt_qposadr[m.joint(n).id] for n in R.ARM_JOINT_NAMES])
-        base = m.body(R.BASE_BODY).id
-        robot_root = m.body_rootid[base]
-        self._robot_bodies = {b for b in range(m.nbody) if m.body_rootid[b] == robot_root}
+        self._robot_bodies = robot_bodies(m, R.BASE_BODY)
         self._robot_mask = np.zeros(m.nbody, dtype=bool)
         self._robot_mask[list(self._robot_bodies)] = True
         self._tcp_site = m.site(R.TCP_SITE).id
         gripper = m.body(R.GRIPPER_BASE_BODY).id
-        self._tool_mask = np.array([_descends(m, b, gripper) for b in range(m.nbody)])
+        self._tool_mask = np.array([descends(m, b, gripper) for b in range(m.nbody)])
         self._mount = self.scene.robot_mount_matrix()
         self._mount_inv = np.linalg.inv(self._mount)
 
@@ -132,11 +131,11 @@ class World:
 
     def tcp_pose(self) -> np.ndarray:
         """(7,) world pose of the TCP now."""
-        return R.matrix_to_pose(self.tcp_matrix())
+        return matrix_to_pose(self.tcp_matrix())
 
     def solve(self, pose_world, q_near: np.ndarray | None = None, seeds: int = 8) -> np.ndarray:
         """Joint configuration (6,) for a world TCP pose, closest to ``q_near``; raises Infeasible."""
-        target = self._mount_inv @ R.pose_to_matrix(pose_world)
+        target = self._mount_inv @ pose_to_matrix(pose_world)
         ref = self.q if q_near is None else q_near
         ok, q = _solve_ik(target, np.asarray(ref, dtype=float), seeds)
         if not ok:
@@ -236,7 +235,7 @@ class World:
         Joint-space motions check the straight joint-space path; linear ones solve IK along
         the straight Cartesian line, which must stay continuous (no jump between solutions).
         """
-        goal = R.pose_to_matrix(pose_world)
+        goal = pose_to_matrix(pose_world)
         if linear:
             qs = self._linear_path(goal)
             if not np.all((qs[-1] >= R.JOINT_LIMITS_LOWER) & (qs[-1] <= R.JOINT_LIMITS_UPPER)):
@@ -282,7 +281,7 @@ class World:
         Ts = np.repeat(start[None], len(us), axis=0)
         Ts[:, :3, 3] = (1 - us)[:, None] * start[:3, 3] + us[:, None] * goal[:3, 3]
         for k, u in enumerate(us):
-            Ts[k, :3, :3] = _slerp_matrix(start[:3, :3], goal[:3, :3], u)
+            Ts[k, :3, :3] = slerp_matrix(start[:3, :3], goal[:3, :3], u)
         q_goal = self.solve(goal, self.q, seeds=2)
         guesses = self.q + us[:, None] * (q_goal - self.q)
         res = kinematics().ik(torch.as_tensor(self._mount_inv @ Ts), seeds=1, q0=torch.as_tensor(guesses))
@@ -339,9 +338,9 @@ class World:
         top = -np.inf
         for g in range(m.ngeom):
             b = m.geom_bodyid[g]
-            if b in self._robot_bodies or _descends(m, b, held_root) or m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0:
+            if b in self._robot_bodies or descends(m, b, held_root) or m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0:
                 continue
-            if onto_root is not None and not _descends(m, b, onto_root):
+            if onto_root is not None and not descends(m, b, onto_root):
                 continue
             g_lo, g_hi = _geom_aabb(m, self._data, g)
             if g_lo[0] < hi[0] and g_hi[0] > lo[0] and g_lo[1] < hi[1] and g_hi[1] > lo[1] and g_lo[2] < hi[2]:
@@ -360,20 +359,13 @@ class World:
         return float(self.tcp_matrix()[2, 3] - self.held_aabb()[0][2])
 
 
-def _slerp_matrix(Ra: np.ndarray, Rb: np.ndarray, u: float) -> np.ndarray:
-    from scipy.spatial.transform import Rotation, Slerp
-
-    rots = Rotation.from_matrix(np.stack([Ra, Rb]))
-    return Slerp([0.0, 1.0], rots)([u]).as_matrix()[0]
-
-
 def body_aabb(scene: Scene, iri: str, data: mujoco.MjData | None = None,
               own: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """World axis-aligned bounds ``(lo (3,), hi (3,))`` of an individual's body and its
     children (``own``: of its body alone, e.g. a table without what is mounted on it)."""
     m, d = scene.model, scene.data if data is None else data
     root = m.body(scene.individuals[scene.iri(iri)].frame).id
-    bodies = {root} if own else {b for b in range(m.nbody) if _descends(m, b, root)}
+    bodies = {root} if own else {b for b in range(m.nbody) if descends(m, b, root)}
     boxes = [_geom_aabb(m, d, g) for g in range(m.ngeom) if m.geom_bodyid[g] in bodies]
     if not boxes:
         p = d.xpos[root]
@@ -389,9 +381,3 @@ def _geom_aabb(m: mujoco.MjModel, d: mujoco.MjData, g: int) -> tuple[np.ndarray,
     center, half = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
     pts = d.geom_xpos[g] + (center + half * _CORNERS) @ d.geom_xmat[g].reshape(3, 3).T
     return pts.min(axis=0), pts.max(axis=0)
-
-
-def _descends(m: mujoco.MjModel, b: int, root: int) -> bool:
-    while b != root and b != 0:
-        b = m.body_parentid[b]
-    return b == root

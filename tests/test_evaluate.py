@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from nrp.sim.evaluate import evaluate_demos, goal_for, parse_goal, plot, summarize, table, variant_of, write_csv
-from nrp.sim.execute import run_program
+from nrp.synth.evaluate import evaluate_demos, goal_for, parse_goal, plot, summarize, table, variant_of, write_csv
+from nrp.sim.skills.execute import run_program
 from nrp.sim.scene import load_scene
 from nrp.synth.synthesis import synthesize
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import copy
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -226,7 +225,7 @@ def test_unload_removes_triples_and_tracks(hang):
 
 
 def test_recorded_hang_demo_becomes_the_expected_neem(clean_kb):
-    from nrp.sim.record import record
+    from nrp.sim.demo.record import record
 
     kb = clean_kb
     data = record("hang", 3)

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from nrp.shadow.planner import (ArmModel, Planner, PlannerConfig, cylinder_spheres, interpolate,
+from nrp.sim.geometry import cylinder_spheres
+from nrp.shadow.planner import (ArmModel, Planner, PlannerConfig, interpolate,
                             solve_block_tridiagonal, straight_line)
 from nrp.shadow.sdf import scene_sdf
 from nrp.sim import robot as R

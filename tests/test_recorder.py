@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nrp.sim import demo_env as E
-from nrp.sim.record import SCENARIOS, main_record, record, save_trace
-from nrp.sim.recorder import MIN_GAP, MIN_RUN, debounce
+from nrp.sim.demo import env as E
+from nrp.sim.demo.record import SCENARIOS, main_record, record, save_trace
+from nrp.sim.demo.recorder import MIN_GAP, MIN_RUN, debounce
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMOS = ROOT / "examples" / "demos"

@@ -22,6 +22,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from nrp.sim import robot as R
+from nrp.sim.geometry import matrix_to_pose, pose_to_matrix
 from nrp.sim.kinematics import IKResult, Kinematics, matrix_to_pose7, pose_error
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
@@ -212,8 +213,8 @@ def test_attach_at_base_pose(kin):
     base = np.array([0.3, -0.2, 0.75, 0.0, 0.0, np.sin(0.4), np.cos(0.4)])  # xyzw
     m = R.load_robot_model(base_pose=base, floor=True)
     d = mujoco.MjData(m)
-    Tb = R.pose_to_matrix(base)
-    np.testing.assert_allclose(R.matrix_to_pose(Tb), base, atol=1e-12)
+    Tb = pose_to_matrix(base)
+    np.testing.assert_allclose(matrix_to_pose(Tb), base, atol=1e-12)
     qs = random_q(20, seed=3)
     Tk = kin.fk(torch.as_tensor(qs)).numpy()
     for q, T in zip(qs, Tk):

@@ -9,9 +9,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from nrp.sim import demo_env as E
+from nrp.sim.demo import env as E
 from nrp.sim import robot as R
 from nrp.formats.namespaces import NRP, scene_namespace
+from nrp.sim.geometry import pose_to_matrix
 from nrp.sim.scene import (SCENE_DIR, Individual, Scene, SceneError, grasp_tcp_pose, list_scenes, load_scene,
                            prehang_tcp_pose)
 
@@ -25,7 +26,7 @@ def ids(answers, var="X") -> set[str]:
 
 
 def quat_mat(pose7) -> np.ndarray:
-    return R.pose_to_matrix(pose7)[:3, :3]
+    return pose_to_matrix(pose7)[:3, :3]
 
 
 @pytest.fixture(scope="module")
@@ -172,9 +173,9 @@ def test_lab_product_features(clean_kb):
     scene = load_scene(clean_kb, "lab")
     p = scene.iri("HealingSalve_0")
     v = E.VARIANTS["healingsalve"]
-    P = R.pose_to_matrix(scene.pose(p))
-    hole = (np.linalg.inv(P) @ R.pose_to_matrix(scene.pose(p + "_hole")))[:3, 3]
-    grasp = (np.linalg.inv(P) @ R.pose_to_matrix(scene.pose(p + "_grasp")))[:3, 3]
+    P = pose_to_matrix(scene.pose(p))
+    hole = (np.linalg.inv(P) @ pose_to_matrix(scene.pose(p + "_hole")))[:3, 3]
+    grasp = (np.linalg.inv(P) @ pose_to_matrix(scene.pose(p + "_grasp")))[:3, 3]
     # in the product frame (z = up along the product): the hole is above the box, in the tab
     box_top = v.box_center_z + v.box[2] / 2
     assert hole[2] > box_top and hole[2] < v.size[2] / 2
@@ -226,7 +227,7 @@ def test_robot_base_pose_matches_kinematics(clean_kb, kin, name):
 
     scene = load_scene(clean_kb, name)
     assert scene.robot == scene.iri("UR5eRobotiq_0")
-    base = R.pose_to_matrix(scene.robot_base_pose)
+    base = pose_to_matrix(scene.robot_base_pose)
     fk = kin.fk(torch.as_tensor(R.HOME_Q)).numpy()[0]
     tcp = R.site_pose(scene.model, scene.data, R.TCP_SITE)
     assert np.allclose(base @ fk, tcp, atol=1e-6)
@@ -241,7 +242,7 @@ def test_lab_reachability(clean_kb, kin):
     assert np.allclose(grasp[:3], scene.pose(product + "_grasp")[:3])
     assert quat_mat(grasp)[2, 2] < -0.999                     # top-down: the approach axis points down
     prehang = prehang_tcp_pose(scene, product, bar, standoff=0.05)
-    Tp = R.pose_to_matrix(prehang)
+    Tp = pose_to_matrix(prehang)
     tip, root = scene.pose(bar + "_tip")[:3], scene.pose(bar)[:3]
     along = (tip - root) / np.linalg.norm(tip - root)
     # approach towards the wall along the bar; the hole (above the grasp point) 5 cm before the tip
@@ -252,14 +253,14 @@ def test_lab_reachability(clean_kb, kin):
     targets = {"grasp": grasp, "pre-grasp": grasp_tcp_pose(scene, product, 0.10), "pre-hang": prehang}
     # and each still reachable 10 cm further out from the robot (comfortably reachable)
     for label, pose in targets.items():
-        T = R.pose_to_matrix(scene.to_robot(pose))
+        T = pose_to_matrix(scene.to_robot(pose))
         out = T.copy()
         radial = np.array([T[0, 3], T[1, 3], 0]) / np.linalg.norm(T[:2, 3])
         out[:3, 3] += 0.10 * radial
         res = kin.ik(torch.as_tensor(np.stack([T, out])), seeds=8)
         assert res.success.all(), (label, res.pos_err, res.rot_err)
         # the solution is the pose in the world
-        world = R.pose_to_matrix(scene.robot_base_pose) @ kin.fk(res.q[:1]).numpy()[0]
+        world = pose_to_matrix(scene.robot_base_pose) @ kin.fk(res.q[:1]).numpy()[0]
         assert np.allclose(world[:3, 3], pose[:3], atol=1e-4)
         if label != "grasp":   # at the grasp the fingertips go below the product's middle
             from nrp.sim.scenes.build_scenes import robot_contacts

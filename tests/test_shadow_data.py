@@ -13,7 +13,7 @@ from nrp.shadow.blackbox import cma_es, random_search
 from nrp.shadow.data import (SkillDataset, collect, load_executions, peg_search_program, sample_values,
                          save_executions, summarize, worker_pool)
 from nrp.shadow.skills import ShadowSkill
-from nrp.sim.cells import HOLE_PLATE, HOLE_PLATE_GEOMS, PegCell
+from nrp.sim.cells.peg import HOLE_PLATE, HOLE_PLATE_GEOMS, PegCell
 from nrp.formats.trajectories import load_trajectories
 from nrp.formats.namespaces import NRP
 from nrp.formats.program import Program, Skill, Subprogram

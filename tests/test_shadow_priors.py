@@ -10,7 +10,7 @@ import torch
 from nrp.shadow import priors as P
 from nrp.shadow.tensors import EOS, JOINTS, POS, QUAT, SUCCESS, pad, subsample
 from nrp.sim.control import trapezoid
-from nrp.sim.skills import spiral_points
+from nrp.sim.skills.cartesian import spiral_points
 
 DOWN = (1.0, 0.0, 0.0, 0.0)          # TCP z = world -z, TCP y = world -y
 

@@ -14,7 +14,7 @@ from nrp.shadow.data import SEARCH_PARAMS, ProgramDataset, collect, peg_search_p
 from nrp.shadow.program import ShadowProgram
 from nrp.shadow.tensors import EOS, SUCCESS
 from nrp.shadow.train import TrainConfig, evaluate_adapter, train_adapter
-from nrp.sim.cells import PegCell
+from nrp.sim.cells.peg import PegCell
 from nrp.formats.trajectories import load_trajectories
 from nrp.formats.program import Program, Subprogram
 

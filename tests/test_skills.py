@@ -14,7 +14,8 @@ import pytest
 
 from nrp.sim import robot as R
 from nrp.sim import skills as S
-from nrp.sim.cells import HOLE_HALF, HOLE_PLATE, PEG_HALF, PLATE_TOP, SOLID_PLATE, STAND_TOP, PegCell, above, down, peg_cell
+from nrp.sim.skills.cartesian import spiral_points
+from nrp.sim.cells.peg import (HOLE_HALF, HOLE_PLATE, PEG_HALF, PLATE_TOP, SOLID_PLATE, STAND_TOP, PegCell, above, down, peg_cell)
 from nrp.formats.trajectories import COLUMNS, load_trajectories, save_trajectories
 from nrp.sim.control import Controller, trapezoid
 from nrp.formats.program import Skill
@@ -55,7 +56,7 @@ def test_trapezoid_and_spiral():
     assert max(p.velocity(t) for t in np.linspace(0, p.duration, 200)) <= 0.05 + 1e-12
     tri = trapezoid(0.001, vel=0.05, acc=0.1)
     assert tri.vel < 0.05 and tri.position(tri.duration / 2) == pytest.approx(0.0005)
-    pts, s = S.spiral_points(0.012, 0.008, 0.002)
+    pts, s = spiral_points(0.012, 0.008, 0.002)
     assert np.abs(pts[:, 0]).max() == pytest.approx(0.006, abs=2e-4)
     assert 0.9 * 0.004 < np.abs(pts[:, 1]).max() <= 0.004      # the last winding ends on the x axis
     radius = np.hypot(pts[:, 0] / 0.006, pts[:, 1] / 0.004)

@@ -15,7 +15,7 @@ from nrp.shadow.sdf import scene_sdf
 from nrp.shadow.spi_dp import motion_constraint_cost, spi_dp
 from nrp.sim import robot as R
 from nrp.formats.trajectories import COLUMNS
-from nrp.sim.execute import run_program
+from nrp.sim.skills.execute import run_program
 from nrp.formats.namespaces import NRP
 from nrp.formats.program import Program, Skill, Subprogram
 from nrp.formats.program_text import from_text, to_text

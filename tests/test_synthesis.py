@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from nrp.sim import robot as R
+from nrp.sim.geometry import pose_to_matrix
 from nrp.sim.scene import load_scene
 from nrp.formats.program import Program
 from nrp.formats.program_text import from_text, to_text
@@ -61,7 +61,7 @@ def test_hang_program(kb, scenes, scene_name):
     tip = feature_site(scene, bar, "tip")
     root = scene.data.xpos[scene.model.body(bar).id]
     axis = (tip - root) / np.linalg.norm(tip - root)
-    T = R.pose_to_matrix(goal(approach))
+    T = pose_to_matrix(goal(approach))
     assert np.dot(T[:3, 2], -axis) > 0.99          # TCP approach axis along the bar, towards the wall
     hole_offset = T[:3, 3] - tip
     assert 0.0 < np.dot(hole_offset, axis) < 0.15   # in front of the tip, not past it
@@ -99,7 +99,7 @@ def test_place_program(kb, scenes, scene_name):
                                                    "move_linear"]
     depart, release = place.skills[-1], place.skills[-2]
     assert depart.name == "depart" and "not demonstrated" in depart.provenance.note  # the last task backs off
-    before = R.pose_to_matrix(goal(place.skills[-4]))
+    before = pose_to_matrix(goal(place.skills[-4]))
     assert goal(depart)[2] > goal(place.skills[-4])[2] - 0.05 + 0.07  # 8 cm back up along the approach axis
     assert release.type == "release" and np.dot(before[:3, 2], [0, 0, -1]) > 0.99
     attempt = next(a for a in result.report.attempts if a.ok)

@@ -45,8 +45,9 @@ import mujoco
 import numpy as np
 
 from nrp.formats.namespaces import SCENE_NS
-from nrp.sim import demo_env as E
+from nrp.sim.demo import env as E
 from nrp.sim import robot as R
+from nrp.sim.geometry import axis_angle_quat, pose_to_matrix, quat_mul, robot_bodies, rotate, wxyz_to_xyzw
 
 SCENE_DIR = Path(__file__).resolve().parent
 
@@ -63,31 +64,14 @@ CAPSULE = mujoco.mjtGeom.mjGEOM_CAPSULE
 
 
 # ------------------------------------------------------------------ small math
-def quat_wxyz(axis, angle: float) -> np.ndarray:
-    axis = np.asarray(axis, float) / np.linalg.norm(axis)
-    return np.concatenate([[math.cos(angle / 2)], math.sin(angle / 2) * axis])
-
-
-def quat_mul(a, b) -> np.ndarray:
-    out = np.zeros(4)
-    mujoco.mju_mulQuat(out, np.asarray(a, float), np.asarray(b, float))
-    return out
-
-
-def rotate(q_wxyz, v) -> np.ndarray:
-    out = np.zeros(3)
-    mujoco.mju_rotVecQuat(out, np.asarray(v, float), np.asarray(q_wxyz, float))
-    return out
-
-
 def lying_quat(yaw_deg: float = 0.0) -> np.ndarray:
     """A product lying on its back (thickness axis down), tab towards +y rotated by yaw."""
-    return quat_mul(quat_wxyz([0, 0, 1], math.radians(yaw_deg)), quat_wxyz([1, 0, 0], -math.pi / 2))
+    return quat_mul(axis_angle_quat([0, 0, 1], math.radians(yaw_deg)), axis_angle_quat([1, 0, 0], -math.pi / 2))
 
 
 def bar_quat(yaw_deg: float, pitch_deg: float) -> np.ndarray:
     """Bar frame: the demo's bar orientation (``-y`` along the bar, tip up by ``pitch``), yawed."""
-    return quat_mul(quat_wxyz([0, 0, 1], math.radians(yaw_deg)), E.bar_quat_wxyz(pitch_deg))
+    return quat_mul(axis_angle_quat([0, 0, 1], math.radians(yaw_deg)), E.bar_quat_wxyz(pitch_deg))
 
 
 def _num(x: float) -> str:
@@ -216,7 +200,7 @@ class SceneBuilder:
     def basket(self, bid: str, pos, inner_half_xy, wall_h: float, th: float = 0.005, yaw_deg: float = 0.0):
         """An open basket of thin walls: frame at the centre of the bottom's underside."""
         ix, iy = inner_half_xy
-        body = self.spec.worldbody.add_body(name=bid, pos=list(pos), quat=quat_wxyz([0, 0, 1],
+        body = self.spec.worldbody.add_body(name=bid, pos=list(pos), quat=axis_angle_quat([0, 0, 1],
                                                                                     math.radians(yaw_deg)))
         self.box(body, f"{bid}_bottom", (ix + th, iy + th, th / 2), (0, 0, th / 2), BASKET_RGBA)
         self.box(body, f"{bid}_wall_px", (th / 2, iy + th, wall_h / 2), (ix + th / 2, 0, th + wall_h / 2), BASKET_RGBA)
@@ -269,7 +253,7 @@ class SceneBuilder:
         top_of_hole = v.hole_z + E.HOLE_H / 2
         # product +y (hole axis) along the bar towards the wall: the bar's +y, levelled
         return self.product(variant, index, p + np.array([0, 0, E.BAR_RADIUS - top_of_hole]),
-                            quat_wxyz([0, 0, 1], math.radians(yaw_deg)))
+                            axis_angle_quat([0, 0, 1], math.radians(yaw_deg)))
 
     def pedestal(self, pid: str, centre_xy, half_xy, height: float) -> None:
         body = self.spec.worldbody.add_body(name=pid, pos=[centre_xy[0], centre_xy[1], 0])
@@ -278,7 +262,7 @@ class SceneBuilder:
 
     def robot(self, pos, yaw_deg: float) -> None:
         """The UR5e + 2F-85 with its mount frame at ``pos`` (mount +x -- the home pose's side -- at ``yaw``)."""
-        q = quat_wxyz([0, 0, 1], math.radians(yaw_deg))
+        q = axis_angle_quat([0, 0, 1], math.radians(yaw_deg))
         mount = self.spec.worldbody.add_body(name=ROBOT_ID, pos=list(pos), quat=q)
         R.attach_robot(self.spec, base_pose=None, parent=mount)
         m = self.map
@@ -325,7 +309,7 @@ class SceneBuilder:
         for e in self.map.entries.values():
             sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, e.frame) if e.frame else -1
             if sid >= 0:
-                q = R.quat_wxyz_to_xyzw(m.site_quat[sid])
+                q = wxyz_to_xyzw(m.site_quat[sid])
                 e.props.append(("nrp:hasRelativePose", SemanticMap.numbers([*m.site_pos[sid], *q])))
 
     def write(self, directory: Path = SCENE_DIR) -> tuple[Path, Path]:
@@ -485,18 +469,11 @@ def robot_contacts(scene, q, gripper_opening: float = R.GRIPPER_OPEN) -> list[tu
     d.qpos[:] = scene.data.qpos
     d.qpos[R.arm_qpos_indices(m)] = np.asarray(q, float)
     mujoco.mj_forward(m, d)
-    robot_bodies = set()
-    root = m.body(ROBOT_ID).id
-    for bid in range(m.nbody):
-        b = bid
-        while b not in (0, root):
-            b = m.body_parentid[b]
-        if b == root:
-            robot_bodies.add(bid)
+    robot = robot_bodies(m, ROBOT_ID)
     pairs = []
     for c in d.contact[:d.ncon]:
         b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
-        if (b1 in robot_bodies) != (b2 in robot_bodies):
+        if (b1 in robot) != (b2 in robot):
             pairs.append((m.geom(c.geom1).name, m.geom(c.geom2).name))
     return pairs
 
@@ -514,7 +491,7 @@ def reach_margin(kin, scene, pose_world, step: float = 0.01, max_shift: float = 
     itself is not."""
     import torch
 
-    T = R.pose_to_matrix(scene.to_robot(pose_world))
+    T = pose_to_matrix(scene.to_robot(pose_world))
     radial = np.array([T[0, 3], T[1, 3], 0.0])
     radial /= np.linalg.norm(radial)
     shifts = np.arange(0.0, max_shift + 1e-9, step)

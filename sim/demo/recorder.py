@@ -43,10 +43,11 @@ from typing import Iterable, Iterator
 import mujoco
 import numpy as np
 
-from . import demo_env as E
-from .hand import ScriptedHand, Segment, quat_angle
+from nrp.sim.demo import env as E
+from nrp.sim.demo.hand import ScriptedHand, Segment
 
 from nrp.formats.errors import NrpError
+from nrp.sim.geometry import quat_angle
 
 SAMPLE_HZ = 30
 SUPPORT_LIN = 0.02          # m/s

@@ -40,17 +40,17 @@ from typing import Iterator
 import mujoco
 import numpy as np
 
-from . import demo_env as E
-from .hand import (FINGER_OPEN, FINGERTIP_Y, GRIP_SQUEEZE, ScriptedHand, Segment, mat_to_quat,
-                   quat_axis_angle, quat_mul, quat_to_mat)
-from .recorder import Recorder, RecordingError
+from nrp.sim.demo import env as E
+from nrp.sim.demo.hand import FINGER_OPEN, FINGERTIP_Y, GRIP_SQUEEZE, ScriptedHand, Segment
+from nrp.sim.demo.recorder import Recorder, RecordingError
+from nrp.sim.geometry import axis_angle_quat, matrix_to_quat, quat_mul, quat_to_matrix
 
 SCENARIOS = ("hang", "unhang", "place")
 TASKS = {"hang": "nrp:HangingTask", "unhang": "nrp:UnhangingTask", "place": "nrp:PickAndPlaceTask"}
 GRIP_CLOSE = -0.03            # finger target for a closed, empty hand (pushing, poking)
 HAND_HOME = np.array([0.0, -0.85, 1.05])
 Q_UPRIGHT = np.array([1.0, 0.0, 0.0, 0.0])             # fingers along +y
-Q_DOWN = quat_axis_angle([1, 0, 0], -math.pi / 2)      # fingers pointing down, tab -> +y
+Q_DOWN = axis_angle_quat([1, 0, 0], -math.pi / 2)      # fingers pointing down, tab -> +y
 
 __all__ = ["record", "save_trace", "main_record", "SCENARIOS", "RecordingError"]
 
@@ -113,7 +113,7 @@ class Ctx:
         z[2] = 0.0
         z /= np.linalg.norm(z)
         x = np.cross(y, z)
-        q = mat_to_quat(np.column_stack([x, y, z]))
+        q = matrix_to_quat(np.column_stack([x, y, z]))
         g = self.grasp_point()
         return g - self.depth * y, q
 
@@ -129,7 +129,7 @@ class Ctx:
             y = -y
         z = np.array([0.0, 0.0, 1.0])
         x = np.cross(y, z)
-        q = mat_to_quat(np.column_stack([x, y, z]))
+        q = matrix_to_quat(np.column_stack([x, y, z]))
         g = self.grasp_point()
         return g - self.depth * y, q
 
@@ -137,10 +137,10 @@ class Ctx:
                         quat_goal: np.ndarray) -> np.ndarray:
         """Mocap position that brings a point rigidly attached to the hand (now at
         ``point_now``) to ``point_goal`` when the hand has orientation ``quat_goal``."""
-        R_now = quat_to_mat(self.hand.quat)
+        R_now = quat_to_matrix(self.hand.quat)
         local = R_now.T @ (point_now - self.hand.pos)
         lag = self.hand.target_pos - self.hand.pos     # weld offset, kept as is
-        return point_goal - quat_to_mat(quat_goal) @ local + lag
+        return point_goal - quat_to_matrix(quat_goal) @ local + lag
 
     def shift(self, delta: np.ndarray) -> np.ndarray:
         return self.hand.target_pos + np.asarray(delta, float)
@@ -243,7 +243,7 @@ class Ctx:
         """Nudge a hanging product up from below with the closed fingers: the hole's top
         edge leaves the bar for a moment (contact lost), then the product drops back."""
         _, q = self.front_grasp()
-        R = quat_to_mat(q)
+        R = quat_to_matrix(q)
         y = R[:, 1]
         p = self.p_pos()
         bottom = p[2] - self.v.half_height
@@ -285,12 +285,12 @@ class Ctx:
 
 # ============================================================================ scenarios
 def _yaw(q_wxyz: np.ndarray, yaw: float) -> np.ndarray:
-    return quat_mul(quat_axis_angle([0, 0, 1], yaw), q_wxyz)
+    return quat_mul(axis_angle_quat([0, 0, 1], yaw), q_wxyz)
 
 
 def _lying_quat(yaw: float) -> np.ndarray:
     """Product lying flat on its back (thickness axis down), tab towards +y, yawed."""
-    return _yaw(quat_axis_angle([1, 0, 0], -math.pi / 2), yaw)
+    return _yaw(axis_angle_quat([1, 0, 0], -math.pi / 2), yaw)
 
 
 def _set_product(ctx: Ctx, pos, quat) -> None:
@@ -357,7 +357,7 @@ def script_hang(ctx: Ctx, bar: int, s_goal: float, interrupt: bool, glitch: bool
     yield from ctx.lower_until_supported(f"ShelfMountingBar_{bar}")
     ctx.mark("release")
     yield from ctx.release()
-    y = quat_to_mat(ctx.hand.target_quat)[:, 1]
+    y = quat_to_matrix(ctx.hand.target_quat)[:, 1]
     yield Segment(ctx.dur(0.7), pos=ctx.shift(-y * 0.13), label="retract")
     yield Segment(ctx.dur(0.8), pos=HAND_HOME + ctx.rng.uniform(-0.05, 0.05, 3), quat=Q_UPRIGHT,
                   noise=0.004, label="retract")
@@ -370,7 +370,7 @@ def script_unhang(ctx: Ctx, bar: int, interrupt: bool, glitch: bool, basket_goal
     if interrupt:
         yield from ctx.bump_hanging()
     p, q = ctx.front_grasp()
-    y = quat_to_mat(q)[:, 1]
+    y = quat_to_matrix(q)[:, 1]
     yield Segment(ctx.dur(1.2), pos=p - y * 0.10, quat=q, grip=FINGER_OPEN, noise=0.004,
                   label="approach")
     p, q = ctx.front_grasp()

@@ -37,7 +37,8 @@ import numpy as np
 
 from nrp.formats.namespaces import NRP
 from nrp.sim import robot as R
-from nrp.sim.demo_env import HOLE_H, HOLE_W
+from nrp.sim.demo.env import HOLE_H, HOLE_W
+from nrp.sim.geometry import robot_bodies
 
 __all__ = ["GoalCheck", "RELATIONS", "bar_through_hole", "check_goal", "product_hangs_on_bar", "product_in_basket",
            "product_on"]
@@ -92,18 +93,6 @@ def _geoms(m: mujoco.MjModel, body: int) -> set[int]:
     return {g for g in range(m.ngeom) if m.geom_bodyid[g] == body}
 
 
-def _robot_bodies(m: mujoco.MjModel) -> set[int]:
-    base = m.body(R.BASE_BODY).id
-    out = set()
-    for b in range(m.nbody):
-        c = b
-        while c > 0 and c != base:
-            c = int(m.body_parentid[c])
-        if c == base:
-            out.add(b)
-    return out
-
-
 def _contacts(m: mujoco.MjModel, d: mujoco.MjData, body: int, others: set[int]) -> list[int]:
     """Indices of the contacts between ``body`` and any of the bodies ``others``."""
     out = []
@@ -144,7 +133,7 @@ def _checked(scene, product: str, relation: Callable[[mujoco.MjData], GoalCheck]
     now = relation(d)
     if not now:
         return now
-    if _contacts(m, d, body, _robot_bodies(m)):
+    if _contacts(m, d, body, robot_bodies(m, R.BASE_BODY)):
         return GoalCheck(False, f"{now.reason}; but it touches the robot")
     lin, ang = _velocity(m, d, body)
     if lin > REST_LIN or ang > REST_ANG:

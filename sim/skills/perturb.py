@@ -76,7 +76,7 @@ def _free_products(scene) -> list[int]:
 
 def _hangs_on(scene, d: mujoco.MjData, product: int, bars: list[int]) -> int | None:
     """The bar that passes through ``product``'s hole in ``d`` (a hanging product), if any."""
-    from nrp.sim.goals import bar_through_hole
+    from nrp.sim.skills.goals import bar_through_hole
 
     m = scene.model
     if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, m.body(product).name + "_hole") < 0:

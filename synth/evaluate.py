@@ -42,6 +42,8 @@ from typing import Any, Iterable, Mapping
 import mujoco
 
 from nrp.formats.namespaces import NRP, SOMA
+from nrp.sim import robot as R
+from nrp.sim.geometry import robot_bodies
 
 __all__ = ["GOAL_TASKS", "Checkpoint", "DemoResult", "evaluate_demo", "evaluate_demos", "goal_for", "parse_goal", "plot", "render",
            "summarize", "table", "variant_of", "write_csv"]
@@ -75,14 +77,13 @@ def _is_free(scene, iri: str) -> bool:
 
 
 def _is_robot(scene, iri: str) -> bool:
-    from nrp.sim.goals import _robot_bodies
 
     ind = scene.individuals.get(iri)
     if ind is None:
         return False
     m = scene.model
     body = m.body(ind.frame).id if ind.kind == "body" else int(m.site_bodyid[m.site(ind.frame).id])
-    return body in _robot_bodies(m)
+    return body in robot_bodies(m, R.BASE_BODY)
 
 
 def _relation(scene, target: str) -> str:
@@ -159,8 +160,8 @@ class DemoResult:
 def evaluate_demo(kb, path: str | Path, scene, *, perturb_seeds: int = 0, max_candidates: int = 4,
                   max_failures: int = 5) -> DemoResult:
     """Synthesize all programs of one demonstration and execute them (module docs)."""
-    from nrp.sim.execute import run_program
-    from nrp.sim.perturb import unperturb
+    from nrp.sim.skills.execute import run_program
+    from nrp.sim.skills.perturb import unperturb
     from nrp.synth.abstraction import abstract
     from nrp.synth.synthesis import synthesize
 

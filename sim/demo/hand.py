@@ -24,6 +24,8 @@ from typing import Callable
 import mujoco
 import numpy as np
 
+from nrp.sim.geometry import slerp
+
 HAND_BODY = "right_hand"
 MOCAP_BODY = "hand_mocap"
 LEFT_FINGER_GEOM = "finger_left_geom"
@@ -91,57 +93,6 @@ def hand_extra_xml() -> str:
 def min_jerk(s: float) -> float:
     s = min(max(s, 0.0), 1.0)
     return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of (w, x, y, z) quaternions."""
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-                     w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
-
-
-def quat_conj(q: np.ndarray) -> np.ndarray:
-    return np.array([q[0], -q[1], -q[2], -q[3]])
-
-
-def quat_axis_angle(axis, angle: float) -> np.ndarray:
-    axis = np.asarray(axis, float)
-    axis = axis / np.linalg.norm(axis)
-    return np.concatenate([[math.cos(angle / 2)], math.sin(angle / 2) * axis])
-
-
-def quat_to_mat(q: np.ndarray) -> np.ndarray:
-    m = np.zeros(9)
-    mujoco.mju_quat2Mat(m, np.asarray(q, float))
-    return m.reshape(3, 3)
-
-
-def mat_to_quat(m: np.ndarray) -> np.ndarray:
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.asarray(m, float).reshape(9))
-    return q / np.linalg.norm(q)
-
-
-def slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:
-    q0 = np.asarray(q0, float)
-    q1 = np.asarray(q1, float)
-    d = float(np.dot(q0, q1))
-    if d < 0:
-        q1, d = -q1, -d
-    if d > 0.9995:
-        q = q0 + s * (q1 - q0)
-        return q / np.linalg.norm(q)
-    th = math.acos(min(d, 1.0))
-    q = (math.sin((1 - s) * th) * q0 + math.sin(s * th) * q1) / math.sin(th)
-    return q / np.linalg.norm(q)
-
-
-def quat_angle(q0: np.ndarray, q1: np.ndarray) -> float:
-    d = abs(float(np.dot(q0, q1)))
-    return 2.0 * math.acos(min(d, 1.0))
 
 
 class PathNoise:

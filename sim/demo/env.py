@@ -216,7 +216,7 @@ class DemoEnv:
 
 def build_env(variant: str | Variant = "hangingdummy", product_index: int = 0) -> DemoEnv:
     """Build the supermarket scene with one product of the given variant."""
-    from . import hand as hand_mod
+    from nrp.sim.demo import hand as hand_mod
 
     v = VARIANTS[variant] if isinstance(variant, str) else variant
     pid = f"{v.name}_{product_index}"

@@ -24,13 +24,13 @@ sampling and 60-140 samples each (the seed's came from colour segmentation of RG
 """
 from __future__ import annotations
 
-import math
 from types import SimpleNamespace
 
 import mujoco
 import numpy as np
 
 from nrp.sim import robot as R
+from nrp.sim.geometry import cylinder_spheres, matrix_to_pose
 
 __all__ = ["CUP_HALF_HEIGHT", "CUP_RADIUS", "CUP_START", "TARGETS", "cup_spheres", "demonstrations", "household_cell", "resample",
            "tcp_pose"]
@@ -63,7 +63,7 @@ def tcp_pose(x: float, y: float, z: float) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = _tcp_rotation()
     T[:3, 3] = (x, y, z)
-    return R.matrix_to_pose(T)
+    return matrix_to_pose(T)
 
 
 def _targets() -> np.ndarray:
@@ -83,7 +83,6 @@ TARGETS = _targets()
 def cup_spheres() -> np.ndarray:
     """(K, 4) spheres ``[x, y, z, r]`` in the TCP frame covering the grasped cup (its axis along
     TCP y = world -z, its centre ``CUP_BELOW_TCP`` below the TCP), for the planner's ``attached``."""
-    from nrp.shadow.planner import cylinder_spheres
 
     T = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, CUP_BELOW_TCP], [0, -1.0, 0, 0], [0, 0, 0, 1.0]])
     return cylinder_spheres(CUP_RADIUS, CUP_HALF_HEIGHT, T)

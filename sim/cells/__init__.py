@@ -1,0 +1,5 @@
+"""Small experiment cells built in code, for the shadow-program experiments:
+
+- :mod:`nrp.sim.cells.peg`: the peg-in-hole cell (spiral search; SPI);
+- :mod:`nrp.sim.cells.household`: the cup-into-cupboard cell (motion planning; SPI-DP).
+"""
