@@ -259,49 +259,25 @@ def cmd_abstract(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------- synth
 def cmd_synth(args: argparse.Namespace) -> int:
+    from nrp.api.pipeline import SynthesisOptions, make_program, write_outcome
     from nrp.kb.bridge import KnowledgeBase
-    from nrp.sim.scene import SceneError, load_scene
-    from nrp.formats.program_text import to_text
-    from nrp.synth.synthesis import synthesize
-    from nrp.formats.trace import TraceError
+    from nrp.sim.scene import load_scene
+    from nrp.synth.neem import read_demonstration
 
     out = Path(args.output)
-    plans = None
+    options = SynthesisOptions(all_programs=args.all, plan=args.plan, demo_weight=args.demo_weight)
     with KnowledgeBase() as kb:
-        try:
-            scene = load_scene(kb, args.scene)
-            result = synthesize(kb, args.trace, scene, all_programs=args.all)
-        except (TraceError, SceneError) as exc:
-            raise UsageError(str(exc)) from None
-        if getattr(args, "plan", "straight") == "dgpmp2" and result.program is not None:
-            import dataclasses
-
-            from nrp.shadow.planned_motion import hand_paths, plan_program
-            from nrp.shadow.planner import PlannerConfig
-            from nrp.formats.trace_reader import read_trace
-
-            config, demos = PlannerConfig(restarts=2), None
-            if args.demo_weight > 0:      # pull the motions toward the demonstrated hand paths
-                config = dataclasses.replace(config, sigma_demo=config.sigma_demo / args.demo_weight ** 0.5)
-                demos = hand_paths(result.program, read_trace(args.trace))
-            planned, plans = plan_program(result.program, scene, config, demos=demos, fit=True)  # runs it in the physics
-            result.programs[0] = planned
-    out.mkdir(parents=True, exist_ok=True)
-    report = result.report
-    _write(out / "report.json", json.dumps(report.to_json(), indent=2) + "\n")
-    _write(out / "report.txt", report.text() + "\n")
-    for i, program in enumerate(result.programs):
-        stem = "program" if i == 0 else f"program_{i + 1}"
-        program.save(out / f"{stem}.json")
-        _write(out / f"{stem}.txt", to_text(program))
-    if result.program is None:
-        print(f"no program: {report.failure or (report.attempts[-1].reason if report.attempts else 'no candidates')}"
-              f" (see {out / 'report.txt'})", file=sys.stderr)
+        scene = load_scene(kb, args.scene)
+        outcome = make_program(kb, read_demonstration(kb, args.trace), scene, options)
+    write_outcome(outcome, out)
+    report = outcome.report
+    if outcome.program is None:
+        print(f"no program: {outcome.reason} (see {out / 'report.txt'})", file=sys.stderr)
         return 1
-    subs = ", ".join(sp.name for sp in result.program.subprograms)
+    subs = ", ".join(sp.name for sp in outcome.program.subprograms)
     print(f"wrote {out / 'program.json'} and program.txt ({subs}); {len(report.attempts)} attempts, "
           f"{report.timings['total']:.2f} s; report in {out / 'report.txt'}")
-    for plan in plans or []:
+    for plan in outcome.plans:
         state = "planned" if plan.feasible else "NOT planned (straight-line fallback)"
         print(f"  {plan.path}: {state}, {plan.iterations} iterations, clearance {plan.clearance * 1000:.1f} mm; "
               f"executed: {plan.reason}")

@@ -247,6 +247,15 @@ class SynthesisRequest(BaseModel):
     scene: str = Field(description="a scene name, see GET /v1/scenes", max_length=100)
     max_candidates: int = Field(200, ge=1, le=200, description="candidate task sequences to try at most")
     all_programs: bool = Field(False, description="one program per candidate that grounds, not just the first")
+    plan: Literal["straight", "dgpmp2"] = Field("straight", description="dgpmp2: plan every move_to_point around "
+                                                "the obstacles (DGPMP2-ND), as nrp synth --plan dgpmp2")
+    demo_weight: float = Field(0.0, ge=0, le=100, description="with dgpmp2: how strongly the plans follow the "
+                               "demonstrated hand paths (0: not at all)")
+
+    def options(self) -> dict[str, Any]:
+        """The synthesis options (``nrp.api.pipeline.SynthesisOptions`` fields)."""
+        return {"max_candidates": self.max_candidates, "all_programs": self.all_programs, "plan": self.plan,
+                "demo_weight": self.demo_weight}
 
 
 class OptimizationRequest(BaseModel):
@@ -390,7 +399,7 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
         state = request.app.state
         key, data = await _resolve_trace(state, body.trace)
         scene = _checked_scene(state, body.scene)
-        options = {"max_candidates": body.max_candidates, "all_programs": body.all_programs}
+        options = body.options()
         stored = await run_in_threadpool(state.store.find_programs, trace=key, scene=scene, options=options)
         cache = "hit"
         if not stored:
@@ -403,7 +412,7 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
             ids, output = await asyncio.shield(future)
             if not ids:
                 report = output["report"]
-                raise ApiError(422, "no_program", _no_program_reason(report), report=report)
+                raise ApiError(422, "no_program", f"no program: {output['reason']}", report=report)
             stored = [await run_in_threadpool(state.store.program, pid) for pid in ids]
         first = stored[0]
         return JSONResponse({**_program_view(first), "programs": [p["id"] for p in stored], "cache": cache},
@@ -436,12 +445,12 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
         state = request.app.state
         key, data = await _resolve_trace(state, body.trace)
         scene = _checked_scene(state, body.scene)
-        options = {"max_candidates": body.max_candidates, "all_programs": body.all_programs}
+        options = body.options()
 
         def finish(output: dict[str, Any]) -> tuple[Any, dict | None]:
             ids = state.store.add_synthesis(trace=key, scene=scene, options=options, output=output)
             result = {"programs": ids, "report": output["report"]}
-            return result, None if ids else {"type": "no_program", "message": _no_program_reason(output["report"])}
+            return result, None if ids else {"type": "no_program", "message": f"no program: {output['reason']}"}
 
         job = state.runner.start("synthesize", {"trace": key, "scene": scene, **options}, tasks.synthesize_trace,
                                  dict(trace=data, scene=scene, source=key, **options), finish)
@@ -656,15 +665,6 @@ def _synthesis_future(state: Any, key: str, data: Any, scene: str, options: dict
 
     task.future.add_done_callback(on_done)
     return done
-
-
-def _no_program_reason(report: dict[str, Any]) -> str:
-    if report.get("failure"):
-        return f"no program: {report['failure']}"
-    attempts = report.get("attempts") or []
-    if attempts:
-        return f"no program: {attempts[-1].get('reason') or 'no grounding'}"
-    return "no program: no candidate task sequences"
 
 
 async def _program(state: Any, program_id: str, place: str = "path.program_id") -> dict[str, Any]:

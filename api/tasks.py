@@ -21,9 +21,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import shutil
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -61,30 +58,33 @@ def _programs_json(programs) -> list[dict[str, Any]]:
 
 
 # ------------------------------------------------------------------- synthesis
-def synthesize_trace(ctx: TaskContext, *, trace: dict[str, Any], scene: str, max_candidates: int = 200,
-                     all_programs: bool = False, source: str = "trace") -> dict[str, Any]:
-    """Synthesize from a trace document (already parsed JSON) for ``scene``.
+def synthesize_trace(ctx: TaskContext, *, trace: dict[str, Any], scene: str, source: str = "trace",
+                     **options: Any) -> dict[str, Any]:
+    """Synthesize from a trace document (already parsed JSON) for ``scene`` with ``options``
+    (:class:`~nrp.api.pipeline.SynthesisOptions` fields: ``max_candidates``, ``all_programs``,
+    ``plan``, ``demo_weight``).
 
-    Returns ``{"programs": [{"program": doc, "text": str}, ...], "report": {...}}``; the list
-    is empty when nothing grounds (the report says why). Raises ``TraceError`` for an
+    Returns ``{"programs": [{"program": doc, "text": str}, ...], "report": {...}, "reason": str}``;
+    the list is empty when nothing grounds (``reason`` says why). Raises ``TraceError`` for an
     invalid trace (``source`` names it) and ``SceneError`` for an unknown scene.
     """
-    from nrp.synth import neem
-    from nrp.synth.synthesis import synthesize
+    from nrp.api.pipeline import SynthesisOptions, make_program
     from nrp.formats.trace_reader import load_trace
+    from nrp.synth import neem
 
     kb = ctx.kb
+    settings = SynthesisOptions(**options)
     ctx.progress(0, 3, f"loading scene {scene}")
     loaded = _scene(ctx, scene)
     ctx.progress(1, 3, "reading the trace")
     parsed = load_trace(trace, source=source, known_class=neem.known_class_checker(kb))
-    ctx.progress(2, 3, "abstraction and grounding")
+    ctx.progress(2, 3, "abstraction and grounding" + (", motion planning" if settings.plan != "straight" else ""))
     try:
-        result = synthesize(kb, parsed, loaded, max_candidates=max_candidates, all_programs=all_programs)
+        outcome = make_program(kb, parsed, loaded, settings)
     finally:
         _forget_demonstrations(kb)
-    ctx.progress(3, 3, f"{len(result.programs)} program(s)")
-    return {"programs": _programs_json(result.programs), "report": result.report.to_json()}
+    ctx.progress(3, 3, f"{len(outcome.programs)} program(s)")
+    return {"programs": _programs_json(outcome.programs), "report": outcome.report.to_json(), "reason": outcome.reason}
 
 
 # ---------------------------------------------------------------- optimisation
@@ -132,47 +132,40 @@ def convert_trace(ctx: TaskContext, *, path: str, scene: str, out_dir: str, simu
     """Convert one trace file into the folder ``out_dir`` (written atomically), for ``nrp batch``.
 
     The folder holds ``result.json`` (``status`` ``ok``, ``no_program`` or ``error``, the
-    input's ``sha256``, the ``error`` message, timings) and, once the trace was read, the
-    synthesis report (``report.json``, ``report.txt``) and for a program ``program.json`` and
-    ``program.txt``, as ``nrp synth`` writes them. With ``simulate`` the demonstration is also
-    evaluated in MuJoCo (:func:`nrp.sim.evaluate.evaluate_demo`: all programs of the first
-    ``max_candidates`` candidates, unperturbed and ``perturb_seeds`` perturbed runs each)
-    and ``result.json`` gets its row under ``"evaluation"``. The folder is built beside
-    ``out_dir`` under a temporary name and renamed into place, so it is complete or absent.
-    Any exception becomes an ``error`` entry. ``settings`` are copied into ``result.json`` (how
-    ``nrp batch`` recognises work done with other settings). Returns the ``result.json`` content.
+    input's ``sha256``, the ``error`` message, timings) and, once the trace was read, what
+    ``nrp synth`` writes (:func:`nrp.api.pipeline.write_outcome`). With ``simulate`` the
+    demonstration is also evaluated in MuJoCo (:func:`nrp.synth.evaluate.evaluate_demo`: all
+    programs of the first ``max_candidates`` candidates, unperturbed and ``perturb_seeds``
+    perturbed runs each) and ``result.json`` gets its row under ``"evaluation"``. The folder
+    is complete or absent. Any exception becomes an ``error`` entry. ``settings`` are copied
+    into ``result.json`` (how ``nrp batch`` recognises work done with other settings).
+    Returns the ``result.json`` content.
     """
     from dataclasses import asdict
 
+    from nrp.api.pipeline import make_program, write_outcome
     from nrp.synth.evaluate import evaluate_demo
-    from nrp.synth import neem
-    from nrp.formats.program_text import to_text
-    from nrp.synth.synthesis import synthesize
-    from nrp.formats.trace_reader import read_trace
+    from nrp.synth.neem import read_demonstration
 
     src, out = Path(path), Path(out_dir)
     t0 = time.perf_counter()
     result: dict[str, Any] = {"trace": src.name, "sha256": file_digest(src), "scene": scene, "status": "error",
                               "error": None, "trace_id": None, "program": None, "settings": settings}
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    outcome = None
     try:
         kb = ctx.kb
         loaded = _scene(ctx, scene)
-        trace = read_trace(src, known_class=neem.known_class_checker(kb))
+        trace = read_demonstration(kb, src)
         result["trace_id"] = trace.id
-        synthesis = synthesize(kb, trace, loaded)
-        report = synthesis.report
-        _write(tmp / "report.json", json.dumps(report.to_json(), indent=2) + "\n")
-        _write(tmp / "report.txt", report.text() + "\n")
+        outcome = make_program(kb, trace, loaded)
+        report = outcome.report
         result.update(candidates=report.candidates, attempts=len(report.attempts),
                       synth_time=round(report.timings["total"], 3))
-        if synthesis.program is None:
+        if outcome.program is None:
             result["status"] = "no_program"
-            result["error"] = report.failure or (report.attempts[-1].reason if report.attempts else "no candidates")
+            result["error"] = outcome.reason
         else:
-            program = synthesis.program
-            program.save(tmp / "program.json")
-            _write(tmp / "program.txt", to_text(program))
+            program = outcome.program
             result["status"] = "ok"
             result["program"] = {"name": program.name, "subprograms": [sub.name for sub in program.subprograms]}
         if simulate:
@@ -185,21 +178,5 @@ def convert_trace(ctx: TaskContext, *, path: str, scene: str, out_dir: str, simu
     finally:
         _forget_demonstrations(ctx.kb)
     result["time"] = round(time.perf_counter() - t0, 3)
-    _write(tmp / RESULT_FILE, json.dumps(result, indent=2) + "\n")
-    _replace_dir(tmp, out)
+    write_outcome(outcome, out, atomic=True, extra={RESULT_FILE: json.dumps(result, indent=2) + "\n"})
     return result
-
-
-def _write(path: Path, text: str) -> None:
-    path.write_text(text, encoding="utf-8")
-
-
-def _replace_dir(tmp: Path, out: Path) -> None:
-    """Put the finished folder ``tmp`` in the place of ``out`` (renames; an old ``out`` goes)."""
-    old = None
-    if out.exists():
-        old = out.with_name(f".{out.name}.{os.getpid()}.old")
-        os.replace(out, old)
-    os.replace(tmp, out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)

@@ -20,6 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from nrp.kb.bridge import KnowledgeBase
 from nrp.sim.scene import load_scene
+from nrp.synth.neem import read_demonstration
 from nrp.synth.synthesis import synthesize
 from nrp.synth.world import clear_ik_cache
 
@@ -34,13 +35,14 @@ def main() -> None:
     args = parser.parse_args()
     with KnowledgeBase() as kb:
         scenes = {name: load_scene(kb, name) for name in args.scenes}
-        synthesize(kb, ROOT / "examples/demos/hang_healingsalve_00.json", scenes[args.scenes[0]])  # warm-up
+        warm = read_demonstration(kb, ROOT / "examples/demos/hang_healingsalve_00.json")
+        synthesize(kb, warm, scenes[args.scenes[0]])  # warm-up
         print(f"{'demo':26s} {'scene':12s} {'first program':>14s}   stages (ms)")
         for name in FIRST:
             for scene_name, scene in scenes.items():
                 clear_ik_cache()    # cold: no IK answer of an earlier run reused
                 t0 = time.perf_counter()
-                result = synthesize(kb, ROOT / f"examples/demos/{name}.json", scene)
+                result = synthesize(kb, read_demonstration(kb, ROOT / f"examples/demos/{name}.json"), scene)
                 dt = time.perf_counter() - t0
                 stages = ", ".join(f"{k} {v * 1e3:.0f}" for k, v in result.report.timings.items() if k != "total")
                 ok = "ok" if result.program else "none"
@@ -56,7 +58,7 @@ def main() -> None:
         for path in paths:
             variant = Path(path).stem.split("_")[1]
             for scene_name, scene in scenes.items():
-                result = synthesize(kb, path, scene, all_programs=True)
+                result = synthesize(kb, read_demonstration(kb, path), scene, all_programs=True)
                 report = result.report
                 table[(scene_name, variant)].append((report.candidates, report.grounded_candidates))
                 print(f"{Path(path).stem:26s} {scene_name:12s} {report.grounded_candidates:3d} / "

@@ -28,7 +28,6 @@ success token is 1 (a plan assumes it works)::
 """
 from __future__ import annotations
 
-import functools
 import math
 from typing import Callable, Mapping
 
@@ -36,6 +35,7 @@ import torch
 from torch import Tensor
 
 from nrp.shadow.tensors import GRIPPER, JOINTS, POS, QUAT, WIDTH
+from nrp.sim.kinematics import shared_kinematics
 from nrp.sim.rotations import quaternion_angle, sinc
 
 __all__ = ["PRIORS", "ROT_LENGTH", "along", "archimedean_spiral", "assemble", "circular", "joint_space", "linear",
@@ -200,16 +200,9 @@ def circular(start: Tensor, center: Tensor, axis: Tensor, angle: Tensor, vel: Te
     return torch.cat([pos, quat], dim=-1), eos
 
 
-@functools.lru_cache(maxsize=1)
-def _kinematics():
-    from nrp.sim.kinematics import Kinematics
-
-    return Kinematics()
-
-
 def _fk(q: Tensor) -> Tensor:
     """(N, 4, 4) TCP poses in the mount frame of joint configurations (N, 6), in ``q``'s dtype."""
-    kin = _kinematics()
+    kin = shared_kinematics()
     return kin.fk(q.to(kin.dtype)).to(q.dtype)
 
 
@@ -254,7 +247,7 @@ def joint_space(start: Tensor, q_goal: Tensor, vel: Tensor, acc: Tensor, steps: 
 
 def _ik(start: Tensor, goal: Tensor) -> Tensor:
     """(B, 6) joint goals of world TCP goal poses (B, 7) near the start joints (no gradient)."""
-    kin = _kinematics()
+    kin = shared_kinematics()
     with torch.no_grad():
         local = torch.linalg.inv(mount_of(start)).to(kin.dtype) @ _pose_matrix(goal).to(kin.dtype)
         result = kin.ik(local, seeds=8, q0=start[:, JOINTS].to(kin.dtype), max_iters=100)

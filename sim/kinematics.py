@@ -55,7 +55,7 @@ from pytorch_kinematics.transforms import rotation_conversions as rc
 from nrp.sim import robot as R
 from nrp.sim.rotations import matrix_to_quaternion, matrix_to_rotvec
 
-__all__ = ["IKResult", "Kinematics", "one_thread", "pose7_to_matrix", "matrix_to_pose7", "pose_error"]
+__all__ = ["IKResult", "Kinematics", "shared_kinematics", "one_thread", "pose7_to_matrix", "matrix_to_pose7", "pose_error"]
 
 #: Batches of up to this many rows run on one torch thread (see the module docs).
 SMALL_BATCH = 512
@@ -203,6 +203,13 @@ def chain_from_mjmodel(m: mujoco.MjModel, dtype: torch.dtype = torch.float64, de
 
 
 # ---------------------------------------------------------------- kinematics
+@functools.lru_cache(maxsize=1)
+def shared_kinematics() -> "Kinematics":
+    """The process's one :class:`Kinematics` (float64, with the gripper); building the chain takes
+    a moment, so the simulator's skills, grounding and the shadow priors all use this one."""
+    return Kinematics()
+
+
 class Kinematics:
     """Batched kinematics of the nrp UR5e (+ gripper) model.
 

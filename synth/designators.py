@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Iterator
 
 from nrp.formats.namespaces import curie
+from nrp.formats.skill_types import SKILL_TYPES
 from nrp.kb.bridge import KnowledgeBase, quote_atom
 from nrp.sim.scene import Scene
 from nrp.formats.program import Provenance, Skill
@@ -112,14 +113,6 @@ class Knowledge:
     """What grounding asks the KB, cached for one synthesis: skill parameters that are knowledge,
     not geometry (``skill_parameter/4``), and yes/no questions about the scene (types)."""
 
-    SKILL_CLASS = {
-        "move_to_point": "MoveToPoint", "move_linear": "MoveLinear",
-        "move_linear_relative_contact": "MoveLinearRelativeContact",
-        "spiral_search_relative": "SpiralSearchRelative", "insert": "Insert", "grasp": "Grasp",
-        "release": "Release", "open_gripper": "OpenGripper", "close_gripper": "CloseGripper",
-        "move_to_region": "MoveToRegion",
-    }
-
     def __init__(self, kb: KnowledgeBase):
         self.kb = kb
         self._cache: dict[tuple[str, str, str], float | None] = {}
@@ -136,7 +129,7 @@ class Knowledge:
         key = (task_type, skill, name)
         if key not in self._cache:
             answer = self.kb.query_one(
-                f"skill_parameter({quote_atom(task_type)}, nrp:{quote_atom(self.SKILL_CLASS[skill])}, "
+                f"skill_parameter({quote_atom(task_type)}, {quote_atom(SKILL_TYPES[skill].iri)}, "
                 f"{quote_atom(name)}, V)")
             self._cache[key] = None if answer is None else float(answer["V"])
         return self._cache[key]

@@ -3,7 +3,7 @@ the seed's Table 4.1/4.2 analog over a folder of demonstrations.
 
 ::
 
-    from nrp.sim.evaluate import goal_for, evaluate_demos
+    from nrp.synth.evaluate import goal_for, evaluate_demos
     goal = goal_for(program, scene)     # {"relation": "hangs_on", "object": salve_iri, "target": bar_iri}
     rows = evaluate_demos(kb, "examples/demos", scene)
     print(table(rows))
@@ -44,6 +44,11 @@ import mujoco
 from nrp.formats.namespaces import NRP, SOMA
 from nrp.sim import robot as R
 from nrp.sim.geometry import robot_bodies
+from nrp.sim.skills.execute import run_program
+from nrp.sim.skills.perturb import unperturb
+from nrp.synth.abstraction import abstract
+from nrp.synth.neem import read_demonstration
+from nrp.synth.synthesis import synthesize
 
 __all__ = ["GOAL_TASKS", "Checkpoint", "DemoResult", "evaluate_demo", "evaluate_demos", "goal_for", "parse_goal", "plot", "render",
            "summarize", "table", "variant_of", "write_csv"]
@@ -160,16 +165,12 @@ class DemoResult:
 def evaluate_demo(kb, path: str | Path, scene, *, perturb_seeds: int = 0, max_candidates: int = 4,
                   max_failures: int = 5) -> DemoResult:
     """Synthesize all programs of one demonstration and execute them (module docs)."""
-    from nrp.sim.skills.execute import run_program
-    from nrp.sim.skills.perturb import unperturb
-    from nrp.synth.abstraction import abstract
-    from nrp.synth.synthesis import synthesize
-
     path = Path(path)
+    trace = read_demonstration(kb, path)
     unperturb(scene)
     scene.reset()
     t0 = time.perf_counter()
-    result = synthesize(kb, path, scene, all_programs=True, max_candidates=max_candidates)
+    result = synthesize(kb, trace, scene, all_programs=True, max_candidates=max_candidates)
     trace_id = result.report.trace_id
     total = len(abstract(kb, trace_id).candidates) if result.report.candidates >= max_candidates \
         else result.report.candidates
@@ -178,7 +179,7 @@ def evaluate_demo(kb, path: str | Path, scene, *, perturb_seeds: int = 0, max_ca
         # none of the first max_candidates grounds: the first program over all candidates
         unperturb(scene)
         scene.reset()
-        result = synthesize(kb, path, scene)
+        result = synthesize(kb, trace, scene)
         tried = [a.candidate for a in result.report.attempts]
         considered, grounded = (max(tried) if tried else total), result.report.grounded_candidates
     t1 = time.perf_counter()

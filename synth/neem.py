@@ -342,6 +342,14 @@ def known_class_checker(kb: KnowledgeBase):
     return known
 
 
+def read_demonstration(kb: KnowledgeBase, path: str | Path) -> Trace:
+    """Read the trace file ``path``, its types checked against the knowledge base's classes.
+
+    Raises :class:`~nrp.formats.trace.TraceError` naming the place of the first problem.
+    """
+    return read_trace(path, known_class=known_class_checker(kb))
+
+
 def ingest(kb: KnowledgeBase, trace: Trace | str | Path) -> str:
     """Put the NEEM of ``trace`` (a :class:`Trace` or a trace file) into the KB; return its graph.
 

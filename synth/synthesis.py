@@ -16,8 +16,11 @@ says what was tried and why each rejected attempt was rejected.
 
 Usage::
 
+    from nrp.sim.scene import load_scene
+    from nrp.synth.neem import read_demonstration
     from nrp.synth.synthesis import synthesize
-    result = synthesize(kb, "examples/demos/hang_healingsalve_00.json", "lab")
+    trace = read_demonstration(kb, "examples/demos/hang_healingsalve_00.json")
+    result = synthesize(kb, trace, load_scene(kb, "lab"))
     result.program            # nrp.formats.program.Program, or None
     print(result.report.text())
 """
@@ -27,18 +30,16 @@ from __future__ import annotations
 import re
 import time
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 
 from nrp.formats.namespaces import curie, expand
 from nrp.kb.bridge import KnowledgeBase, quote_atom
-from nrp.sim.scene import Scene, load_scene
+from nrp.sim.scene import Scene
 from nrp.synth import neem
 from nrp.synth.abstraction import TaskCandidate, abstract
 from nrp.synth.actions import GROUNDINGS, OBJECT_REQUIREMENTS, ROLE_REQUIREMENTS, TASK_REQUIREMENTS, Context
 from nrp.synth.designators import Knowledge, ObjectDesignator, ObjectGrounding, resolve_objects
 from nrp.formats.program import Program, Provenance, Subprogram
 from nrp.formats.trace import Trace
-from nrp.formats.trace_reader import read_trace
 from nrp.synth.world import World
 
 
@@ -70,6 +71,14 @@ class SynthesisReport:
         """How many candidate sequences grounded to a program (the seed's "Plan succ.")."""
         return len({a.candidate for a in self.attempts if a.ok})
 
+    def no_program_reason(self) -> str:
+        """Why no program came out: the abstraction's failure, else the last attempt's reason."""
+        if self.failure:
+            return self.failure
+        if self.attempts:
+            return self.attempts[-1].reason or "no grounding"
+        return "no candidate task sequences"
+
     def to_json(self) -> dict:
         return asdict(self) | {"grounded_candidates": self.grounded_candidates}
 
@@ -100,15 +109,14 @@ class SynthesisResult:
         return self.programs[0] if self.programs else None
 
 
-def synthesize(kb: KnowledgeBase, trace: Trace | str | Path, scene: Scene | str | Path, *,
+def synthesize(kb: KnowledgeBase, trace: Trace, scene: Scene, *,
                all_programs: bool = False, max_candidates: int = 200, max_assignments: int = 64) -> SynthesisResult:
-    """Synthesize a program for ``scene`` from the demonstration ``trace`` (see the module doc)."""
-    t0 = time.perf_counter()
-    if not isinstance(scene, Scene):
-        scene = load_scene(kb, scene)
-    t1 = time.perf_counter()
-    if not isinstance(trace, Trace):
-        trace = read_trace(trace, known_class=neem.known_class_checker(kb))
+    """Synthesize a program for ``scene`` from the demonstration ``trace`` (see the module doc).
+
+    ``trace`` is a read trace (:func:`nrp.synth.neem.read_demonstration` checks one against the
+    knowledge base), ``scene`` a loaded one (:func:`nrp.sim.scene.load_scene`).
+    """
+    t0 = t1 = time.perf_counter()
     neem.ingest(kb, trace)
     t2 = time.perf_counter()
     abstraction = abstract(kb, trace.id, max_candidates=max_candidates)
@@ -132,7 +140,7 @@ def synthesize(kb: KnowledgeBase, trace: Trace | str | Path, scene: Scene | str 
         if programs and not all_programs:
             break
     t4 = time.perf_counter()
-    report.timings = {"scene": t1 - t0, "neem": t2 - t1, "abstraction": t3 - t2, "grounding": t4 - t3,
+    report.timings = {"neem": t2 - t1, "abstraction": t3 - t2, "grounding": t4 - t3,
                       "total": t4 - t0}
     return SynthesisResult(programs, report)
 

@@ -28,10 +28,9 @@ from nrp.formats.errors import NrpError
 from nrp.sim import robot as R
 from nrp.sim.control import PATH_CONTACT_TOLERANCE, PATH_STEP
 from nrp.sim.geometry import descends, matrix_to_pose, pose_to_matrix, robot_bodies, slerp_matrix
-from nrp.sim.kinematics import Kinematics
+from nrp.sim.kinematics import shared_kinematics
 from nrp.sim.scene import Scene
 
-_KINEMATICS: Kinematics | None = None
 
 #: Largest joint step (rad) between the checked samples of a path: the physics' own
 #: (``sim.control.PATH_STEP``), so grounding refuses what move_to_point would refuse.
@@ -42,14 +41,6 @@ LINE_STEP = 0.01
 CONTACT_TOLERANCE = PATH_CONTACT_TOLERANCE
 #: How much deeper (m) a contact that exists where a path starts may get along it.
 DEEPER = 0.002
-
-
-def kinematics() -> Kinematics:
-    """The shared :class:`~nrp.sim.kinematics.Kinematics` (building the chain takes a moment)."""
-    global _KINEMATICS
-    if _KINEMATICS is None:
-        _KINEMATICS = Kinematics()
-    return _KINEMATICS
 
 
 #: IK answers by (question, target, reference, seeds): grounding asks the same poses again on
@@ -72,7 +63,7 @@ def _memo_ik(question: str, target: np.ndarray, ref: np.ndarray, seeds: int, ans
 def _solve_ik(target: np.ndarray, ref: np.ndarray, seeds: int) -> tuple[bool, np.ndarray]:
     """``(success, q (6,))`` for a mount-frame TCP target (4, 4) nearest ``ref`` (6,), memoised."""
     def answer() -> tuple[bool, np.ndarray]:
-        res = kinematics().ik(torch.as_tensor(target)[None], seeds=seeds, q0=torch.as_tensor(ref)[None])
+        res = shared_kinematics().ik(torch.as_tensor(target)[None], seeds=seeds, q0=torch.as_tensor(ref)[None])
         return bool(res.success[0]), res.q[0].numpy()
 
     ok, q = _memo_ik("nearest", target, ref, seeds, answer)
@@ -126,7 +117,7 @@ class World:
     def tcp_matrix(self, q: np.ndarray | None = None) -> np.ndarray:
         """(4, 4) world pose of the TCP at ``q`` (default: the current configuration)."""
         q = self.q if q is None else q
-        T = kinematics().fk(torch.as_tensor(q)[None])[0].numpy()
+        T = shared_kinematics().fk(torch.as_tensor(q)[None])[0].numpy()
         return self._mount @ T
 
     def tcp_pose(self) -> np.ndarray:
@@ -249,7 +240,7 @@ class World:
         """A straight joint-space motion to the world TCP pose ``goal`` (4, 4) by the first IK
         solution, nearest first, whose path is free (as the physics' move_to_point chooses)."""
         target = self._mount_inv @ goal
-        solutions = _memo_ik("all", target, self.q, 0, lambda: kinematics().ik_solutions(target, self.q))
+        solutions = _memo_ik("all", target, self.q, 0, lambda: shared_kinematics().ik_solutions(target, self.q))
         if not solutions:
             p = goal[:3, 3]
             raise Infeasible(f"no IK solution for the TCP at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f})")
@@ -284,7 +275,7 @@ class World:
             Ts[k, :3, :3] = slerp_matrix(start[:3, :3], goal[:3, :3], u)
         q_goal = self.solve(goal, self.q, seeds=2)
         guesses = self.q + us[:, None] * (q_goal - self.q)
-        res = kinematics().ik(torch.as_tensor(self._mount_inv @ Ts), seeds=1, q0=torch.as_tensor(guesses))
+        res = shared_kinematics().ik(torch.as_tensor(self._mount_inv @ Ts), seeds=1, q0=torch.as_tensor(guesses))
         waypoints = res.q.numpy()
         if not bool(res.success.all()) or not self._continuous(waypoints):
             waypoints, q = [], self.q

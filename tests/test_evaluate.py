@@ -14,6 +14,7 @@ import pytest
 from nrp.synth.evaluate import evaluate_demos, goal_for, parse_goal, plot, summarize, table, variant_of, write_csv
 from nrp.sim.skills.execute import run_program
 from nrp.sim.scene import load_scene
+from nrp.synth.neem import read_demonstration
 from nrp.synth.synthesis import synthesize
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -35,7 +36,7 @@ def programs(kb, lab):
     out = {}
     for demo in CASES:
         lab.reset()                      # grounding reads the current physics state
-        result = synthesize(kb, DEMOS / demo, lab)
+        result = synthesize(kb, read_demonstration(kb, DEMOS / demo), lab)
         assert result.program is not None, result.report.text()
         out[demo] = result.program
     return out

@@ -19,6 +19,7 @@ from nrp.sim.skills.execute import run_program
 from nrp.formats.namespaces import NRP
 from nrp.formats.program import Program, Skill, Subprogram
 from nrp.formats.program_text import from_text, to_text
+from nrp.synth.neem import read_demonstration
 
 CFG = PlannerConfig(n_states=30, duration=3.0)
 
@@ -178,7 +179,7 @@ def test_the_demonstration_factor_pulls_planned_motions_toward_the_hand_path(kb)
 
     demo = "examples/demos/place_healingsalve_00.json"
     scene = load_scene(kb, "lab")
-    program = synthesize(kb, demo, scene).program
+    program = synthesize(kb, read_demonstration(kb, demo), scene).program
     paths = hand_paths(program, read_trace(demo))
     assert "placing/above" in paths and paths["placing/above"].shape[1] == 3 and len(paths["placing/above"]) > 20
     world = World(scene)

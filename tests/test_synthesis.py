@@ -15,6 +15,7 @@ from nrp.sim.geometry import pose_to_matrix
 from nrp.sim.scene import load_scene
 from nrp.formats.program import Program
 from nrp.formats.program_text import from_text, to_text
+from nrp.synth.neem import read_demonstration
 from nrp.synth.synthesis import synthesize
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,7 +47,7 @@ def in_order(types: list[str], wanted: list[str]) -> bool:
 @pytest.mark.parametrize("scene_name", ["lab", "supermarket"])
 def test_hang_program(kb, scenes, scene_name):
     scene = scenes[scene_name]
-    result = synthesize(kb, DEMOS / "hang_healingsalve_00.json", scene)
+    result = synthesize(kb, read_demonstration(kb, DEMOS / "hang_healingsalve_00.json"), scene)
     program = result.program
     assert program is not None, result.report.text()
     types = [t for _, t, _ in skills(program)]
@@ -72,7 +73,7 @@ def test_hang_program(kb, scenes, scene_name):
 @pytest.mark.parametrize("scene_name", ["lab", "supermarket"])
 def test_unhang_program(kb, scenes, scene_name):
     scene = scenes[scene_name]
-    result = synthesize(kb, DEMOS / "unhang_healingsalve_00.json", scene)
+    result = synthesize(kb, read_demonstration(kb, DEMOS / "unhang_healingsalve_00.json"), scene)
     program = result.program
     assert program is not None, result.report.text()
     types = [t for _, t, _ in skills(program)]
@@ -91,7 +92,7 @@ def test_unhang_program(kb, scenes, scene_name):
 @pytest.mark.parametrize("scene_name", ["lab", "supermarket"])
 def test_place_program(kb, scenes, scene_name):
     scene = scenes[scene_name]
-    result = synthesize(kb, DEMOS / "place_healingsalve_00.json", scene)
+    result = synthesize(kb, read_demonstration(kb, DEMOS / "place_healingsalve_00.json"), scene)
     program = result.program
     assert program is not None, result.report.text()
     place = next(s for s in program.subprograms if s.task_type.endswith("Placing"))
@@ -112,7 +113,7 @@ def test_place_program(kb, scenes, scene_name):
 
 
 def test_program_round_trips(kb, scenes, tmp_path):
-    program = synthesize(kb, DEMOS / "hang_batterypack_00.json", scenes["lab"]).program
+    program = synthesize(kb, read_demonstration(kb, DEMOS / "hang_batterypack_00.json"), scenes["lab"]).program
     assert program is not None
     assert from_text(to_text(program)) == program
     program.save(tmp_path / "p.json")
@@ -120,7 +121,7 @@ def test_program_round_trips(kb, scenes, tmp_path):
 
 
 def test_relaxation_of_a_product_type_missing_in_the_scene(kb, scenes):
-    result = synthesize(kb, DEMOS / "hang_batterypack_00.json", scenes["lab"])
+    result = synthesize(kb, read_demonstration(kb, DEMOS / "hang_batterypack_00.json"), scenes["lab"])
     attempt = next(a for a in result.report.attempts if a.ok)
     assert attempt.assignment["BatteryPack_0"] == "HealingSalve_0"
     assert any("shop:BatteryPack relaxed to shop:HangingProduct" in r for r in attempt.relaxations)
@@ -132,7 +133,7 @@ def test_backtracking_finds_the_next_object_when_the_first_is_unreachable(kb):
     adr = m.jnt_qposadr[m.body_jntadr[m.body("HealingSalve_0").id]]
     d.qpos[adr:adr + 3] += (2.5, 0.0, 0.0)          # far out of reach
     mujoco.mj_forward(m, d)
-    result = synthesize(kb, DEMOS / "hang_healingsalve_00.json", scene)
+    result = synthesize(kb, read_demonstration(kb, DEMOS / "hang_healingsalve_00.json"), scene)
     assert result.program is not None, result.report.text()
     rejected = [a for a in result.report.attempts if not a.ok]
     assert rejected and rejected[0].assignment["HealingSalve_0"] == "HealingSalve_0"
@@ -142,7 +143,7 @@ def test_backtracking_finds_the_next_object_when_the_first_is_unreachable(kb):
 
 
 def test_too_wide_product_is_rejected_with_the_reason(kb, scenes):
-    result = synthesize(kb, DEMOS / "place_batterypack_00.json", scenes["supermarket"])
+    result = synthesize(kb, read_demonstration(kb, DEMOS / "place_batterypack_00.json"), scenes["supermarket"])
     reasons = [a.reason for a in result.report.attempts if not a.ok]
     assert any("100 mm wide; the gripper opens to 85 mm" in r for r in reasons)
     assert result.program is not None  # another product is found after backtracking
@@ -150,7 +151,7 @@ def test_too_wide_product_is_rejected_with_the_reason(kb, scenes):
 
 def test_inconsistent_demo_gives_no_program_and_says_why(kb, scenes):
     glitch = next((DEMOS / "special").glob("hang_glitch_*.json"))
-    result = synthesize(kb, glitch, scenes["lab"])
+    result = synthesize(kb, read_demonstration(kb, glitch), scenes["lab"])
     assert result.program is None
     assert "no consistent interpretation" in result.report.failure
 
@@ -171,7 +172,8 @@ def test_synth_command(tmp_path):
 @pytest.fixture(scope="module")
 def hang_all(kb, scenes):
     """Every program of the first six candidates of a hanging demo in the lab."""
-    return synthesize(kb, DEMOS / "hang_healingsalve_00.json", scenes["lab"], all_programs=True, max_candidates=6)
+    return synthesize(kb, read_demonstration(kb, DEMOS / "hang_healingsalve_00.json"), scenes["lab"],
+                      all_programs=True, max_candidates=6)
 
 
 def _touches_bar(sub) -> bool:

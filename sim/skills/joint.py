@@ -2,7 +2,6 @@
 ``move_to_region``; the skills themselves are described in :mod:`nrp.sim.skills`."""
 from __future__ import annotations
 
-import functools
 import math
 import zlib
 from typing import Sequence
@@ -16,12 +15,13 @@ from nrp.sim.skills.outcome import (JOINT_ACC, JOINT_VEL, POS_TOL, ROT_TOL, Skil
                                     run_skill, succeed)
 
 
-@functools.lru_cache(maxsize=1)
+
 def _kinematics():
-    from nrp.sim.kinematics import Kinematics
+    """The shared kinematics, imported when a motion first needs it (torch loads then, not
+    when the simulator does)."""
+    from nrp.sim.kinematics import shared_kinematics
 
-    return Kinematics()
-
+    return shared_kinematics()
 
 def _batched_ik(ctl: Controller, targets: np.ndarray, q0s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """IK of world TCP targets (B, 4, 4) from references (B, 6): ``(q (B, 6), success (B,))``."""
