@@ -27,6 +27,7 @@ from typing import Any
 
 from nrp.api.workers import TaskContext
 from nrp.formats.errors import InputError
+from nrp.kb import queries
 
 __all__ = ["convert_trace", "optimize_program", "synthesize_trace"]
 
@@ -48,7 +49,7 @@ def _forget_demonstrations(kb) -> None:
     for graph in kb.graphs():
         if not graph.startswith(("ontology/", "scene/")):
             kb.unload(graph)
-    kb.query("tf_unload(_)")
+    queries.unload_tracks(kb)
 
 
 def _programs_json(programs) -> list[dict[str, Any]]:

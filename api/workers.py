@@ -10,13 +10,14 @@ and queries stays responsive on a busy machine.
 Usage::
 
     from nrp.api.workers import WorkerPool, TaskContext
+    from nrp.kb import queries
 
-    def count_classes(ctx: TaskContext, prefix: str) -> int:      # a module-level function
+    def classes(ctx: TaskContext) -> int:      # a module-level function
         ctx.progress(0, 1, "asking")
-        return ctx.kb.query_one(f"aggregate_all(count, is_class(_), N)")["N"]
+        return queries.count_classes(ctx.kb)
 
     with WorkerPool(size=2) as pool:
-        task = pool.submit(count_classes, prefix="shop", on_progress=print)
+        task = pool.submit(classes, on_progress=print)
         task.future.result()          # or: await asyncio.wrap_future(task.future)
         pool.cancel(task)             # a no-op once it is done
 

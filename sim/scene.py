@@ -41,9 +41,11 @@ import mujoco
 import numpy as np
 
 from nrp.formats.errors import InputError
+from nrp.formats.namespaces import NRP, SOMA
 from nrp.formats.namespaces import scene_namespace
 from nrp.formats.namespaces import PREFIXES
-from nrp.kb.bridge import KnowledgeBase, quote_atom
+from nrp.kb import queries
+from nrp.kb.bridge import KnowledgeBase
 from nrp.sim import robot as R
 from nrp.sim.geometry import matrix_to_pose, pose_to_matrix
 
@@ -335,10 +337,10 @@ def read_scene(kb: KnowledgeBase, scene: str | Path) -> Scene:
 
     def known(t: str) -> bool:
         if t not in class_known:
-            class_known[t] = kb.ask(f"is_class({quote_atom(t)})")
+            class_known[t] = queries.is_class(kb, t)
             if class_known[t]:
-                is_part[t] = kb.ask(f"subclass_of({quote_atom(t)}, soma:'RelevantPart')")
-                is_robot[t] = kb.ask(f"subclass_of({quote_atom(t)}, nrp:'Robot')")
+                is_part[t] = queries.is_subclass(kb, t, SOMA + "RelevantPart")
+                is_robot[t] = queries.is_subclass(kb, t, NRP + "Robot")
         return class_known[t]
 
     problems: list[str] = []

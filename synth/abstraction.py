@@ -22,7 +22,8 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from nrp.formats.namespaces import curie
-from nrp.kb.bridge import KnowledgeBase, quote_atom
+from nrp.kb import queries
+from nrp.kb.bridge import KnowledgeBase
 from nrp.synth.neem import trace_local
 
 
@@ -227,20 +228,18 @@ def abstract(kb: KnowledgeBase, trace_id: str, *, max_candidates: int = 100,
     ``LookupError`` if it is not.
     """
     names = _Names(trace_id)
-    episode = kb.query_one(f"neem_episode({quote_atom(trace_id)}, E)")
+    episode = queries.episode(kb, trace_id)
     if episode is None:
         raise LookupError(f"no NEEM for trace {trace_id!r} in the knowledge base: ingest it first")
-    answers, truncated = kb.query_page(f"abstraction({quote_atom(episode['E'])}, R)",
-                                       max_answers=max_candidates, timeout=timeout)
+    terms, truncated = queries.abstraction_page(kb, episode, max_candidates, timeout)
     result = Abstraction(trace_id, truncated=truncated)
     tasks: dict[str, TaskCandidate] = {}
-    for answer in answers:
-        term = answer["R"]
+    for term in terms:
         if term["functor"] == "no_interpretation":
             action, reasons = term["args"]
-            span = kb.query_one(f"has_time_interval({quote_atom(action)}, B, E)")
+            begin, end = queries.time_interval(kb, action)
             result.failure = Failure(
-                names.name(action), span["B"], span["E"],
+                names.name(action), begin, end,
                 tuple(Reason(names.name(r["args"][0]), r["args"][2], **names.condition(r["args"][3])) for r in reasons))
             return result
         sequence = []
@@ -253,7 +252,7 @@ def abstract(kb: KnowledgeBase, trace_id: str, *, max_candidates: int = 100,
 
 
 def _task_candidate(kb: KnowledgeBase, names: _Names, task: str) -> TaskCandidate:
-    info = kb.query_one(f"task_info({quote_atom(task)}, I)")["I"]["args"]
+    info = queries.task_info(kb, task)
     task_type, action, start, end, params, proof = info
     return TaskCandidate(
         task=task, type=curie(task_type), action=names.name(action), start=start, end=end,

@@ -22,7 +22,9 @@ from typing import Callable, Iterator
 
 import numpy as np
 
+from nrp.formats.namespaces import NRP, SOMA
 from nrp.formats.namespaces import expand
+from nrp.kb import queries
 from nrp.sim import robot as R
 from nrp.sim.geometry import matrix_to_pose, pose_to_matrix
 from nrp.sim.scene import Scene, grasp_tcp_pose, prehang_tcp_pose
@@ -170,11 +172,11 @@ def _along_tcp_z(T: np.ndarray, d: float) -> np.ndarray:
 
 def _width(ctx: Context, obj: str) -> float:
     """The product's width across the fingers: the x of its ``nrp:hasSize`` in the semantic map."""
-    answer = ctx.knowledge.kb.query_one(f"holds('{obj}', nrp:hasSize, S)")
-    if answer is None:
+    size = queries.value(ctx.knowledge.kb, obj, NRP + "hasSize")
+    if size is None:
         lo, hi = body_aabb(ctx.scene, obj)
         return float(np.min((hi - lo)[:2]))
-    return float(answer["S"].split()[0])
+    return float(str(size).split()[0])
 
 
 def _above(T: np.ndarray, dz: float) -> np.ndarray:
@@ -380,7 +382,7 @@ def _over_container(ctx: Context, world: World, container: str | None = None) ->
     lo, hi = world.held_aabb()
     centre = (lo + hi) / 2
     for iri in ([container] if container else ctx.scene.individuals):
-        if ctx.knowledge.ask(f"instance_of('{iri}', soma:'DesignedContainer')"):
+        if ctx.knowledge.is_instance(iri, SOMA + "DesignedContainer"):
             c_lo, c_hi = body_aabb(ctx.scene, iri)
             if c_lo[0] < centre[0] < c_hi[0] and c_lo[1] < centre[1] < c_hi[1] and lo[2] > c_lo[2]:
                 return True
@@ -449,10 +451,10 @@ def ground_nothing(ctx: Context, world: World):
 
 
 def _feature(ctx: Context, thing: str, local_type: str) -> str:
-    answer = ctx.knowledge.kb.query_one(f"holds('{thing}', nrp:hasFeature, F), instance_of(F, nrp:'{local_type}')")
-    if answer is None:
+    found = queries.feature(ctx.knowledge.kb, thing, NRP + local_type)
+    if found is None:
         raise Infeasible(f"{thing.rsplit('#', 1)[-1]} has no nrp:{local_type}")
-    return answer["F"]
+    return found
 
 
 def _pegs_near(ctx: Context, world: World, margin: float = 0.01) -> list[str]:
@@ -486,12 +488,11 @@ def _frame(ctx: Context, iri: str | None) -> str:
 
 
 def _is_peg(ctx: Context, iri: str | None) -> bool:
-    return iri is not None and ctx.knowledge.ask(f"instance_of('{iri}', nrp:'Peg')")
+    return iri is not None and ctx.knowledge.is_instance(iri, NRP + "Peg")
 
 
 def _is_object(ctx: Context, iri: str) -> bool:
-    return ctx.knowledge.ask(f"instance_of('{iri}', dul:'DesignedArtifact'), \\+ instance_of('{iri}', soma:'PhysicalEffector'), "
-                                f"\\+ instance_of('{iri}', dul:'Agent')")
+    return ctx.knowledge.is_designed_object(iri)
 
 
 #: The grounding rule of every task type abstraction yields.

@@ -21,11 +21,12 @@ Usage::
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Iterator
+from typing import Any, Callable, Iterator
 
 from nrp.formats.namespaces import curie
 from nrp.formats.skill_types import SKILL_TYPES
-from nrp.kb.bridge import KnowledgeBase, quote_atom
+from nrp.kb import queries
+from nrp.kb.bridge import KnowledgeBase
 from nrp.sim.scene import Scene
 from nrp.formats.program import Provenance, Skill
 
@@ -38,9 +39,6 @@ class ObjectDesignator:
     demo_iri: str
     demo_type: str
     requirements: tuple[str, ...] = ()
-
-    def term(self) -> str:
-        return f"d({quote_atom(self.key)}, {quote_atom(self.demo_type)}, [{', '.join(self.requirements)}])"
 
 
 @dataclass(frozen=True)
@@ -74,12 +72,12 @@ def resolve_objects(kb: KnowledgeBase, scene: Scene, designators: list[ObjectDes
     re-solves the answers before its offset, so doubling keeps the total work linear), so
     a search that stops early asks for little more than it uses.
     """
-    goal = f"assign_objects({quote_atom(scene.graph)}, [{', '.join(d.term() for d in designators)}], A)"
+    asked = [(d.key, d.demo_type, d.requirements) for d in designators]
     offset = 0
     while True:
-        answers, more = kb.query_page(f"limit({page}, offset({offset}, {goal}))", max_answers=page)
+        answers, _ = queries.assignments(kb, scene.graph, asked, offset, page)
         for answer in answers:
-            yield {pair["args"][0]: _grounding(pair["args"][1]) for pair in answer["A"]}
+            yield {pair["args"][0]: _grounding(pair["args"][1]) for pair in answer}
         if len(answers) < page:
             return
         offset += page
@@ -115,24 +113,25 @@ class Knowledge:
 
     def __init__(self, kb: KnowledgeBase):
         self.kb = kb
-        self._cache: dict[tuple[str, str, str], float | None] = {}
-        self._asked: dict[str, bool] = {}
+        self._answers: dict[tuple, Any] = {}    # the KB does not change during grounding: ask once
 
-    def ask(self, goal: str) -> bool:
-        """Whether ``goal`` has an answer; asked once per goal (the KB does not change during grounding)."""
-        if goal not in self._asked:
-            self._asked[goal] = self.kb.ask(goal)
-        return self._asked[goal]
+    def _once(self, question: Callable[..., Any], *args: str) -> Any:
+        key = (question.__name__, *args)
+        if key not in self._answers:
+            self._answers[key] = question(self.kb, *args)
+        return self._answers[key]
+
+    def is_instance(self, individual: str, cls: str) -> bool:
+        """Whether ``individual`` is a ``cls`` (:func:`nrp.kb.queries.is_instance`)."""
+        return self._once(queries.is_instance, individual, cls)
+
+    def is_designed_object(self, individual: str) -> bool:
+        """Whether ``individual`` is a thing to handle (:func:`nrp.kb.queries.is_designed_object`)."""
+        return self._once(queries.is_designed_object, individual)
 
     def value(self, task_type: str, skill: str, name: str) -> float | None:
         """The KB's value of ``skill``'s parameter ``name`` when grounding ``task_type``, if any."""
-        key = (task_type, skill, name)
-        if key not in self._cache:
-            answer = self.kb.query_one(
-                f"skill_parameter({quote_atom(task_type)}, {quote_atom(SKILL_TYPES[skill].iri)}, "
-                f"{quote_atom(name)}, V)")
-            self._cache[key] = None if answer is None else float(answer["V"])
-        return self._cache[key]
+        return self._once(queries.skill_parameter, task_type, SKILL_TYPES[skill].iri, name)
 
     def params(self, task_type: str, skill: str, names: tuple[str, ...]) -> tuple[dict, tuple[str, ...]]:
         """The KB's values for ``names`` (those it has) and the facts they came from."""

@@ -52,7 +52,8 @@ import numpy as np
 
 from nrp.formats.namespaces import NRP, PREFIXES, expand, neem_namespace
 from nrp.formats.timeline import situation_sets, timeline
-from nrp.kb.bridge import KnowledgeBase, PrologError, quote_atom
+from nrp.kb import queries
+from nrp.kb.bridge import KnowledgeBase, PrologError
 from nrp.formats.trace import Trace, TraceError
 from nrp.formats.trace_reader import read_trace
 
@@ -336,7 +337,7 @@ def known_class_checker(kb: KnowledgeBase):
 
     def known(iri: str) -> bool:
         if iri not in cache:
-            cache[iri] = kb.ask(f"is_class({quote_atom(iri)})")
+            cache[iri] = queries.is_class(kb, iri)
         return cache[iri]
 
     return known
@@ -360,8 +361,7 @@ def ingest(kb: KnowledgeBase, trace: Trace | str | Path) -> str:
     if not isinstance(trace, Trace):
         trace = read_trace(trace, known_class=known_class_checker(kb))
     graph = neem_graph(trace.id)
-    kb.query(f"neem_load_json({quote_atom(neem_document(trace))}, {quote_atom(graph)})",
-             timeout=max(kb.timeout, 60.0))
+    queries.load_neem(kb, neem_document(trace), graph)
     return graph
 
 
@@ -387,7 +387,7 @@ def ingest_batch(kb: KnowledgeBase, paths: Sequence[str | Path]) -> tuple[list[s
 
 def unload(kb: KnowledgeBase, trace_id: str) -> None:
     """Remove a NEEM (its graph and its TF tracks) from the knowledge base."""
-    kb.query(f"neem_unload({quote_atom(neem_graph(trace_id))})")
+    queries.unload_neem(kb, neem_graph(trace_id))
 
 
 def rdf_graph(trace: Trace):

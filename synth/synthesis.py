@@ -32,7 +32,8 @@ import time
 from dataclasses import asdict, dataclass, field
 
 from nrp.formats.namespaces import curie, expand
-from nrp.kb.bridge import KnowledgeBase, quote_atom
+from nrp.kb import queries
+from nrp.kb.bridge import KnowledgeBase
 from nrp.sim.scene import Scene
 from nrp.synth import neem
 from nrp.synth.abstraction import TaskCandidate, abstract
@@ -194,7 +195,7 @@ def _object_designators(kb: KnowledgeBase, trace: Trace, candidate: list[TaskCan
     out = []
     for filler, reqs in needs.items():
         iri = neem.individual(trace.id, filler)
-        demo_type = kb.query_one(f"rdf({quote_atom(iri)}, rdf:type, T), T \\== owl:'NamedIndividual'")["T"]
+        demo_type = queries.asserted_type(kb, iri)
         out.append(ObjectDesignator(filler, iri, demo_type, tuple(reqs)))
     # the most constrained last: Prolog varies the last designator fastest, and the objects
     # with the most requirements (the product) are the likeliest cause of a failure

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from nrp.kb import queries
 from nrp.kb.bridge import KnowledgeBase
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,6 +47,6 @@ def clean_kb(kb: KnowledgeBase) -> KnowledgeBase:
     for graph in kb.graphs():
         if not graph.startswith("ontology/"):
             kb.unload(graph)
-    kb.query("tf_unload(_)")  # TF tracks of every NEEM
+    queries.unload_tracks(kb)  # TF tracks of every NEEM
     if set(kb.graphs()) != {"ontology/upper", "ontology/nrp", "ontology/shop", "ontology/skills"}:
         kb.load_ontologies()

@@ -1,0 +1,150 @@
+"""The questions Python asks the knowledge base, one typed function per Prolog predicate.
+
+Every Prolog goal that nrp's Python builds is built here, with each argument quoted once
+(:func:`~nrp.kb.bridge.quote_atom`), so no IRI or id can change a goal's meaning, and
+answers come back as Python values::
+
+    from nrp.kb import queries
+    queries.is_class(kb, "http://w3id.org/nrp/shop#HealingSalve")          # True
+    queries.is_instance(kb, bar_iri, NRP + "Peg")                          # True
+    queries.feature(kb, bar_iri, NRP + "Tip")                              # the tip's IRI, or None
+
+The predicates themselves live in ``kb/prolog/`` (``query.pl``, ``neem.pl``, ``tf.pl``,
+``abstraction.pl``, ``grounding.pl``); the boundary between Python and Prolog is this file
+and :class:`~nrp.kb.bridge.KnowledgeBase`. Arbitrary goals from users (the console, ``nrp
+query``, the HTTP service's sandbox) do not come through here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+from nrp.formats.namespaces import DUL, NRP, RDF, SOMA
+from nrp.kb.bridge import KnowledgeBase, quote_atom
+
+__all__ = ["abstraction_page", "asserted_type", "assignments", "count_classes", "episode", "feature", "is_class",
+           "is_designed_object", "is_instance", "is_subclass", "load_neem", "skill_parameter", "task_info",
+           "time_interval", "unload_tracks", "unload_neem", "value"]
+
+_OWL_NAMED_INDIVIDUAL = "http://www.w3.org/2002/07/owl#NamedIndividual"
+
+
+def _atoms(*values: str) -> tuple[str, ...]:
+    return tuple(quote_atom(v) for v in values)
+
+
+# ------------------------------------------------------------------ classes and individuals
+def is_class(kb: KnowledgeBase, iri: str) -> bool:
+    """Whether ``iri`` is a class of the knowledge base (``is_class/1``)."""
+    return kb.ask("is_class(%s)" % _atoms(iri))
+
+
+def is_subclass(kb: KnowledgeBase, cls: str, superclass: str) -> bool:
+    """Whether ``cls`` is ``superclass`` or below it (``subclass_of/2``)."""
+    return kb.ask("subclass_of(%s, %s)" % _atoms(cls, superclass))
+
+
+def is_instance(kb: KnowledgeBase, individual: str, cls: str) -> bool:
+    """Whether ``individual`` is an instance of ``cls`` or of a class below it (``instance_of/2``)."""
+    return kb.ask("instance_of(%s, %s)" % _atoms(individual, cls))
+
+
+def is_designed_object(kb: KnowledgeBase, individual: str) -> bool:
+    """Whether ``individual`` is a designed artifact that is neither an effector nor an agent:
+    a thing a robot may handle or put things on."""
+    i = quote_atom(individual)
+    return kb.ask(f"instance_of({i}, {quote_atom(DUL + 'DesignedArtifact')}), "
+                  f"\\+ instance_of({i}, {quote_atom(SOMA + 'PhysicalEffector')}), "
+                  f"\\+ instance_of({i}, {quote_atom(DUL + 'Agent')})")
+
+
+def asserted_type(kb: KnowledgeBase, individual: str) -> str | None:
+    """The first class ``individual`` is asserted to be (``rdf:type``, not ``owl:NamedIndividual``)."""
+    answer = kb.query_one("rdf(%s, %s, T), T \\== %s" % _atoms(individual, RDF + "type", _OWL_NAMED_INDIVIDUAL))
+    return None if answer is None else answer["T"]
+
+
+def value(kb: KnowledgeBase, subject: str, prop: str) -> Any:
+    """The first value of ``prop`` for ``subject`` (``holds/3``; a literal as a Python value), or None."""
+    answer = kb.query_one("holds(%s, %s, O)" % _atoms(subject, prop))
+    return None if answer is None else answer["O"]
+
+
+def feature(kb: KnowledgeBase, thing: str, feature_class: str) -> str | None:
+    """The first feature of ``thing`` (``nrp:hasFeature`` and its subproperties) that is a
+    ``feature_class``, or None."""
+    answer = kb.query_one("holds(%s, %s, F), instance_of(F, %s)" % _atoms(thing, NRP + "hasFeature", feature_class))
+    return None if answer is None else answer["F"]
+
+
+def count_classes(kb: KnowledgeBase) -> int:
+    """How many classes the knowledge base knows."""
+    return kb.query_one("aggregate_all(count, is_class(_), N)")["N"]
+
+
+# ------------------------------------------------------------------ NEEMs and their tasks
+def load_neem(kb: KnowledgeBase, document: str, graph: str, timeout: float = 60.0) -> None:
+    """Replace graph ``graph`` and its TF tracks by the NEEM ``document`` (JSON text,
+    ``neem_load_json/2``), all or nothing."""
+    kb.query("neem_load_json(%s, %s)" % _atoms(document, graph), timeout=max(kb.timeout, timeout))
+
+
+def unload_neem(kb: KnowledgeBase, graph: str) -> None:
+    """Drop a NEEM's graph and its TF tracks (``neem_unload/1``)."""
+    kb.query("neem_unload(%s)" % _atoms(graph))
+
+
+def unload_tracks(kb: KnowledgeBase) -> None:
+    """Drop every TF track (``tf_unload/1``), the NEEMs' poses."""
+    kb.query("tf_unload(_)")
+
+
+def episode(kb: KnowledgeBase, trace_id: str) -> str | None:
+    """The episode individual of the NEEM of trace ``trace_id`` (``neem_episode/2``), or None."""
+    answer = kb.query_one("neem_episode(%s, E)" % _atoms(trace_id))
+    return None if answer is None else answer["E"]
+
+
+def abstraction_page(kb: KnowledgeBase, episode_iri: str, max_answers: int,
+                     timeout: float | None = None) -> tuple[list[Any], bool]:
+    """The episode's candidate task sequences with their proofs or the explained failure
+    (``abstraction/2``), at most ``max_answers``, and whether there are more."""
+    answers, more = kb.query_page("abstraction(%s, R)" % _atoms(episode_iri), max_answers=max_answers,
+                                  timeout=timeout)
+    return [a["R"] for a in answers], more
+
+
+def time_interval(kb: KnowledgeBase, event: str) -> tuple[float, float] | None:
+    """``(begin, end)`` of an event's time interval (``has_time_interval/3``), or None."""
+    answer = kb.query_one("has_time_interval(%s, B, E)" % _atoms(event))
+    return None if answer is None else (float(answer["B"]), float(answer["E"]))
+
+
+def task_info(kb: KnowledgeBase, task: str) -> list[Any]:
+    """What abstraction made of a task individual (``task_info/2``): its type, action, start,
+    end, parameters and proof, as the info term's arguments."""
+    return kb.query_one("task_info(%s, I)" % _atoms(task))["I"]["args"]
+
+
+# ------------------------------------------------------------------ grounding
+def assignments(kb: KnowledgeBase, scene_graph: str, designators: Sequence[tuple[str, str, Iterable[str]]],
+                offset: int, page: int) -> tuple[list[Any], bool]:
+    """Answers ``offset`` to ``offset + page`` of ``assign_objects/3``: scene objects for the
+    designators ``(key, demonstrated type, requirements)``, most specific first.
+
+    ``requirements`` are grounding.pl requirement terms, nrp's own constants
+    (``"feature(nrp:'Hole')"``, ``"type(nrp:'Peg')"``), never user text.
+    """
+    terms = ", ".join(f"d({quote_atom(key)}, {quote_atom(demo_type)}, [{', '.join(reqs)}])"
+                      for key, demo_type, reqs in designators)
+    goal = f"limit({int(page)}, offset({int(offset)}, assign_objects({quote_atom(scene_graph)}, [{terms}], A)))"
+    answers, more = kb.query_page(goal, max_answers=page)
+    return [a["A"] for a in answers], more
+
+
+def skill_parameter(kb: KnowledgeBase, task_type: str, skill_class: str, name: str) -> float | None:
+    """The knowledge base's value of parameter ``name`` of the skill class ``skill_class`` when
+    grounding ``task_type`` (``skill_parameter/4``, from ``kb/ontologies/skills.ttl``), or None."""
+    answer = kb.query_one("skill_parameter(%s, %s, %s, V)" % _atoms(task_type, skill_class, name))
+    return None if answer is None else float(answer["V"])
