@@ -46,6 +46,7 @@ from typing import Any
 
 from nrp.api import tasks
 from nrp.api.workers import TaskFailed, WorkerCrashed, WorkerPool
+from nrp.sim.scene import list_scenes
 
 __all__ = ["BatchSummary", "run_batch", "summary_table", "trace_files"]
 
@@ -101,7 +102,6 @@ def run_batch(folder: str | Path, scene: str, out: str | Path, *, workers: int =
 
     Raises ``ValueError`` for a folder without traces or an unknown scene.
     """
-    from nrp.sim.scene import list_scenes
 
     folder, out = Path(folder), Path(out)
     if not folder.is_dir():

@@ -33,15 +33,24 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import shlex
 import shutil
 import sys
+import time
 from pathlib import Path
 from typing import Callable, Sequence
 
 from nrp.formats.errors import InputError, NrpError
 from nrp.formats.namespaces import curie
-from nrp.kb.bridge import ONTOLOGY_DIR, PROLOG_DIR, PrologError, config_path, soma_dir_setting
+from nrp.formats.program import Program, diff
+from nrp.formats.program_text import to_text
+from nrp.formats.trace import TraceError
+from nrp.formats.trace_reader import read_trace
+from nrp.formats.trajectories import load_trajectories
+from nrp.formats.values import ProgramError
+from nrp.kb.bridge import KnowledgeBase, ONTOLOGY_DIR, PROLOG_DIR, PrologError, config_path, soma_dir_setting
 
 
 class UsageError(InputError):
@@ -60,7 +69,6 @@ def resume_command(args: argparse.Namespace) -> str:
 
         resume_command(args)        # "nrp shadow collect -n 1000 -o out/spiral.npz"
     """
-    import shlex
 
     return shlex.join(["nrp", *args.argv])
 
@@ -95,7 +103,6 @@ def load_scenes(kb, args: argparse.Namespace) -> list:
 
 
 def cmd_query(args: argparse.Namespace) -> int:
-    from nrp.kb.bridge import KnowledgeBase
 
     with KnowledgeBase(timeout=args.timeout) as kb:
         load_scenes(kb, args)
@@ -146,7 +153,6 @@ def print_answers(answers: list[dict], truncated: bool, *, full_iris: bool = Fal
 def cmd_console(args: argparse.Namespace) -> int:
     """``nrp console``: SWI-Prolog's toplevel on ``console.pl``, given the checked scene maps as
     ``scene/<name>=<file.ttl>`` arguments (console.pl loads them)."""
-    from nrp.kb.bridge import KnowledgeBase
 
     swipl = shutil.which("swipl")
     if swipl is None:
@@ -172,7 +178,6 @@ def cmd_kb_check(args: argparse.Namespace) -> int:
 
 
 def cmd_kb_import_soma(args: argparse.Namespace) -> int:
-    from nrp.kb.bridge import KnowledgeBase
 
     folder = Path(args.dir).expanduser().resolve()
     missing = [n for n in ("SOMA.owl", "DUL.owl") if not (folder / n).is_file()]
@@ -203,10 +208,7 @@ def cmd_kb_use_upper(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------- neem
 def cmd_neem_export(args: argparse.Namespace) -> int:
-    from nrp.kb.bridge import KnowledgeBase
     from nrp.synth import neem
-    from nrp.formats.trace import TraceError
-    from nrp.formats.trace_reader import read_trace
 
     with KnowledgeBase() as kb:
         try:
@@ -222,7 +224,6 @@ def cmd_neem_export(args: argparse.Namespace) -> int:
 
 
 def cmd_neem_ingest(args: argparse.Namespace) -> int:
-    from nrp.kb.bridge import KnowledgeBase
     from nrp.synth import neem
 
     with KnowledgeBase() as kb:
@@ -239,10 +240,8 @@ def cmd_neem_ingest(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------- abstract
 def cmd_abstract(args: argparse.Namespace) -> int:
-    from nrp.kb.bridge import KnowledgeBase
     from nrp.synth import neem
     from nrp.synth.abstraction import abstract
-    from nrp.formats.trace import TraceError
 
     with KnowledgeBase() as kb:
         try:
@@ -260,7 +259,6 @@ def cmd_abstract(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------- synth
 def cmd_synth(args: argparse.Namespace) -> int:
     from nrp.api.pipeline import SynthesisOptions, make_program, write_outcome
-    from nrp.kb.bridge import KnowledgeBase
     from nrp.sim.scene import load_scene
     from nrp.synth.neem import read_demonstration
 
@@ -288,12 +286,9 @@ def cmd_synth(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     if args.render:
         os.environ.setdefault("MUJOCO_GL", "osmesa")   # before mujoco is imported
-    from nrp.kb.bridge import KnowledgeBase
     from nrp.synth.evaluate import goal_for, parse_goal, render
     from nrp.sim.skills.execute import run_program
     from nrp.sim.scene import SceneError, load_scene
-    from nrp.formats.program import Program
-    from nrp.formats.values import ProgramError
 
     try:
         program = Program.load(args.program)
@@ -324,9 +319,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     """``nrp eval``: each demonstration's row is saved as it is done in ``OUT/eval.partial.json``
     (:class:`nrp.sim.evaluate.Checkpoint`); after Ctrl-C the same command resumes from there."""
-    import time
 
-    from nrp.kb.bridge import KnowledgeBase
     from nrp.synth.evaluate import Checkpoint, evaluate_demos, plot, table, write_csv
     from nrp.sim.scene import SceneError, load_scene
 
@@ -433,8 +426,6 @@ def cmd_shadow_collect(args: argparse.Namespace) -> int:
     """``nrp shadow collect``: executions are saved as they finish in ``OUTPUT.partial/``
     (:class:`nrp.shadow.data.Checkpoint`); after Ctrl-C the same command resumes from there."""
     from nrp.shadow.data import SEARCH_PARAMS, Checkpoint, HoleDistribution, collect, peg_search_program, save_executions
-    from nrp.formats.program import Program
-    from nrp.formats.values import ProgramError
 
     try:
         program = Program.load(args.program) if args.program else peg_search_program()
@@ -474,13 +465,11 @@ def cmd_shadow_collect(args: argparse.Namespace) -> int:
 
 
 def cmd_shadow_train(args: argparse.Namespace) -> int:
-    import math
 
     import numpy as np
 
     from nrp.shadow.data import SkillDataset, data_hash
     from nrp.shadow.train import TrainConfig, evaluate, train_skill
-    from nrp.formats.trajectories import load_trajectories
 
     try:
         batch = load_trajectories(args.data)
@@ -527,8 +516,6 @@ def _train_adapter(args: argparse.Namespace, batch, config) -> int:
     from nrp.shadow.data import ProgramDataset, data_hash
     from nrp.shadow.program import ShadowProgram
     from nrp.shadow.train import evaluate_adapter, train_adapter
-    from nrp.formats.program import Program
-    from nrp.formats.values import ProgramError
 
     skill_only = [flag for flag, value in (("--skill", args.skill), ("--steps", args.steps), ("--stride", args.stride),
                                            ("--max-steps", args.max_steps)) if value is not None]
@@ -634,8 +621,6 @@ def _eval_adapters(models: Path, args: argparse.Namespace) -> dict[str, dict[str
     from nrp.shadow.data import ProgramDataset, data_hash
     from nrp.shadow.program import ShadowProgram
     from nrp.shadow.train import evaluate_adapter
-    from nrp.formats.trajectories import load_trajectories
-    from nrp.formats.program import Program
 
     batch = load_trajectories(args.data)
     if "program" not in batch.meta:
@@ -659,9 +644,6 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     from nrp.shadow.objectives import parse_objective
     from nrp.shadow.plots import plot_optimization
     from nrp.shadow.spi import optimize
-    from nrp.formats.program import Program
-    from nrp.formats.program_text import to_text
-    from nrp.formats.values import ProgramError
 
     try:
         program = Program.load(args.program)
@@ -701,11 +683,8 @@ def cmd_optimize(args: argparse.Namespace) -> int:
 
 def _optimize_trajectories(program, args: argparse.Namespace) -> int:
     """``nrp optimize --trajectories``: SPI-DP over the program's planned motions in a scene."""
-    from nrp.kb.bridge import KnowledgeBase
     from nrp.shadow.spi_dp import optimize_trajectories
     from nrp.sim.scene import SceneError, load_scene
-    from nrp.formats.program import diff
-    from nrp.formats.program_text import to_text
 
     if not args.scene:
         raise UsageError("--trajectories needs --scene: the motions are planned in that workcell")

@@ -89,7 +89,13 @@ from nrp.api.jobs import JobRunner
 from nrp.api.store import Store, check_id
 from nrp.api.workers import TaskCancelled, TaskFailed, WorkerCrashed, WorkerPool
 from nrp.formats.errors import InputError, NrpError, Unavailable
+from nrp.formats.json_text import parse_json
+from nrp.formats.trace import TraceError
+from nrp.formats.trace_reader import load_trace
+from nrp.kb.bridge import KnowledgeBase
 from nrp.kb.query_service import QueryBusy, QueryService, QueryServiceDown
+from nrp.sim.scene import list_scenes, load_scene
+from nrp.synth import neem
 
 __all__ = ["ApiError", "HeaderDeadline", "ServerProcess", "create_app", "default_data_dir", "http_status", "serve"]
 
@@ -320,8 +326,6 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        from nrp.kb.bridge import KnowledgeBase
-        from nrp.sim.scene import list_scenes, load_scene
 
         state = app.state
         state.started = time.time()
@@ -575,7 +579,6 @@ def _invalid_request(errors: list[dict[str, Any]], prefix: str = "") -> ApiError
 
 def _parse_json_text(raw: bytes, what: str) -> Any:
     """JSON text read as strictly as a trace (``nrp.formats.json_text.parse_json``); 422 naming the place."""
-    from nrp.formats.json_text import parse_json
 
     kind = "invalid_trace" if what == "trace" else "invalid_request"
     try:
@@ -604,9 +607,6 @@ def _trace_error(exc: Exception) -> ApiError:
 
 async def _store_trace(state: Any, data: Any) -> tuple[str, bool, dict[str, Any]]:
     """Validate a parsed trace with the server's KB (known classes) and store it."""
-    from nrp.synth import neem
-    from nrp.formats.trace import TraceError
-    from nrp.formats.trace_reader import load_trace
 
     def validate() -> Any:
         return load_trace(data, source="trace", known_class=neem.known_class_checker(state.kb))

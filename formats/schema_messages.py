@@ -9,7 +9,7 @@ without a ``title`` says what a value must be where its size or shape is wrong:
 >>> from jsonschema.validators import validator_for
 >>> schema = {"type": "object", "required": ["id"], "additionalProperties": False,
 ...           "properties": {"id": {"type": "string", "title": "id"}, "n": {"type": "integer"}}}
->>> first_error(validator_for(schema)(schema), {"n": 1.5, "x": 0})
+>>> first_error(validator_for(schema)(schema), {"id": "a", "n": 1.5})
 ('n', 'expected an integer, got 1.5')
 >>> first_error(validator_for(schema)(schema), {"id": "a", "x": 0})
 ('x', "unknown key 'x'")

@@ -40,6 +40,8 @@ import torch
 from nrp.shadow.params import ParamLayout, skill_params
 from nrp.shadow.tensors import EOS, SUCCESS, pad
 from nrp.formats.trajectories import TrajectoryBatch, load_trajectories, save_trajectories
+from nrp.sim.cells.peg import PegCell
+from nrp.sim.skills import execute_skill
 from nrp.sim.skills.outcome import SkillResult
 from nrp.formats.namespaces import NRP
 from nrp.formats.program import Program, Skill, Subprogram
@@ -161,7 +163,6 @@ class Execution:
 def execute(cell, program: Program, offset: Sequence[float]) -> list[SkillResult]:
     """Run ``program``'s skills in order from :meth:`nrp.sim.cells.PegCell.at_hole` with the hole
     moved by ``offset``; stops after the first failing skill."""
-    from nrp.sim.skills import execute_skill
 
     ctl = cell.at_hole(offset)
     results = []
@@ -187,7 +188,6 @@ def _run_one(job: tuple[int, dict, dict, list[float]]) -> tuple[int, list[dict]]
     """Worker: execute the program of ``job = (index, program, values, offset)`` in this
     process's peg cell; returns ``(index, skill results as plain dicts)``."""
     global _WORKER_CELL
-    from nrp.sim.cells.peg import PegCell
 
     index, program_json, values, offset = job
     if _WORKER_CELL is None:
@@ -241,7 +241,6 @@ def collect(program: Program, n: int, *, vary: Sequence[str] = SEARCH_PARAMS,
 
     todo = [i for i in range(n) if i not in runs]
     if workers <= 1:
-        from nrp.sim.cells.peg import PegCell
 
         cell = cell or PegCell()
         for i in todo:

@@ -34,6 +34,7 @@ import mujoco
 import numpy as np
 import torch
 
+from nrp.formats.timeline import timeline
 from nrp.shadow.planner import (ArmModel, PlanResult, Planner, PlannerConfig, _geom_spheres, interpolate, sample,
                             straight_line)
 from nrp.shadow.sdf import SignedDistanceField, scene_sdf
@@ -41,6 +42,7 @@ from nrp.sim import robot as R
 from nrp.formats.trajectories import COLUMNS
 from nrp.sim.control import Controller
 from nrp.sim.kinematics import matrix_to_pose7
+from nrp.sim.skills import execute_skill
 
 __all__ = ["MotionPlan", "PlannedMotion", "PlannedMotionOutput", "fit_ends", "hand_paths", "held_spheres",
            "plan_program", "planned_prior"]
@@ -127,7 +129,6 @@ def hand_paths(program, trace) -> dict[str, np.ndarray]:
     frame) of the :class:`nrp.synth.trace.Trace`. The positions are in the demonstration's frame:
     :func:`fit_ends` moves them onto a motion's start and goal (``plan_program(fit=True)``).
     """
-    from nrp.formats.timeline import timeline
 
     spans = {seg.local: (seg.start, seg.end) for seg in timeline(trace)}
     hand = trace.tf[trace.agents[0].parts[0].frame]
@@ -227,7 +228,6 @@ def plan_program(program, scene, config: PlannerConfig | None = None, voxel: flo
         ``(program with path (and refined goal) parameters, [MotionPlan, ...])``. Skills after a failing one are
         not run; their motions are not planned.
     """
-    from nrp.sim.skills import execute_skill
 
     cfg = config or PlannerConfig(restarts=2)
     if reset:

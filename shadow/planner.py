@@ -69,6 +69,8 @@ import torch
 from nrp.shadow.sdf import SignedDistanceField
 from nrp.sim import robot as R
 from nrp.sim.geometry import cylinder_spheres, pose_to_matrix
+from nrp.sim.kinematics import Kinematics
+from nrp.sim.kinematics import one_thread
 
 __all__ = ["ArmModel", "ArmState", "FactorErrors", "PlanResult", "Planner", "PlannerConfig",
            "interpolate", "retarget", "sample", "solve_block_tridiagonal", "straight_line", "to_matrix"]
@@ -322,7 +324,6 @@ class ArmModel:
 
     def __init__(self, mount=None, dtype: torch.dtype = torch.float64, device="cpu", gripper: bool = True,
                  attached: np.ndarray | None = None, exclude_bodies: Sequence[str] = (R.BASE_BODY,)) -> None:
-        from nrp.sim.kinematics import Kinematics
 
         self.dtype, self.device = dtype, torch.device(device)
         self.kin = Kinematics(dtype=dtype, device=device, gripper=gripper)
@@ -679,7 +680,6 @@ class Planner:
         """
         c = config or self.config
         saved, self.config = self.config, c
-        from nrp.sim.kinematics import one_thread
 
         try:
             with one_thread():            # small batched ops: the thread pool only costs here

@@ -35,6 +35,8 @@ import torch
 from torch import Tensor
 
 from nrp.shadow.tensors import GRIPPER, JOINTS, POS, QUAT, WIDTH
+from nrp.sim.kinematics import matrix_to_pose7
+from nrp.sim.kinematics import pose7_to_matrix
 from nrp.sim.kinematics import shared_kinematics
 from nrp.sim.rotations import quaternion_angle, sinc
 
@@ -207,13 +209,11 @@ def _fk(q: Tensor) -> Tensor:
 
 
 def _pose_matrix(pose: Tensor) -> Tensor:
-    from nrp.sim.kinematics import pose7_to_matrix
 
     return pose7_to_matrix(pose)
 
 
 def _matrix_pose(T: Tensor) -> Tensor:
-    from nrp.sim.kinematics import matrix_to_pose7
 
     return matrix_to_pose7(T)
 

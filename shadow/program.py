@@ -42,6 +42,7 @@ from torch import Tensor, nn
 
 from nrp.shadow.adapters import Adaptation
 from nrp.shadow.params import ParamLayout
+from nrp.shadow.planned_motion import planned_prior
 from nrp.shadow.skills import ShadowSkill, read_checkpoint
 from nrp.shadow.tensors import WIDTH
 from nrp.formats.program import Program
@@ -125,7 +126,6 @@ class ShadowProgram(nn.Module):
         one about to be trained again)."""
         planned = None
         if planner is not None:
-            from nrp.shadow.planned_motion import planned_prior
 
             planned = planned_prior(planner)
         folder = None if models is None else Path(models).expanduser()

@@ -38,6 +38,7 @@ from nrp.shadow.objectives import Objective, parse_objective
 from nrp.shadow.program import ShadowProgram, default_models_dir
 from nrp.formats.program import Program, diff
 from nrp.formats.program_text import to_text
+from nrp.sim.kinematics import one_thread
 
 __all__ = ["ONE_THREAD_STARTS", "SPIResult", "invert", "optimize", "prune"]
 
@@ -196,7 +197,6 @@ def optimize(program: Program, objective: str = "fail+cycle", *, models: str | P
     shadow.eval()
     for p, _ in flags:
         p.requires_grad_(False)
-    from nrp.sim.kinematics import one_thread
 
     try:
         with one_thread() if starts <= ONE_THREAD_STARTS else nullcontext():

@@ -33,7 +33,10 @@ from typing import Callable
 
 import torch
 
+from nrp.shadow.planned_motion import plan_program
 from nrp.shadow.planner import FactorErrors, PlanResult, Planner, retarget, straight_line
+from nrp.shadow.planner import PlannerConfig
+from nrp.sim.kinematics import one_thread
 
 __all__ = ["SPIDPResult", "motion_constraint_cost", "optimize_trajectories", "spi_dp"]
 
@@ -87,7 +90,6 @@ def spi_dp(planner: Planner, start_q: torch.Tensor, goal: torch.Tensor, objectiv
         init: (B, N, 12) initial trajectories of the first outer iteration (default: straight lines).
         demo: (B, N, 3 | 7) demonstration for the planner's demonstration factor.
     """
-    from nrp.sim.kinematics import one_thread
 
     with one_thread():            # the backward pass through the unrolled planner: 10-30x faster here
         return _spi_dp(planner, start_q, goal, objective, lower, upper, iterations, lr, w_obstacle, w_limit,
@@ -167,8 +169,6 @@ def optimize_trajectories(program, scene, iterations: int = 10, lr: float = 0.00
     Returns:
         ``(optimised program, {skill path: SPIDPResult}, [MotionPlan, ...])``.
     """
-    from nrp.shadow.planned_motion import plan_program
-    from nrp.shadow.planner import PlannerConfig
 
     cfg = config or PlannerConfig(restarts=1)
     results: dict[str, SPIDPResult] = {}

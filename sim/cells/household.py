@@ -30,6 +30,7 @@ import mujoco
 import numpy as np
 
 from nrp.sim import robot as R
+from nrp.sim import skills as S
 from nrp.sim.geometry import cylinder_spheres, matrix_to_pose
 
 __all__ = ["CUP_HALF_HEIGHT", "CUP_RADIUS", "CUP_START", "TARGETS", "cup_spheres", "demonstrations", "household_cell", "resample",
@@ -125,7 +126,6 @@ def household_cell() -> SimpleNamespace:
 
     def pick(ctl) -> list:
         """Open, approach from -y, move in, grasp and lift the cup (sim.skills results)."""
-        from nrp.sim import skills as S
 
         x, y = CUP_START
         z = GRASP_HEIGHT

@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from nrp.sim.demo import hand as hand_mod
+
 # --------------------------------------------------------------------------- layout
 TIMESTEP = 1.0 / 600.0          # physics at 600 Hz: exactly 20 steps per 30 Hz sample
 
@@ -216,7 +218,6 @@ class DemoEnv:
 
 def build_env(variant: str | Variant = "hangingdummy", product_index: int = 0) -> DemoEnv:
     """Build the supermarket scene with one product of the given variant."""
-    from nrp.sim.demo import hand as hand_mod
 
     v = VARIANTS[variant] if isinstance(variant, str) else variant
     pid = f"{v.name}_{product_index}"

@@ -45,9 +45,13 @@ import mujoco
 import numpy as np
 
 from nrp.formats.namespaces import SCENE_NS
+from nrp.kb.bridge import KnowledgeBase
 from nrp.sim.demo import env as E
 from nrp.sim import robot as R
 from nrp.sim.geometry import axis_angle_quat, pose_to_matrix, quat_mul, robot_bodies, rotate, wxyz_to_xyzw
+from nrp.sim.kinematics import Kinematics
+from nrp.sim.scene import grasp_tcp_pose, prehang_tcp_pose
+from nrp.sim.scene import load_scene
 
 SCENE_DIR = Path(__file__).resolve().parent
 
@@ -509,7 +513,6 @@ def targets(scene) -> list[tuple[str, np.ndarray]]:
     back a grasp with the fingertips clear of the support and a pre-grasp 10 cm above it,
     a frontal grasp of each hanging product, and for each bar the pre-hang pose of the
     first healing salve 5 cm in front of the tip."""
-    from nrp.sim.scene import grasp_tcp_pose, prehang_tcp_pose
 
     shop = "http://w3id.org/nrp/shop#"
     products = [i for i in scene.individuals.values()
@@ -577,9 +580,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.check:
         import torch
 
-        from nrp.kb.bridge import KnowledgeBase
-        from nrp.sim.kinematics import Kinematics
-        from nrp.sim.scene import load_scene
 
         torch.set_num_threads(1)
         kin = Kinematics()

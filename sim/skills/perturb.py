@@ -28,6 +28,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from nrp.sim.skills.goals import bar_through_hole
+
 __all__ = ["Perturbation", "perturb", "unperturb"]
 
 SHOP = "http://w3id.org/nrp/shop#"
@@ -76,7 +78,6 @@ def _free_products(scene) -> list[int]:
 
 def _hangs_on(scene, d: mujoco.MjData, product: int, bars: list[int]) -> int | None:
     """The bar that passes through ``product``'s hole in ``d`` (a hanging product), if any."""
-    from nrp.sim.skills.goals import bar_through_hole
 
     m = scene.model
     if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, m.body(product).name + "_hole") < 0:
