@@ -424,8 +424,8 @@ def _boxes(items: Sequence[str]) -> dict[str, tuple[float, float]]:
 
 def cmd_shadow_collect(args: argparse.Namespace) -> int:
     """``nrp shadow collect``: executions are saved as they finish in ``OUTPUT.partial/``
-    (:class:`nrp.shadow.data.Checkpoint`); after Ctrl-C the same command resumes from there."""
-    from nrp.shadow.data import SEARCH_PARAMS, Checkpoint, HoleDistribution, collect, peg_search_program, save_executions
+    (:class:`nrp.shadow.collect.Checkpoint`); after Ctrl-C the same command resumes from there."""
+    from nrp.shadow.collect import (SEARCH_PARAMS, Checkpoint, HoleDistribution, collect, peg_search_program, save_executions)
 
     try:
         program = Program.load(args.program) if args.program else peg_search_program()
@@ -468,7 +468,7 @@ def cmd_shadow_train(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from nrp.shadow.data import SkillDataset, data_hash
+    from nrp.shadow.datasets import SkillDataset, data_hash
     from nrp.shadow.train import TrainConfig, evaluate, train_skill
 
     try:
@@ -513,7 +513,7 @@ def _train_adapter(args: argparse.Namespace, batch, config) -> int:
     from the ``-o`` folder (its skill checkpoints, else priors alone; the other adapters in it)."""
     from dataclasses import asdict
 
-    from nrp.shadow.data import ProgramDataset, data_hash
+    from nrp.shadow.datasets import ProgramDataset, data_hash
     from nrp.shadow.program import ShadowProgram
     from nrp.shadow.train import evaluate_adapter, train_adapter
 
@@ -568,7 +568,7 @@ def _train_adapter(args: argparse.Namespace, batch, config) -> int:
 
 
 def cmd_shadow_eval(args: argparse.Namespace) -> int:
-    from nrp.shadow.data import SkillDataset
+    from nrp.shadow.datasets import SkillDataset
     from nrp.shadow.plots import plot_trajectories
     from nrp.shadow.skills import ShadowSkill
     from nrp.shadow.train import evaluate, precompute_priors
@@ -618,7 +618,7 @@ def cmd_shadow_eval(args: argparse.Namespace) -> int:
 def _eval_adapters(models: Path, args: argparse.Namespace) -> dict[str, dict[str, float]]:
     """``nrp shadow eval``: the adapters ``*.adapter.pt`` of ``models`` on the whole executions of
     ``args.data``, if it records its program (``nrp shadow collect`` does)."""
-    from nrp.shadow.data import ProgramDataset, data_hash
+    from nrp.shadow.datasets import ProgramDataset, data_hash
     from nrp.shadow.program import ShadowProgram
     from nrp.shadow.train import evaluate_adapter
 

@@ -24,7 +24,8 @@ import mujoco
 import numpy as np
 import torch
 
-from nrp.shadow.planner import ArmModel, Planner, PlannerConfig, interpolate, straight_line
+from nrp.shadow.arm import ArmModel
+from nrp.shadow.planner import Planner, PlannerConfig, interpolate, straight_line
 from nrp.shadow.sdf import scene_sdf
 from nrp.sim.cells import household as H
 from nrp.sim import skills as S

@@ -23,7 +23,8 @@ import time
 import numpy as np
 import torch
 
-from nrp.shadow.planner import ArmModel, Planner, PlannerConfig, straight_line
+from nrp.shadow.arm import ArmModel
+from nrp.shadow.planner import Planner, PlannerConfig, straight_line
 from nrp.shadow.sdf import scene_sdf
 from nrp.sim.cells import household as H
 from nrp.sim.control import Controller

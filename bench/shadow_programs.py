@@ -50,7 +50,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
 
     from nrp.shadow.adapters import Adaptation, MinMax, NeuralAdapter, trajectory_loss
-    from nrp.shadow.data import peg_search_program
+    from nrp.shadow.collect import peg_search_program
     from nrp.shadow.program import ShadowProgram
     from nrp.shadow.skills import ShadowSkill
     from nrp.shadow.spi import optimize

@@ -5,7 +5,7 @@
 
 A grasped peg is brought into contact 5 mm above a plate whose hole is displaced between
 executions (Gaussian, mean 4, 3 mm, sigma ``--sigma-mm``, default 0.25 mm:
-:class:`nrp.shadow.data.HoleDistribution`); then a spiral search (``peg_search`` program). Steps,
+:class:`nrp.shadow.collect.HoleDistribution`); then a spiral search (``peg_search`` program). Steps,
 each cached in ``--out`` (delete a file to redo it):
 
 1. ``train.npz``: max(``--budgets``) executions with the spiral's extents, path increment, speed
@@ -55,7 +55,7 @@ def log(msg: str) -> None:
 
 def measured_row(runs) -> dict:
     """Failure rate (and its standard error), cycle time, path length and objective of executions."""
-    from nrp.shadow.data import summarize
+    from nrp.shadow.collect import summarize
 
     row = summarize(runs)
     row["objective"] = row["failure_rate"] + WEIGHT * row["cycle_time"]
@@ -84,8 +84,8 @@ def main() -> None:
     import torch
 
     from nrp.shadow.blackbox import cma_es
-    from nrp.shadow.data import (SEARCH_PARAMS, HoleDistribution, SkillDataset, collect, load_executions,
-                             peg_search_program, save_executions, worker_pool)
+    from nrp.shadow.collect import (SEARCH_PARAMS, HoleDistribution, collect, load_executions, peg_search_program, save_executions, worker_pool)
+    from nrp.shadow.datasets import SkillDataset
     from nrp.shadow.params import ParamLayout
     from nrp.shadow.plots import plot_optimization
     from nrp.shadow.skills import ShadowSkill
@@ -264,7 +264,8 @@ def refined_spi(folder: Path, program, budget: int, seed: int, args, stride: int
     ``first(name, n)`` is the training data of skill ``name`` among the first ``n`` executions."""
     import shutil
 
-    from nrp.shadow.data import SEARCH_PARAMS, SkillDataset, save_executions
+    from nrp.shadow.collect import SEARCH_PARAMS, save_executions
+    from nrp.shadow.datasets import SkillDataset
     from nrp.shadow.spi import optimize
     from nrp.shadow.train import TrainConfig, train_skill
 

@@ -10,7 +10,8 @@ Modules, from data to optimisation:
 * :mod:`nrp.shadow.skills` -- a shadow skill: prior + optional adapter, checkpoints;
 * :mod:`nrp.shadow.params` -- a program's parameters as one flat tensor, mapped by name both ways;
 * :mod:`nrp.shadow.program` -- the shadow program of a source program (Listing 2.4), its adapters' checkpoints;
-* :mod:`nrp.shadow.data` -- executions in the MuJoCo peg cell, datasets of one skill or a whole program;
+* :mod:`nrp.shadow.collect` -- executions in a simulator cell (sampled parameters, perturbations);
+* :mod:`nrp.shadow.datasets` -- datasets of one skill or a whole program, read from executions;
 * :mod:`nrp.shadow.train` -- training and held-out evaluation of shadow skills and program-level adapters;
 * :mod:`nrp.shadow.objectives` -- task objectives (fail, cycle, path, wrench, contact, demo) and sums;
 * :mod:`nrp.shadow.spi` -- SPI: :func:`nrp.shadow.spi.optimize`;

@@ -35,8 +35,8 @@ import numpy as np
 import torch
 
 from nrp.formats.timeline import timeline
-from nrp.shadow.planner import (ArmModel, PlanResult, Planner, PlannerConfig, _geom_spheres, interpolate, sample,
-                            straight_line)
+from nrp.shadow.arm import ArmModel, _geom_spheres
+from nrp.shadow.planner import PlanResult, Planner, PlannerConfig, interpolate, sample, straight_line
 from nrp.shadow.sdf import SignedDistanceField, scene_sdf
 from nrp.sim import robot as R
 from nrp.formats.trajectories import COLUMNS

@@ -1,12 +1,12 @@
 """Training and evaluation of shadow skills (seed 2.4.3) and of program-level adapters (2.4.4.4).
 
 :func:`train_skill` fits a :class:`nrp.shadow.adapters.NeuralAdapter` to a
-:class:`nrp.shadow.data.SkillDataset` with the seed's loss (Eq. 2.1) and AdamW, on priors computed
+:class:`nrp.shadow.datasets.SkillDataset` with the seed's loss (Eq. 2.1) and AdamW, on priors computed
 once before training (the seed's "precomputed prior trajectories"), and returns the trained
 :class:`nrp.shadow.skills.ShadowSkill` (data domain, normalisation and data hash in its metadata).
 :func:`evaluate` measures it on held-out executions::
 
-    from nrp.shadow.data import SkillDataset
+    from nrp.shadow.datasets import SkillDataset
     from nrp.shadow.train import TrainConfig, evaluate, train_skill
     data = SkillDataset.load("out/spiral.npz", "search", steps=300, stride=5)
     train, test = data.split(0.2)
@@ -18,13 +18,13 @@ The seed trains with ``lr=5e-5`` for up to 1000 epochs; on this CPU budget the d
 larger rate (1e-3) with linear decay over fewer epochs.
 
 :func:`train_adapter` fits the adapter of a scope of a :class:`nrp.shadow.program.ShadowProgram` --
-``"_program"`` or a subprogram -- to a :class:`nrp.shadow.data.ProgramDataset` with the same loop,
+``"_program"`` or a subprogram -- to a :class:`nrp.shadow.datasets.ProgramDataset` with the same loop,
 the shadow skills frozen: its prior is the scope's concatenated posteriors
 (:meth:`nrp.shadow.program.ShadowProgram.adapter_input`, computed once), its target the executions'
 trajectories with the program-level EOS and success tokens. :func:`evaluate_adapter` measures it
 as :func:`evaluate` does a skill, and how well its prior alone predicted success::
 
-    from nrp.shadow.data import ProgramDataset
+    from nrp.shadow.datasets import ProgramDataset
     from nrp.shadow.program import ShadowProgram
     from nrp.shadow.train import TrainConfig, evaluate_adapter, train_adapter
     shadow = ShadowProgram.build(program, "out/models")
@@ -44,7 +44,7 @@ import numpy as np
 import torch
 
 from nrp.shadow.adapters import Adaptation, MinMax, NeuralAdapter, trajectory_loss
-from nrp.shadow.data import ProgramDataset, SkillDataset
+from nrp.shadow.datasets import ProgramDataset, SkillDataset
 from nrp.shadow.program import PROGRAM, ShadowProgram
 from nrp.shadow.skills import ShadowSkill
 from nrp.shadow.tensors import EOS, POS, STATE, SUCCESS
@@ -217,7 +217,7 @@ def train_adapter(shadow: ShadowProgram, data: ProgramDataset, scope: str = PROG
                   config: TrainConfig = TrainConfig(),
                   progress: Progress | None = None) -> tuple[Adaptation, list[float]]:
     """Train a new adapter of ``scope`` (``"_program"`` or a subprogram of ``shadow``) on
-    ``data`` (made for ``shadow``, :meth:`nrp.shadow.data.ProgramDataset.load`): the shadow skills and
+    ``data`` (made for ``shadow``, :meth:`nrp.shadow.datasets.ProgramDataset.load`): the shadow skills and
     the other adapters frozen, its prior the scope's concatenated posteriors (computed once),
     its inputs the scope's columns, its target the scope's steps of the data. Returns the
     adaptation (in eval mode; not yet set in ``shadow``: :meth:`~nrp.shadow.program.ShadowProgram.set_adapter`)

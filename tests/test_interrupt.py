@@ -73,7 +73,7 @@ def test_an_interrupted_collection_keeps_its_executions_and_resumes(tmp_path):
 
 def test_a_partial_collection_of_other_settings_is_not_mixed_in(tmp_path, capsys):
     from nrp.api.cli import main
-    from nrp.shadow.data import Checkpoint, peg_search_program
+    from nrp.shadow.collect import Checkpoint, peg_search_program
 
     out = tmp_path / "spiral.npz"
     Checkpoint(tmp_path / "spiral.npz.partial", {"n": 3, "seed": 1}, peg_search_program()).load()

@@ -11,8 +11,8 @@ import pytest
 import torch
 
 from nrp.sim.geometry import cylinder_spheres
-from nrp.shadow.planner import (ArmModel, Planner, PlannerConfig, interpolate,
-                            solve_block_tridiagonal, straight_line)
+from nrp.shadow.arm import ArmModel
+from nrp.shadow.planner import Planner, PlannerConfig, interpolate, solve_block_tridiagonal, straight_line
 from nrp.shadow.sdf import scene_sdf
 from nrp.sim import robot as R
 from nrp.sim.control import Controller

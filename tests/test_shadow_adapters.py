@@ -7,7 +7,7 @@ import torch
 import torch.nn.functional as F
 
 from nrp.shadow.adapters import Adaptation, MinMax, NeuralAdapter, interpolate_windows, window_means
-from nrp.shadow.data import SkillDataset
+from nrp.shadow.datasets import SkillDataset
 from nrp.shadow.skills import ShadowSkill
 from nrp.shadow.tensors import POS, QUAT, SUCCESS
 from nrp.shadow.train import TrainConfig, evaluate, train_skill

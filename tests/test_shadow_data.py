@@ -10,8 +10,8 @@ import torch
 
 from nrp.api.cli import main
 from nrp.shadow.blackbox import cma_es, random_search
-from nrp.shadow.data import (SkillDataset, collect, load_executions, peg_search_program, sample_values,
-                         save_executions, summarize, worker_pool)
+from nrp.shadow.collect import (collect, load_executions, peg_search_program, sample_values, save_executions, summarize, worker_pool)
+from nrp.shadow.datasets import SkillDataset
 from nrp.shadow.skills import ShadowSkill
 from nrp.sim.cells.peg import HOLE_PLATE, HOLE_PLATE_GEOMS, PegCell
 from nrp.formats.trajectories import load_trajectories

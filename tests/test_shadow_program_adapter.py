@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from nrp.api.cli import main
-from nrp.shadow.data import SEARCH_PARAMS, ProgramDataset, collect, peg_search_program, sample_values, save_executions
+from nrp.shadow.collect import SEARCH_PARAMS, collect, peg_search_program, sample_values, save_executions
+from nrp.shadow.datasets import ProgramDataset
 from nrp.shadow.program import ShadowProgram
 from nrp.shadow.tensors import EOS, SUCCESS
 from nrp.shadow.train import TrainConfig, evaluate_adapter, train_adapter

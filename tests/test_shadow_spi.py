@@ -12,7 +12,8 @@ import pytest
 import torch
 
 from nrp.shadow.adapters import Adaptation, MinMax, NeuralAdapter, trajectory_loss
-from nrp.shadow.data import SkillDataset, peg_search_program
+from nrp.shadow.collect import peg_search_program
+from nrp.shadow.datasets import SkillDataset
 from nrp.shadow.objectives import parse_objective
 from nrp.shadow.params import ParamLayout
 from nrp.shadow.program import ShadowProgram

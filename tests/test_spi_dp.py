@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from nrp.shadow.planned_motion import PlannedMotion, plan_program
-from nrp.shadow.planner import ArmModel, Planner, PlannerConfig
+from nrp.shadow.arm import ArmModel
+from nrp.shadow.planner import Planner, PlannerConfig
 from nrp.shadow.sdf import scene_sdf
 from nrp.shadow.spi_dp import motion_constraint_cost, spi_dp
 from nrp.sim import robot as R
