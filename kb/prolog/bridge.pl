@@ -103,5 +103,5 @@ message_to_codes_safe(Error, Message) :-
     ).
 
 message_lines_text(Term, Text) :-
-    '$messages':translate_message(Term, Lines, []),
+    prolog:translate_message(Term, Lines, []),
     with_output_to(string(Text), print_message_lines(current_output, '', Lines)).

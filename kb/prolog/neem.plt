@@ -13,7 +13,7 @@ doc(Label, Json) :-
 
 state(Graph, state(Triples, Tracks)) :-
     findall(S-P-O, rdf(S, P, O, Graph), T0), msort(T0, Triples),
-    findall(tf:track(A, B, C, D), tf:track(A, B, C, D), K0), msort(K0, Tracks).
+    findall(track(A, B, C, D), tf_track(A, B, C, D), K0), msort(K0, Tracks).
 
 cleanup(Graph) :- neem_unload(Graph).
 
@@ -32,7 +32,7 @@ test(replace, [cleanup(cleanup(g_replace))]) :-
     neem_load_json(Second, g_replace),
     kb_loaded(g_replace, 3),
     \+ rdf(_, _, literal(first), g_replace),
-    aggregate_all(count, tf:track(_, g_replace, _, _), 1).
+    aggregate_all(count, tf_track(_, g_replace, _, _), 1).
 
 %   Every malformed document is refused before anything changes: the old
 %   NEEM of the graph, its triples and its track, stay as they were.
@@ -69,16 +69,16 @@ bad_document('{"iris": ["x"], "triples": [], "tracks": [{"thing": 1, "t": [0.0],
 track(Thing, X, track(Thing, t(0.0, 1.0), p(X,0,0,0,0,0,1, X,0,0,0,0,0,1))).
 
 tracks(Tracks) :-
-    findall(tf:track(A, B, C, D), tf:track(A, B, C, D), T0), msort(T0, Tracks).
+    findall(track(A, B, C, D), tf_track(A, B, C, D), T0), msort(T0, Tracks).
 
 test(replaces_graph_and_things, [cleanup(tf_unload(_))]) :-
     track(a, 1, A1), track(b, 1, B1), track(a, 2, A2), track(c, 2, C2),
     tf_replace(g1, [A1, B1], true),
     tf_replace(g2, [A2, C2], true),          % a moves to g2; b stays in g1
     tf_pose(a, 0.5, [2.0|_]),
-    tf:track(b, g1, _, _),
-    tf:track(c, g2, _, _),
-    \+ tf:track(a, g1, _, _).
+    tf_track(b, g1, _, _),
+    tf_track(c, g2, _, _),
+    \+ tf_track(a, g1, _, _).
 
 %   When what follows the replacement raises or fails, the store is
 %   restored: the tracks of the graph and those of the same things in

@@ -391,8 +391,15 @@ unproject(_, Goal) :-
 		 *******************************/
 
 %   Head ?> Body   : Head :- Body
-%   Head +> Body   : '$kb_project'(Head) :- project Body, goal by goal
+%   Head +> Body   : '$kb_project'(Head) :- kb_project(Body), and the fact
+%                    projectable(Module, Head) (multifile) that tells
+%                    project/2 which module defines the projection
 %   Head ?+> Body  : both
+%
+%   The generated clauses call only exported predicates of this module
+%   (kb_project/1, nested in the caller's transaction); '$kb_project'/1 is
+%   the hook this module's expansion defines in the rule's module and
+%   project/2 calls there.
 
 system:term_expansion((Head0 ?> Body), Clauses) :-
     prolog_load_context(module, _),
@@ -426,7 +433,7 @@ head_iri(Arg, Arg).
 projection_clauses(M, Head, Body,
                    [ (:- discontiguous('$kb_project'/1)),
                      query:projectable(M, Generic),
-                     ('$kb_project'(Head) :- query:project(M, Body))
+                     ('$kb_project'(Head) :- query:kb_project(M:Body))
                    ]) :-
     functor(Head, Name, Arity),
     functor(Generic, Name, Arity).

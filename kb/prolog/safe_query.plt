@@ -32,7 +32,7 @@ test(projection_and_database_changes_refused) :-
                       "assertz(foo(1))", "retract(foo(_))", "with_graph(g, true)",
                       "kb_unload('ontology/shop')"]),
            refused(G, "check", "permission_error")),
-    \+ catch(user:foo(_), _, fail).
+    \+ current_predicate(user:foo/1).
 
 test(unresolvable_call_refused) :-
     refused("G = shell(ls), call(G)", "check", "instantiation_error").

@@ -2,7 +2,8 @@
     [ tf_replace/3,          % +Graph, +Tracks, :Then
       tf_unload/1,           % +Graph
       tf_pose/3,             % +Thing, +Time, -Pose
-      tf_track/2             % ?Thing, -Samples
+      tf_track/2,            % ?Thing, -Samples
+      tf_track/4             % ?Thing, ?Graph, -Times, -Poses
     ]).
 /** <module> The TF store: timed poses of things, interpolated
 
@@ -86,10 +87,22 @@ tf_unload(Graph) :-
 %   Thing has a track of Samples samples.
 
 tf_track(Thing, Samples) :-
-    (   nonvar(Thing) -> kb_iri(Thing, T) ; T = Thing ),
-    track(T, _, Times, _),
-    Thing = T,
+    tf_track(Thing, _, Times, _),
     functor(Times, _, Samples).
+
+%!  tf_track(?Thing, ?Graph, -Times, -Poses) is nondet.
+%
+%   Thing has the track Times, Poses, stored for Graph: Times is
+%   `t(T0, ...)` and Poses `p(X0, Y0, Z0, QX0, QY0, QZ0, QW0, ...)`, as
+%   tf_replace/3 took them. A bound Thing is an IRI or a `Prefix:Local`
+%   term.
+%
+%   @error existence_error(rdf_prefix, Prefix) if Thing's prefix is unknown.
+
+tf_track(Thing, Graph, Times, Poses) :-
+    (   nonvar(Thing) -> kb_iri(Thing, T) ; T = Thing ),
+    track(T, Graph, Times, Poses),
+    Thing = T.
 
 %!  tf_pose(+Thing, +Time, -Pose) is semidet.
 %
