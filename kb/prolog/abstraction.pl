@@ -30,15 +30,19 @@ which action failed, for which task type it got furthest, and which
 condition failed there.
 */
 
-:- use_module(query).
-:- use_module(neem).
-:- use_module(conditions).
-:- use_module(tasks).
-:- use_module(library(semweb/rdf11)).
-:- use_module(library(lists)).
-:- use_module(library(apply)).
-:- use_module(library(pairs)).
-:- use_module(library(ordsets)).
+:- use_module(query, [subclass_of/2, kb_project/1, with_graph/2]).
+:- use_module(neem, [neem_actions/2, has_time_interval/3, object_grasped/3,
+                     object_supported/3, objects_touch/3, object_contained/3]).
+:- use_module(conditions, [scope_situation/3, diagnosing/3]).
+:- use_module(tasks, [task_type/1, satisfies_pre/5, satisfies_run/5, satisfies_post/5]).
+:- use_module(library(semweb/rdf11), [rdf/3, rdf/4, rdf_list/2]).
+:- use_module(library(lists), [member/2, append/2, append/3, nth1/3]).
+:- use_module(library(apply), [maplist/3]).
+:- use_module(library(pairs), [pairs_values/2]).
+:- use_module(library(ordsets), [ord_symdiff/3, ord_union/3]).
+:- use_module(library(aggregate), [aggregate_all/3]).
+:- use_module(library(error), [existence_error/2]).
+:- use_module(library(solution_sequences), [distinct/2]).
 
 :- dynamic task_proof/2.            % task_proof(Task, Proof)
 

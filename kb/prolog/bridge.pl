@@ -20,11 +20,12 @@ numbers, strings and other atoms as strings, lists as arrays, unbound
 variables as null, other compound terms as `{"functor": F, "args": [...]}`.
 */
 
-:- use_module(library(http/json)).
-:- use_module(library(time)).
-:- use_module(library(apply)).
-:- use_module(library(lists)).
-:- use_module(library(semweb/rdf11)).
+:- use_module(library(http/json), [json_write_dict/3]).
+:- use_module(library(time), [call_with_time_limit/2]).
+:- use_module(library(apply), [include/3, maplist/3]).
+:- use_module(library(lists), [append/3]).
+:- use_module(library(solution_sequences), [limit/2]).
+:- use_module(library(semweb/rdf11), [rdf_current_prefix/2, op(110, xfx, @), op(650, xfx, ^^)]).
 
 %!  answer_json(+GoalText, +MaxAnswers, +TimeLimit, -Json) is det.
 %

@@ -41,11 +41,12 @@ TraceStateIds)` (Scope `after` for soon/2), `absent(Scope, Relation)`, `fact(Con
 `measured(Condition, Value)`.
 */
 
-:- use_module(query).
-:- use_module(neem).
-:- use_module(tf).
-:- use_module(library(lists)).
-:- use_module(library(apply)).
+:- use_module(query, [holds/3, instance_of/2]).
+:- use_module(neem, [has_time_interval/3, has_initial_situation/2, has_runtime_situation/2,
+                     has_terminal_situation/2, situation_state/2, object_grasped/3,
+                     object_supported/3, objects_touch/3, object_contained/3]).
+:- use_module(tf, [tf_pose/3]).
+:- use_module(library(apply), [include/3, exclude/3]).
 
 :- meta_predicate diagnosing(+, +, 0).
 
@@ -168,11 +169,14 @@ note_failure(N, Phase, Scope, Cond) :-
         (   nb_current(nrp_failure, Failures) -> true ; Failures = [] ),
         (   memberchk(Type-failure(Best, _, _, _), Failures), Best >= Progress
         ->  true
-        ;   exclude([T-_]>>(T == Type), Failures, Others),
+        ;   exclude(failure_of(Type), Failures, Others),
             nb_setval(nrp_failure, [Type-failure(Progress, Phase, Scope, Shown)|Others])
         )
     ;   true
     ).
+
+failure_of(Type, T-_) :-
+    T == Type.
 
 phase_rank(binding, 0).
 phase_rank(check, 1).

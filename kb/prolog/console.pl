@@ -8,9 +8,10 @@
     Debian's swi-prolog-nox; the banner says so if it is missing).
 */
 
-:- use_module(library(semweb/rdf11)).
-:- use_module(library(apply)).
-:- use_module(nrp).
+:- use_module(library(semweb/rdf11)).     % the toplevel's: rdf/3, prefixes, ^^ and @
+:- use_module(library(apply), [maplist/3]).
+:- use_module(library(error), [domain_error/2]).
+:- use_module(nrp).                       % the toplevel's: the whole knowledge base
 
 :- initialization(console_start).
 

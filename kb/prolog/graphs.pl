@@ -17,17 +17,17 @@ Loading is transactional: a file that fails to parse leaves the knowledge
 base exactly as it was, and the error names the file and line.
 */
 
-:- use_module(library(semweb/rdf11)).
+:- use_module(library(semweb/rdf11), [rdf/3, rdf_transaction/1]).
 :- use_module(library(semweb/rdf_db), [rdf_load/2, rdf_unload_graph/1,
                                         rdf_save_db/1, rdf_load_db/1,
                                         rdf_reset_db/0, rdf_graph/1,
                                         rdf_graph_property/2,
                                         rdf_set_predicate/2]).
-:- use_module(library(semweb/turtle)).
-:- use_module(library(semweb/rdf_turtle_write)).
-:- use_module(library(error)).
-:- use_module(library(lists)).
-:- use_module(library(apply)).
+% Loaded for rdf_load/2 (the Turtle parser) and for saving Turtle; nothing imported.
+:- use_module(library(semweb/turtle), []).
+:- use_module(library(semweb/rdf_turtle_write), []).
+:- use_module(library(error), [must_be/2, existence_error/2, type_error/2, domain_error/2]).
+:- use_module(library(apply), [maplist/2]).
 
 %!  kb_load(+File, +Graph) is det.
 %

@@ -1,7 +1,7 @@
 :- begin_tests(graphs).
-:- use_module(nrp).
-:- use_module(library(semweb/rdf11)).
-:- use_module(library(readutil)).
+:- use_module(graphs, [kb_load/2, kb_load_all/1, kb_unload/1, kb_loaded/2, kb_save/1, kb_restore/1]).
+:- use_module(library(semweb/rdf11), [rdf/3]).
+:- use_module(library(aggregate), [aggregate_all/3]).
 
 tmp_ttl(Text, File) :-
     tmp_file_stream(text, File0, S), close(S),

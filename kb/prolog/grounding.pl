@@ -25,10 +25,12 @@ several designators at once, each to a different object, lazily on
 backtracking: the order in which the grounder (Python) tries them.
 */
 
-:- use_module(query).
-:- use_module(library(semweb/rdf11)).
-:- use_module(library(lists)).
-:- use_module(library(apply)).
+:- use_module(query, [holds/3, instance_of/2, subclass_of/2, kb_iri/2]).
+:- use_module(library(semweb/rdf11), [rdf/3, rdf/4, rdf_is_bnode/1, rdf_global_id/2,
+                                      op(650, xfx, ^^)]).
+:- use_module(library(lists), [member/2, append/3, nth0/3]).
+:- use_module(library(apply), [maplist/2, maplist/3]).
+:- use_module(library(solution_sequences), [distinct/2]).
 
 %!  relaxation_levels(+Class, -Levels) is det.
 %

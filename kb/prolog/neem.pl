@@ -27,16 +27,19 @@ definitions can be written over them:
 ```
 */
 
-:- use_module(query).
-:- use_module(graphs).
-:- use_module(tf).
-:- use_module(library(semweb/rdf11)).
+:- use_module(query, [holds/3, instance_of/2, kb_iri/2, new_iri/2,
+                       op(1150, xfx, ?>), op(1150, xfx, +>), op(1150, xfx, ?+>)]).
+:- use_module(graphs, [kb_unload/1]).
+:- use_module(tf, [tf_replace/3, tf_unload/1]).
+:- use_module(library(semweb/rdf11), [rdf_transaction/1]).
+% rdf_db:rdf_assert/4 stores rdf_db's literal(...) terms as they are (rdf11's would
+% convert them): called qualified, as rdf11 exports an rdf_assert/4 of its own.
 :- use_module(library(semweb/rdf_db), []).
-:- use_module(library(http/json)).
-:- use_module(library(error)).
-:- use_module(library(apply)).
-:- use_module(library(lists)).
-:- use_module(library(pairs)).
+:- use_module(library(http/json), [atom_json_term/3]).
+:- use_module(library(error), [must_be/2, domain_error/2]).
+:- use_module(library(apply), [maplist/2, maplist/3]).
+:- use_module(library(lists), [member/2]).
+:- use_module(library(pairs), [pairs_values/2]).
 
 %!  neem_load_json(+Json, +Graph) is det.
 %

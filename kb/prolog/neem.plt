@@ -1,6 +1,10 @@
 :- begin_tests(neem_load_json).
-:- use_module(nrp).
+:- use_module(neem, [neem_load_json/2, neem_unload/1]).
+:- use_module(graphs, [kb_loaded/2]).
+:- use_module(tf, [tf_pose/3, tf_track/4]).
 :- use_module(library(semweb/rdf_db), [rdf/4]).
+:- use_module(library(aggregate), [aggregate_all/3]).
+:- use_module(library(debug), [assertion/1]).
 
 %   A small NEEM document: two triples (an IRI and a typed literal), one
 %   two-sample track. Label names the literal, so two documents differ.
@@ -64,7 +68,9 @@ bad_document('{"iris": ["x"], "triples": [], "tracks": [{"thing": 1, "t": [0.0],
 :- end_tests(neem_load_json).
 
 :- begin_tests(tf_replace).
-:- use_module(nrp).
+:- use_module(tf, [tf_replace/3, tf_unload/1, tf_pose/3, tf_track/4]).
+:- use_module(library(lists), [member/2]).
+:- use_module(library(debug), [assertion/1]).
 
 track(Thing, X, track(Thing, t(0.0, 1.0), p(X,0,0,0,0,0,1, X,0,0,0,0,0,1))).
 

@@ -25,10 +25,9 @@ the TF store (tf.pl) and the NEEM predicates (neem.pl).
 :- reexport(tasks).
 :- reexport(abstraction).
 :- reexport(grounding).
-:- use_module(library(option)).
-:- use_module(library(error)).
-:- use_module(library(lists)).
-:- use_module(library(apply)).
+:- use_module(library(option), [option/2]).
+:- use_module(library(lists), [append/3]).
+:- use_module(library(filesex), [directory_file_path/3]).
 
 :- prolog_load_context(directory, Dir),
    directory_file_path(Dir, '../ontologies', OntDir0),

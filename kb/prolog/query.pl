@@ -46,11 +46,18 @@ instance_of/2 or subclass_of/2 raises `existence_error(class, IRI)`; an
 unknown property given to holds/3 raises `existence_error(property, IRI)`.
 */
 
-:- use_module(library(semweb/rdf11)).
+:- use_module(library(semweb/rdf11),
+              [ rdf/3, rdf_has/3, rdf_reachable/3, rdf_assert/4, rdf_retractall/3,
+                rdf_transaction/1, rdf_register_prefix/3, rdf_current_prefix/2,
+                rdf_global_id/2,
+                op(110, xfx, @), op(650, xfx, ^^)
+              ]).
 :- use_module(library(semweb/rdf_db), [rdf_is_bnode/1, rdf_current_predicate/1]).
-:- use_module(library(apply)).
-:- use_module(library(lists)).
-:- use_module(library(error)).
+:- use_module(library(apply), [maplist/2, maplist/3]).
+:- use_module(library(lists), [member/2]).
+:- use_module(library(error), [must_be/2, instantiation_error/1, existence_error/2,
+                               domain_error/2]).
+:- use_module(library(random), [random_between/3]).
 % Imported, not autoloaded: only a meta-predicate known at compile time has its goal
 % arguments expanded, so rdf(C, rdf:type, owl:'Class') inside distinct/2 gets full IRIs.
 :- use_module(library(solution_sequences), [distinct/2]).
@@ -273,9 +280,13 @@ new_iri(IRI, Class) :-
 
 random_suffix(Suffix) :-
     length(Codes, 8),
-    maplist([C]>>(random_between(0, 35, N),
-                  (N < 10 -> C is 0'0 + N ; C is 0'A + N - 10)), Codes),
+    maplist(random_code, Codes),
     atom_codes(Suffix, Codes).
+
+%   random_code(-Code): a random digit or upper-case letter.
+random_code(C) :-
+    random_between(0, 35, N),
+    (   N < 10 -> C is 0'0 + N ; C is 0'A + N - 10 ).
 
 		 /*******************************
 		 *     RETRIEVAL/PROJECTION     *

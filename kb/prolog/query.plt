@@ -1,6 +1,12 @@
 :- begin_tests(query, [setup(setup), cleanup(kb_unload(test))]).
-:- use_module(nrp).
-:- use_module(library(semweb/rdf11)).
+:- use_module(nrp, [nrp_load_ontologies/0]).
+:- use_module(query, [holds/3, instance_of/2, subclass_of/2, is_class/1, is_individual/1,
+                      new_iri/2, kb_call/1, kb_project/1, kb_unproject/1, with_graph/2,
+                      op(1150, xfx, ?>), op(1150, xfx, +>)]).
+:- use_module(graphs, [kb_unload/1, kb_loaded/2]).
+:- use_module(library(semweb/rdf11), [rdf_global_id/2]).
+:- use_module(library(lists), [member/2]).
+:- use_module(library(occurs), [sub_term/2]).
 
 setup :-
     nrp_load_ontologies,

@@ -40,17 +40,18 @@ on standard error and exits with status 3, so that its parent starts a
 fresh one.
 */
 
-:- use_module(user:nrp).               % queries run in user, with the KB's predicates
-:- use_module(nrp).
-:- use_module(safe_query).
-:- use_module(library(http/json)).
+:- use_module(user:nrp).               % queries run in user, with all of the KB's predicates
+:- use_module(nrp, [kb_restore/1]).
+:- use_module(safe_query, [safe_answers/3, query_libraries/1]).
+:- use_module(library(http/json), [atom_json_dict/3, json_write_dict/3]).
 :- use_module(library(main), [argv_options/3]).
-:- use_module(library(option)).
-:- use_module(library(apply)).
-:- use_module(library(lists)).
+:- use_module(library(option), [option/2, option/3]).
+:- use_module(library(apply), [maplist/2]).
+:- use_module(library(lists), [member/2, nth1/3]).
 :- use_module(library(readutil), [read_line_to_string/2]).
 :- use_module(library(aggregate), [aggregate_all/3]).
-:- use_module(library(yall)).
+:- use_module(library(yall), [(>>)/3]).
+:- use_module(library(prolog_autoload), [autoload_all/0]).
 
 %!  query_server_main is det.
 %

@@ -71,14 +71,16 @@ outside the Prolog stacks until atom garbage collection; the query
 service runs in a process of its own under an OS memory limit.
 */
 
-:- use_module(library(sandbox)).
-:- use_module(library(http/json)).
-:- use_module(library(time)).
-:- use_module(library(option)).
-:- use_module(library(error)).
-:- use_module(library(apply)).
-:- use_module(library(lists)).
-:- use_module(library(yall)).
+:- use_module(library(sandbox), [safe_goal/1]).
+:- use_module(library(http/json), [json_write_dict/3]).
+:- use_module(library(time), [call_with_time_limit/2]).
+:- use_module(library(option), [option/3]).
+:- use_module(library(error), [must_be/2, instantiation_error/1, syntax_error/1]).
+:- use_module(library(apply), [maplist/3, maplist/4, include/3, foldl/4]).
+:- use_module(library(lists), [member/2, append/2, append/3]).
+:- use_module(library(yall), [(>>)/3, (>>)/4, (>>)/5]).
+:- use_module(library(occurs), [sub_term/2]).
+:- use_module(library(solution_sequences), [limit/2]).
 :- use_module(bridge, [term_json/2, error_dict/2]).
 :- use_module(nrp, []).                 % the knowledge base whose read-only part is declared below
 

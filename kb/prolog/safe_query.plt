@@ -1,7 +1,10 @@
 :- begin_tests(safe_query, [setup(nrp_load_ontologies)]).
-:- use_module(nrp).
-:- use_module(safe_query).
-:- use_module(library(http/json)).
+:- use_module(nrp, [nrp_load_ontologies/0]).
+:- use_module(safe_query, [safe_answers/3, safe_answer_json/3]).
+:- use_module(library(http/json), [atom_json_dict/3]).
+:- use_module(library(lists), [member/2, numlist/3]).
+:- use_module(library(apply), [maplist/3, foldl/4]).
+:- use_module(library(yall), [(>>)/4, (>>)/5]).
 
 answers(Text, Answers) :-
     safe_answers(Text, [max_answers(5), time_limit(2)], Dict),

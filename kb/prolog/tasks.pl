@@ -21,8 +21,9 @@ from, and is not held", so a held object is never supported; while held it
 touches what it will be taken off or put onto.
 */
 
-:- use_module(query).
-:- use_module(conditions).
+:- use_module(query, [kb_iri/2, op(1150, xfx, ?>)]).
+:- use_module(conditions, [conditions/5]).
+:- use_module(library(solution_sequences), [distinct/2]).
 
 :- discontiguous satisfies_pre/5, satisfies_run/5, satisfies_post/5.
 

@@ -1,6 +1,11 @@
 :- begin_tests(tasks, [setup(nrp_load_ontologies), cleanup(kb_unload(test_tasks))]).
-:- use_module(nrp).
-:- use_module(library(semweb/rdf11)).
+:- use_module(nrp, [nrp_load_ontologies/0]).
+:- use_module(query, [kb_project/1, with_graph/2]).
+:- use_module(graphs, [kb_unload/1]).
+:- use_module(neem, [object_grasped/3, objects_touch/3]).
+:- use_module(tasks, [satisfies_pre/2, satisfies_post/2, task_type/1]).
+:- use_module(abstraction, [interpretation/4]).
+:- use_module(library(semweb/rdf11), [rdf_global_id/2]).
 
 % A hand-built episode in Prolog, with projection: one action whose initial
 % situation has the product on the table and whose terminal one has it held.

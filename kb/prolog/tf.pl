@@ -17,10 +17,10 @@ Tracks are stored as compound terms, so a lookup is a binary search over
 `arg/3`: O(log N) for N samples.
 */
 
-:- use_module(library(error)).
-:- use_module(library(apply)).
-:- use_module(library(lists)).
-:- use_module(library(ordsets)).
+:- use_module(library(error), [must_be/2, domain_error/2]).
+:- use_module(library(apply), [maplist/2]).
+:- use_module(library(lists), [member/2]).
+:- use_module(library(ordsets), [ord_memberchk/2]).
 :- use_module(query, [kb_iri/2]).
 
 :- meta_predicate tf_replace(+, +, 0).
