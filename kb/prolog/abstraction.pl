@@ -89,6 +89,9 @@ satisfies_all(Act, Type, Params, Proof) :-
 %   parameter's role (dul:hasRole) and linked to the filler
 %   (nrp:demonstratedBy). Asserted once, in graph `abstraction/<trace id>`;
 %   asking again gives the same individual.
+%
+%   @error existence_error(task_parameters, TaskType) if an interpreted
+%          task type has no nrp:taskParameters in the ontology.
 
 interprets_to(Act, Task) :-
     % interpret first, then project: asserting while the triple store is

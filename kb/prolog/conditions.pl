@@ -115,6 +115,10 @@ condition(R, Act, Scope, held(Scope, R, S, States)) :-
     situation_trace_states(S, States).
 
 %!  scope_situation(+Scope, +Action, -Situation) is nondet.
+%
+%   Situation is an initial, runtime or terminal situation of Action, as
+%   Scope is `initial`, `runtime` or `terminal` (see neem.pl
+%   has_initial_situation/2 and its siblings).
 
 scope_situation(initial, Act, S) :- has_initial_situation(Act, S).
 scope_situation(runtime, Act, S) :- has_runtime_situation(Act, S).

@@ -37,6 +37,8 @@ backtracking: the order in which the grounder (Python) tries them.
 %   Levels is `[[Class], Parents, Grandparents, ...]`: the named
 %   superclasses of Class by their distance from it (breadth first, each
 %   class at its shortest distance, sorted within a level).
+%
+%   @error existence_error(rdf_prefix, Prefix) if Class's prefix is unknown.
 
 relaxation_levels(Class0, Levels) :-
     kb_iri(Class0, Class),
@@ -57,7 +59,12 @@ levels(Level, Seen, [Level|Levels]) :-
 %   nearest superclasses, meeting Requirements. Relaxation is
 %   `relaxation(DemoType, Via, Steps)`: Object was found as an instance of
 %   Via, Steps levels above DemoType (0: no relaxation). Most specific first;
-%   within a level by IRI; each object once.
+%   within a level by IRI; each object once. Relaxation stops before the
+%   generic classes (dul:PhysicalObject and above), and features
+%   (soma:RelevantPart individuals) are never designated.
+%
+%   @error existence_error(rdf_prefix, Prefix) if DemoType's prefix is unknown.
+%   @error existence_error(class, IRI) if a requirement names no class.
 
 designate(Graph, DemoType, Reqs, Object, relaxation(Type, Via, Steps)) :-
     kb_iri(DemoType, Type),
@@ -107,7 +114,11 @@ assign_one(Graph, d(Key, Type, Reqs), Key-a(O, R)) :-
 %   The knowledge base's value for parameter Name of skill type SkillType
 %   (a primitive task class, e.g. nrp:'MoveLinearRelativeContact') when
 %   grounding a task of TaskType: a setting for TaskType (or one of its
-%   superclasses) wins over one for any task.
+%   superclasses) wins over one for any task. Among the settings for
+%   TaskType and its superclasses the first stored wins, not the most
+%   specific.
+%
+%   @error existence_error(rdf_prefix, Prefix) if a prefix is unknown.
 
 skill_parameter(TaskType0, Skill0, Name, Value) :-
     kb_iri(TaskType0, TaskType), kb_iri(Skill0, Skill),

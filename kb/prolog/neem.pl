@@ -16,7 +16,7 @@
     ]).
 /** <module> NEEMs: demonstrations as episodes of actions, states and situations
 
-A NEEM is built by Python's `synth.neem` (see there for the model) and
+A NEEM is built by Python's `nrp.synth.neem` (see there for the model) and
 stored by neem_load_json/2 from one JSON document; these predicates read
 it, in the style of the seed's Listings 4.4 to 4.6, so that task
 definitions can be written over them:
@@ -44,7 +44,7 @@ definitions can be written over them:
 %!  neem_load_json(+Json, +Graph) is det.
 %
 %   Replace the NEEM in Graph by the one in Json, the text of one JSON
-%   document as Python's `synth.neem.neem_document/1` writes it:
+%   document as Python's `nrp.synth.neem.neem_document/1` writes it:
 %
 %   ```
 %   {"iris": [IRI, ...],
@@ -62,6 +62,7 @@ definitions can be written over them:
 %   and the tracks replace Graph's with tf_replace/3; on any error the
 %   knowledge base, triples and tracks, is unchanged.
 %
+%   @error type_error(atom, Graph) if Graph is not an atom.
 %   @error syntax_error(json(_)) if Json is not JSON.
 %   @error domain_error(neem_document, _) if it is not such a document.
 
@@ -141,6 +142,8 @@ neem_episode(TraceId, Episode) :-
 %
 %   Actions are the constituent actions of Episode (recorded and
 %   anonymous) ordered by their start time.
+%
+%   @error instantiation_error if Episode is unbound.
 
 neem_actions(Episode, Actions) :-
     kb_iri(Episode, E),

@@ -1,6 +1,6 @@
 :- module(tf,
     [ tf_replace/3,          % +Graph, +Tracks, :Then
-      tf_unload/1,           % +Graph
+      tf_unload/1,           % ?Graph
       tf_pose/3,             % +Thing, +Time, -Pose
       tf_track/2,            % ?Thing, -Samples
       tf_track/4             % ?Thing, ?Graph, -Times, -Poses
@@ -36,6 +36,8 @@ Tracks are stored as compound terms, so a lookup is a binary search over
 %   replacement or Then raises or fails, the store is restored to what it
 %   was and the error is raised again (or tf_replace/3 fails).
 %
+%   @error type_error(atom, Graph) if Graph is not an atom.
+%   @error type_error(list, Tracks) if Tracks is not a list.
 %   @error domain_error(tf_track, Track) for a malformed track.
 
 tf_replace(Graph, Tracks, Then) :-
@@ -75,16 +77,19 @@ replace_tracks(Graph, Things, Tracks) :-
     forall(member(track(Thing, Times, Poses), Tracks),
            assertz(track(Thing, Graph, Times, Poses))).
 
-%!  tf_unload(+Graph) is det.
+%!  tf_unload(?Graph) is det.
 %
-%   Drop every track of Graph.
+%   Drop every track of Graph (of every graph if Graph is unbound).
 
 tf_unload(Graph) :-
     retractall(track(_, Graph, _, _)).
 
 %!  tf_track(?Thing, -Samples) is nondet.
 %
-%   Thing has a track of Samples samples.
+%   Thing has a track of Samples samples. A bound Thing is an IRI or a
+%   `Prefix:Local` term.
+%
+%   @error existence_error(rdf_prefix, Prefix) if Thing's prefix is unknown.
 
 tf_track(Thing, Samples) :-
     tf_track(Thing, _, Times, _),
@@ -107,8 +112,14 @@ tf_track(Thing, Graph, Times, Poses) :-
 %!  tf_pose(+Thing, +Time, -Pose) is semidet.
 %
 %   Pose is the list `[X, Y, Z, QX, QY, QZ, QW]` of Thing at Time,
-%   interpolated between the samples around Time. Fails outside the
-%   sampled range or when Thing has no track.
+%   interpolated between the samples around Time: linearly in position,
+%   by slerp (along the shorter arc) in orientation. At a sample time it
+%   is that sample. Fails outside the sampled range or when Thing has no
+%   track.
+%
+%   @error instantiation_error if Thing or Time is unbound.
+%   @error type_error(number, Time) if Time is no number.
+%   @error existence_error(rdf_prefix, Prefix) if Thing's prefix is unknown.
 
 tf_pose(Thing, Time, Pose) :-
     kb_iri(Thing, T),
