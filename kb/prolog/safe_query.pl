@@ -137,7 +137,7 @@ sandbox:safe_primitive(rdf11:rdf_has(_, _, _)).
 sandbox:safe_primitive(rdf11:rdf_reachable(_, _, _)).
 
 %   kb_call/1 calls its goal, or each goal of a list, and nothing else:
-%   the sandbox checks those goals in turn.
+%   the sandbox checks those goals in turn (those of `M:[G, ...]` as M:G).
 sandbox:safe_meta(query:kb_call(Goal), Called) :-
     kb_call_goals(Goal, Called).
 
@@ -146,10 +146,12 @@ kb_call_goals(Goal, _) :-
     instantiation_error(Goal).
 kb_call_goals(M:Goals, Called) :-
     is_list(Goals), !,
-    maplist([G, M:G]>>true, Goals, Called).
+    maplist(qualified(M), Goals, Called).
 kb_call_goals(Goals, Goals) :-
     is_list(Goals), !.
 kb_call_goals(Goal, [Goal]).
+
+qualified(M, G, M:G).
 
 %!  query_libraries(-Libraries) is det.
 %

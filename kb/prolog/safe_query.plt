@@ -25,6 +25,16 @@ test(kb_call_list_is_checked_goal_by_goal) :-
     answers("kb_call([subclass_of(shop:'HealingSalve', C), true])", [_|_]),
     refused("kb_call([true, shell(ls)])", "check", "permission_error").
 
+%   A qualified list is checked goal by goal in its module (it was refused
+%   with an instantiation error: the module got lost on the way).
+test(kb_call_qualified_list, [true(Cs == ["http://w3id.org/nrp/shop#HangingProduct",
+                                          "http://w3id.org/nrp/shop#HealingSalve"])]) :-
+    answers("kb_call(user:[subclass_of(shop:'HealingSalve', C), subclass_of(C, shop:'HangingProduct')])",
+            Answers),
+    findall(C, member(_{'C': C}, Answers), Cs0),
+    msort(Cs0, Cs),
+    refused("kb_call(user:[true, shell(ls)])", "check", "permission_error").
+
 test(shell_open_consult_halt_refused) :-
     forall(member(G, ["shell(ls)", "open('/etc/passwd', read, _)", "consult('/tmp/x')", "halt",
                       "tcp_socket(_)", "system:shell(ls)"]),
