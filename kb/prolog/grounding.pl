@@ -116,7 +116,7 @@ assign_one(Graph, d(Key, Type, Reqs), Key-a(O, R)) :-
 %   grounding a task of TaskType: a setting for TaskType (or one of its
 %   superclasses) wins over one for any task. Among the settings for
 %   TaskType and its superclasses the first stored wins, not the most
-%   specific.
+%   specific (grounding.plt: skill_parameter_most_specific_setting, fixme).
 %
 %   @error existence_error(rdf_prefix, Prefix) if a prefix is unknown.
 
