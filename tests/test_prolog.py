@@ -3,6 +3,7 @@ real swipl, and the source hygiene of every Prolog file (kb/prolog/tests/hygiene
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -13,6 +14,10 @@ from nrp.kb.bridge import PROLOG_DIR
 
 # Every Prolog file of the knowledge base and of its test support, each checked on its own.
 PROLOG_FILES = sorted(PROLOG_DIR.glob("*.pl")) + sorted((PROLOG_DIR / "tests").glob("*.pl"))
+
+# The plunit units of kb/prolog/*.plt and how many tests each has at least.
+PLUNIT_UNITS = {"query": 23, "graphs": 4, "tf_pose": 12, "tf_replace": 9, "neem_load_json": 3,
+                "neem_demo": 10, "tasks": 4, "abstraction": 20, "grounding": 20, "safe_query": 15}
 
 
 def _swipl() -> str:
@@ -34,7 +39,12 @@ def test_plunit_suites_pass():
                           capture_output=True, text=True, timeout=300)
     output = proc.stdout + proc.stderr
     assert proc.returncode == 0, output
-    assert output.count(".") >= 20, output  # one dot per passed test
+    ran = dict(re.findall(r"PL-Unit: (\w+) ([.\-!+*]*)", output))
+    assert set(ran) == set(PLUNIT_UNITS), output
+    for unit, least in PLUNIT_UNITS.items():
+        assert len(ran[unit]) >= least, f"{unit}: {ran[unit]!r}\n{output}"  # a mark per test
+    passed = re.search(r"All (\d+) tests passed", output)
+    assert passed and int(passed.group(1)) >= sum(PLUNIT_UNITS.values()) - 1, output  # fixmes
 
 
 @pytest.mark.parametrize("path", PROLOG_FILES, ids=lambda p: p.relative_to(PROLOG_DIR).as_posix())
