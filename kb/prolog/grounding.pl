@@ -25,16 +25,20 @@ several designators at once, each to a different object, lazily on
 backtracking: the order in which the grounder (Python) tries them.
 */
 
-:- use_module(query).
-:- use_module(library(semweb/rdf11)).
-:- use_module(library(lists)).
-:- use_module(library(apply)).
+:- use_module(query, [holds/3, instance_of/2, subclass_of/2, kb_iri/2]).
+:- use_module(library(semweb/rdf11), [rdf/3, rdf/4, rdf_is_bnode/1, rdf_global_id/2,
+                                      op(650, xfx, ^^)]).
+:- use_module(library(lists), [member/2, append/3, nth0/3]).
+:- use_module(library(apply), [maplist/2, maplist/3]).
+:- use_module(library(solution_sequences), [distinct/2]).
 
 %!  relaxation_levels(+Class, -Levels) is det.
 %
 %   Levels is `[[Class], Parents, Grandparents, ...]`: the named
 %   superclasses of Class by their distance from it (breadth first, each
 %   class at its shortest distance, sorted within a level).
+%
+%   @error existence_error(rdf_prefix, Prefix) if Class's prefix is unknown.
 
 relaxation_levels(Class0, Levels) :-
     kb_iri(Class0, Class),
@@ -55,7 +59,12 @@ levels(Level, Seen, [Level|Levels]) :-
 %   nearest superclasses, meeting Requirements. Relaxation is
 %   `relaxation(DemoType, Via, Steps)`: Object was found as an instance of
 %   Via, Steps levels above DemoType (0: no relaxation). Most specific first;
-%   within a level by IRI; each object once.
+%   within a level by IRI; each object once. Relaxation stops before the
+%   generic classes (dul:PhysicalObject and above), and features
+%   (soma:RelevantPart individuals) are never designated.
+%
+%   @error existence_error(rdf_prefix, Prefix) if DemoType's prefix is unknown.
+%   @error existence_error(class, IRI) if a requirement names no class.
 
 designate(Graph, DemoType, Reqs, Object, relaxation(Type, Via, Steps)) :-
     kb_iri(DemoType, Type),
@@ -105,7 +114,11 @@ assign_one(Graph, d(Key, Type, Reqs), Key-a(O, R)) :-
 %   The knowledge base's value for parameter Name of skill type SkillType
 %   (a primitive task class, e.g. nrp:'MoveLinearRelativeContact') when
 %   grounding a task of TaskType: a setting for TaskType (or one of its
-%   superclasses) wins over one for any task.
+%   superclasses) wins over one for any task. Among the settings for
+%   TaskType and its superclasses the first stored wins, not the most
+%   specific (grounding.plt: skill_parameter_most_specific_setting, fixme).
+%
+%   @error existence_error(rdf_prefix, Prefix) if a prefix is unknown.
 
 skill_parameter(TaskType0, Skill0, Name, Value) :-
     kb_iri(TaskType0, TaskType), kb_iri(Skill0, Skill),

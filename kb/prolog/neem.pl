@@ -16,7 +16,7 @@
     ]).
 /** <module> NEEMs: demonstrations as episodes of actions, states and situations
 
-A NEEM is built by Python's `synth.neem` (see there for the model) and
+A NEEM is built by Python's `nrp.synth.neem` (see there for the model) and
 stored by neem_load_json/2 from one JSON document; these predicates read
 it, in the style of the seed's Listings 4.4 to 4.6, so that task
 definitions can be written over them:
@@ -27,21 +27,24 @@ definitions can be written over them:
 ```
 */
 
-:- use_module(query).
-:- use_module(graphs).
-:- use_module(tf).
-:- use_module(library(semweb/rdf11)).
+:- use_module(query, [holds/3, instance_of/2, kb_iri/2, new_iri/2,
+                       op(1150, xfx, ?>), op(1150, xfx, +>), op(1150, xfx, ?+>)]).
+:- use_module(graphs, [kb_unload/1]).
+:- use_module(tf, [tf_replace/3, tf_unload/1]).
+:- use_module(library(semweb/rdf11), [rdf_transaction/1]).
+% rdf_db:rdf_assert/4 stores rdf_db's literal(...) terms as they are (rdf11's would
+% convert them): called qualified, as rdf11 exports an rdf_assert/4 of its own.
 :- use_module(library(semweb/rdf_db), []).
-:- use_module(library(http/json)).
-:- use_module(library(error)).
-:- use_module(library(apply)).
-:- use_module(library(lists)).
-:- use_module(library(pairs)).
+:- use_module(library(http/json), [atom_json_term/3]).
+:- use_module(library(error), [must_be/2, domain_error/2]).
+:- use_module(library(apply), [maplist/2, maplist/3]).
+:- use_module(library(lists), [member/2]).
+:- use_module(library(pairs), [pairs_values/2]).
 
 %!  neem_load_json(+Json, +Graph) is det.
 %
 %   Replace the NEEM in Graph by the one in Json, the text of one JSON
-%   document as Python's `synth.neem.neem_document/1` writes it:
+%   document as Python's `nrp.synth.neem.neem_document/1` writes it:
 %
 %   ```
 %   {"iris": [IRI, ...],
@@ -59,6 +62,7 @@ definitions can be written over them:
 %   and the tracks replace Graph's with tf_replace/3; on any error the
 %   knowledge base, triples and tracks, is unchanged.
 %
+%   @error type_error(atom, Graph) if Graph is not an atom.
 %   @error syntax_error(json(_)) if Json is not JSON.
 %   @error domain_error(neem_document, _) if it is not such a document.
 
@@ -138,6 +142,8 @@ neem_episode(TraceId, Episode) :-
 %
 %   Actions are the constituent actions of Episode (recorded and
 %   anonymous) ordered by their start time.
+%
+%   @error instantiation_error if Episode is unbound.
 
 neem_actions(Episode, Actions) :-
     kb_iri(Episode, E),

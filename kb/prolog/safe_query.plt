@@ -1,7 +1,10 @@
 :- begin_tests(safe_query, [setup(nrp_load_ontologies)]).
-:- use_module(nrp).
-:- use_module(safe_query).
-:- use_module(library(http/json)).
+:- use_module(nrp, [nrp_load_ontologies/0]).
+:- use_module(safe_query, [safe_answers/3, safe_answer_json/3]).
+:- use_module(library(http/json), [atom_json_dict/3]).
+:- use_module(library(lists), [member/2, numlist/3]).
+:- use_module(library(apply), [maplist/3, foldl/4]).
+:- use_module(library(yall), [(>>)/4, (>>)/5]).
 
 answers(Text, Answers) :-
     safe_answers(Text, [max_answers(5), time_limit(2)], Dict),
@@ -22,6 +25,16 @@ test(kb_call_list_is_checked_goal_by_goal) :-
     answers("kb_call([subclass_of(shop:'HealingSalve', C), true])", [_|_]),
     refused("kb_call([true, shell(ls)])", "check", "permission_error").
 
+%   A qualified list is checked goal by goal in its module (it was refused
+%   with an instantiation error: the module got lost on the way).
+test(kb_call_qualified_list, [true(Cs == ["http://w3id.org/nrp/shop#HangingProduct",
+                                          "http://w3id.org/nrp/shop#HealingSalve"])]) :-
+    answers("kb_call(user:[subclass_of(shop:'HealingSalve', C), subclass_of(C, shop:'HangingProduct')])",
+            Answers),
+    findall(C, member(_{'C': C}, Answers), Cs0),
+    msort(Cs0, Cs),
+    refused("kb_call(user:[true, shell(ls)])", "check", "permission_error").
+
 test(shell_open_consult_halt_refused) :-
     forall(member(G, ["shell(ls)", "open('/etc/passwd', read, _)", "consult('/tmp/x')", "halt",
                       "tcp_socket(_)", "system:shell(ls)"]),
@@ -32,7 +45,7 @@ test(projection_and_database_changes_refused) :-
                       "assertz(foo(1))", "retract(foo(_))", "with_graph(g, true)",
                       "kb_unload('ontology/shop')"]),
            refused(G, "check", "permission_error")),
-    \+ catch(user:foo(_), _, fail).
+    \+ current_predicate(user:foo/1).
 
 test(unresolvable_call_refused) :-
     refused("G = shell(ls), call(G)", "check", "instantiation_error").
