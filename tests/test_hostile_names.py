@@ -105,7 +105,7 @@ def stored_triples(kb, graph: str) -> set[tuple]:
 
 def kb_state(kb) -> dict:
     """All graphs with their triple counts and every TF track: what a refused ingest must not change."""
-    tracks = kb.query_one("findall(X-G-N, (tf:track(X, G, Ts, _), functor(Ts, _, N)), K0), msort(K0, K)")["K"]
+    tracks = kb.query_one("findall(X-G-N, (tf_track(X, G, Ts, _), functor(Ts, _, N)), K0), msort(K0, K)")["K"]
     return {"graphs": kb.graphs(), "tracks": tracks}
 
 

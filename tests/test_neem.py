@@ -116,7 +116,7 @@ def stored(kb, graph: str) -> dict:
     """Everything of ``graph`` in the KB: its rdf_db triples, the graph list and every TF track."""
     return {"triples": kb.query_one(f"findall(S-P-O, rdf_db:rdf(S, P, O, {quote_atom(graph)}), T0), msort(T0, T)")["T"],
             "graphs": kb.graphs(),
-            "tracks": kb.query_one("findall(X-G-Ts-Ps, tf:track(X, G, Ts, Ps), K0), msort(K0, K)")["K"]}
+            "tracks": kb.query_one("findall(X-G-Ts-Ps, tf_track(X, G, Ts, Ps), K0), msort(K0, K)")["K"]}
 
 
 def test_ingestion_is_all_or_nothing(clean_kb):
