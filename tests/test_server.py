@@ -103,19 +103,6 @@ def test_a_connection_that_is_slow_to_send_its_request_head_is_closed(tmp_path):
         assert httpx.get(srv.url + "/v1/health").status_code == 200
 
 
-def test_the_service_plans_motions_as_the_command_line_does(api):
-    """One pipeline (nrp.api.pipeline) for CLI, server and batch: plan=dgpmp2 writes the planned
-    joint paths into every move_to_point, as nrp synth --plan dgpmp2 does."""
-    trace = post_trace(api)
-    made = api.post("/v1/programs", json={"trace": trace["id"], "scene": "lab", "plan": "dgpmp2"})
-    assert made.status_code == 201, made.text
-    program = Program.from_json(made.json()["program"])
-    moves = [skill for _, skill in program.skills() if skill.type == "move_to_point"]
-    assert moves and all("path" in skill.params for skill in moves)
-    refused = api.post("/v1/programs", json={"trace": trace["id"], "scene": "lab", "plan": "rrt"})
-    assert refused.status_code == 422 and refused.json()["error"]["place"] == "body.plan"
-
-
 def test_submitted_traces_are_validated_and_stored_once(api):
     first = post_trace(api)
     again = api.post("/v1/traces", content=HANG.read_bytes(), headers={"content-type": "application/json"})
@@ -272,3 +259,16 @@ def test_a_restart_keeps_programs_and_marks_running_jobs_interrupted(server, api
     assert job["state"] == "interrupted" and "shut down" in job["message"]
     again = api.post("/v1/programs", json={"trace": trace["id"], "scene": "lab"})
     assert again.json()["cache"] == "hit" and again.json()["id"] == program["id"]
+
+
+def test_the_service_plans_motions_as_the_command_line_does(api):
+    """One pipeline (nrp.api.pipeline) for CLI, server and batch: plan=dgpmp2 writes the planned
+    joint paths into every move_to_point, as nrp synth --plan dgpmp2 does."""
+    trace = post_trace(api, DEMOS / "hang_healingsalve_01.json")
+    made = api.post("/v1/programs", json={"trace": trace["id"], "scene": "lab", "plan": "dgpmp2"})
+    assert made.status_code == 201, made.text
+    program = Program.from_json(made.json()["program"])
+    moves = [skill for _, skill in program.skills() if skill.type == "move_to_point"]
+    assert moves and all("path" in skill.params for skill in moves)
+    refused = api.post("/v1/programs", json={"trace": trace["id"], "scene": "lab", "plan": "rrt"})
+    assert refused.status_code == 422 and refused.json()["error"]["place"] == "body.plan"
