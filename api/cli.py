@@ -50,7 +50,7 @@ from nrp.formats.trace import TraceError
 from nrp.formats.trace_reader import read_trace
 from nrp.formats.trajectories import load_trajectories
 from nrp.formats.values import ProgramError
-from nrp.kb.bridge import KnowledgeBase, ONTOLOGY_DIR, PROLOG_DIR, PrologError, config_path, soma_dir_setting
+from nrp.kb.bridge import ONTOLOGY_DIR, PROLOG_DIR, KnowledgeBase, PrologError, config_path, soma_dir_setting
 
 
 class UsageError(InputError):
@@ -286,9 +286,9 @@ def cmd_synth(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     if args.render:
         os.environ.setdefault("MUJOCO_GL", "osmesa")   # before mujoco is imported
-    from nrp.synth.evaluate import goal_for, parse_goal, render
-    from nrp.sim.skills.execute import run_program
     from nrp.sim.scene import SceneError, load_scene
+    from nrp.sim.skills.execute import run_program
+    from nrp.synth.evaluate import goal_for, parse_goal, render
 
     try:
         program = Program.load(args.program)
@@ -320,8 +320,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     """``nrp eval``: each demonstration's row is saved as it is done in ``OUT/eval.partial.json``
     (:class:`nrp.sim.evaluate.Checkpoint`); after Ctrl-C the same command resumes from there."""
 
-    from nrp.synth.evaluate import Checkpoint, evaluate_demos, plot, table, write_csv
     from nrp.sim.scene import SceneError, load_scene
+    from nrp.synth.evaluate import Checkpoint, evaluate_demos, plot, table, write_csv
 
     folder = Path(args.folder)
     if not folder.is_dir() or not any(folder.glob("*.json")):
@@ -425,7 +425,8 @@ def _boxes(items: Sequence[str]) -> dict[str, tuple[float, float]]:
 def cmd_shadow_collect(args: argparse.Namespace) -> int:
     """``nrp shadow collect``: executions are saved as they finish in ``OUTPUT.partial/``
     (:class:`nrp.shadow.collect.Checkpoint`); after Ctrl-C the same command resumes from there."""
-    from nrp.shadow.collect import (SEARCH_PARAMS, Checkpoint, HoleDistribution, collect, peg_search_program, save_executions)
+    from nrp.shadow.collect import (SEARCH_PARAMS, Checkpoint, HoleDistribution, collect, peg_search_program,
+                                    save_executions)
 
     try:
         program = Program.load(args.program) if args.program else peg_search_program()

@@ -99,9 +99,9 @@ def optimize_program(ctx: TaskContext, *, program: dict[str, Any], objective: st
     optimisation early with what it has. Returns ``{"program": doc, "text": str, "spi":
     SPIResult.to_json() without the program}``.
     """
-    from nrp.shadow.spi import optimize
     from nrp.formats.program import Program
     from nrp.formats.program_text import to_text
+    from nrp.shadow.spi import optimize
 
     source = Program.from_json(program, source="program")
 

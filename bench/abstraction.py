@@ -17,10 +17,10 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+from nrp.formats.trace_reader import load_trace
 from nrp.kb.bridge import KnowledgeBase
 from nrp.synth import neem
 from nrp.synth.abstraction import abstract
-from nrp.formats.trace_reader import load_trace
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -24,14 +24,14 @@ import mujoco
 import numpy as np
 import torch
 
+from nrp.formats.trajectories import COLUMNS
 from nrp.shadow.arm import ArmModel
 from nrp.shadow.planner import Planner, PlannerConfig, interpolate, straight_line
 from nrp.shadow.sdf import scene_sdf
-from nrp.sim.cells import household as H
 from nrp.sim import skills as S
-from nrp.sim.skills import joint as J
-from nrp.formats.trajectories import COLUMNS
+from nrp.sim.cells import household as H
 from nrp.sim.control import Controller
+from nrp.sim.skills import joint as J
 
 BOUNDS = ([-0.45, -0.65, -0.1], [1.05, 1.05, 1.1])
 

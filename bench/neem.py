@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
+from nrp.formats.trace_reader import read_trace
 from nrp.kb.bridge import KnowledgeBase, quote_atom
 from nrp.synth import neem
 from nrp.synth.tf import TFStore
-from nrp.formats.trace_reader import read_trace
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -39,10 +39,10 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="*", default=[0, 1, 2], help="perturbation seeds, one run each")
     args = ap.parse_args()
 
-    from nrp.kb.bridge import KnowledgeBase
-    from nrp.sim.skills.execute import run_program
-    from nrp.sim.scene import load_scene
     from nrp.formats.program import Program
+    from nrp.kb.bridge import KnowledgeBase
+    from nrp.sim.scene import load_scene
+    from nrp.sim.skills.execute import run_program
 
     program = Program.load(args.program)
     print(f"program {program.name} ({args.program}), {sum(len(s.skills) for s in program.subprograms)} skills; "

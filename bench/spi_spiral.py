@@ -83,15 +83,16 @@ def main() -> None:
 
     import torch
 
+    from nrp.formats.trajectories import load_trajectories
     from nrp.shadow.blackbox import cma_es
-    from nrp.shadow.collect import (SEARCH_PARAMS, HoleDistribution, collect, load_executions, peg_search_program, save_executions, worker_pool)
+    from nrp.shadow.collect import (SEARCH_PARAMS, HoleDistribution, collect, load_executions, peg_search_program,
+                                    save_executions, worker_pool)
     from nrp.shadow.datasets import SkillDataset
     from nrp.shadow.params import ParamLayout
     from nrp.shadow.plots import plot_optimization
     from nrp.shadow.skills import ShadowSkill
     from nrp.shadow.spi import optimize
     from nrp.shadow.train import TrainConfig, evaluate, train_skill
-    from nrp.formats.trajectories import load_trajectories
 
     torch.set_num_threads(1)
     out = Path(args.out)

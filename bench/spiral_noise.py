@@ -19,8 +19,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 import numpy as np
-
 from spi_spiral import BOX  # this folder is first on sys.path
+
 from nrp.shadow.collect import SEARCH_PARAMS, HoleDistribution, collect, peg_search_program, sample_values
 
 

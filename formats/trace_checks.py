@@ -79,6 +79,8 @@ def _compile_validator(schema: Mapping[str, Any]) -> Any:
 
 
 _VALIDATOR = _compile_validator(SCHEMA)
+
+
 def _check_schema(data: Any, source: str) -> None:
     if error := first_error(_VALIDATOR, data, first=("format",)):
         raise TraceError(*error, source)

@@ -27,9 +27,9 @@ import numpy as np
 from nrp.formats.namespaces import NRP
 from nrp.formats.program import Program, Skill, Subprogram
 from nrp.formats.trajectories import load_trajectories, save_trajectories
+from nrp.shadow.params import ParamLayout
 from nrp.sim.cells.peg import PegCell
 from nrp.sim.skills import execute_skill
-from nrp.shadow.params import ParamLayout
 from nrp.sim.skills.outcome import SkillResult
 
 __all__ = ["Checkpoint", "Execution", "HoleDistribution", "SEARCH_PARAMS", "collect", "execute", "load_executions",

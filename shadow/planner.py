@@ -65,7 +65,7 @@ from typing import NamedTuple
 
 import torch
 
-from nrp.shadow.arm import DOF, ArmModel, ArmState
+from nrp.shadow.arm import DOF, ArmModel
 from nrp.shadow.sdf import SignedDistanceField
 from nrp.sim.kinematics import one_thread
 

@@ -35,9 +35,7 @@ import torch
 from torch import Tensor
 
 from nrp.shadow.tensors import GRIPPER, JOINTS, POS, QUAT, WIDTH
-from nrp.sim.kinematics import matrix_to_pose7
-from nrp.sim.kinematics import pose7_to_matrix
-from nrp.sim.kinematics import shared_kinematics
+from nrp.sim.kinematics import matrix_to_pose7, pose7_to_matrix, shared_kinematics
 from nrp.sim.rotations import quaternion_angle, sinc
 
 __all__ = ["PRIORS", "ROT_LENGTH", "along", "archimedean_spiral", "assemble", "circular", "joint_space", "linear",

@@ -40,12 +40,12 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from nrp.formats.program import Program
 from nrp.shadow.adapters import Adaptation
 from nrp.shadow.params import ParamLayout
 from nrp.shadow.planned_motion import planned_prior
 from nrp.shadow.skills import ShadowSkill, read_checkpoint
 from nrp.shadow.tensors import WIDTH
-from nrp.formats.program import Program
 
 __all__ = ["ADAPTER_FORMAT", "DEFAULT_DT", "DEFAULT_STEPS", "PROGRAM", "ShadowProgram", "default_models_dir"]
 

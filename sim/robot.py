@@ -47,7 +47,6 @@ Quaternions are scalar-LAST ``[qx, qy, qz, qw]`` everywhere in this project
 from __future__ import annotations
 
 import functools
-
 import re
 from pathlib import Path
 

@@ -41,9 +41,7 @@ import mujoco
 import numpy as np
 
 from nrp.formats.errors import InputError
-from nrp.formats.namespaces import NRP, SOMA
-from nrp.formats.namespaces import scene_namespace
-from nrp.formats.namespaces import PREFIXES
+from nrp.formats.namespaces import NRP, PREFIXES, SOMA, scene_namespace
 from nrp.kb import queries
 from nrp.kb.bridge import KnowledgeBase
 from nrp.sim import robot as R

@@ -22,8 +22,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from nrp.formats.namespaces import NRP, SOMA
-from nrp.formats.namespaces import expand
+from nrp.formats.namespaces import NRP, SOMA, expand
 from nrp.kb import queries
 from nrp.sim import robot as R
 from nrp.sim.geometry import matrix_to_pose, pose_to_matrix

@@ -24,11 +24,11 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator
 
 from nrp.formats.namespaces import curie
+from nrp.formats.program import Provenance, Skill
 from nrp.formats.skill_types import SKILL_TYPES
 from nrp.kb import queries
 from nrp.kb.bridge import KnowledgeBase
 from nrp.sim.scene import Scene
-from nrp.formats.program import Provenance, Skill
 
 
 @dataclass(frozen=True)

@@ -52,10 +52,10 @@ import numpy as np
 
 from nrp.formats.namespaces import NRP, PREFIXES, expand, neem_namespace
 from nrp.formats.timeline import situation_sets, timeline
-from nrp.kb import queries
-from nrp.kb.bridge import KnowledgeBase, PrologError
 from nrp.formats.trace import Trace, TraceError
 from nrp.formats.trace_reader import read_trace
+from nrp.kb import queries
+from nrp.kb.bridge import KnowledgeBase, PrologError
 
 STATE_TYPES = {
     # trace state type: (state type class, relation class, [(role key, role class)])

@@ -32,6 +32,8 @@ import time
 from dataclasses import asdict, dataclass, field
 
 from nrp.formats.namespaces import curie, expand
+from nrp.formats.program import Program, Provenance, Subprogram
+from nrp.formats.trace import Trace
 from nrp.kb import queries
 from nrp.kb.bridge import KnowledgeBase
 from nrp.sim.scene import Scene
@@ -39,8 +41,6 @@ from nrp.synth import neem
 from nrp.synth.abstraction import TaskCandidate, abstract
 from nrp.synth.actions import GROUNDINGS, OBJECT_REQUIREMENTS, ROLE_REQUIREMENTS, TASK_REQUIREMENTS, Context
 from nrp.synth.designators import Knowledge, ObjectDesignator, ObjectGrounding, resolve_objects
-from nrp.formats.program import Program, Provenance, Subprogram
-from nrp.formats.trace import Trace
 from nrp.synth.world import World
 
 

@@ -31,7 +31,6 @@ from nrp.sim.geometry import descends, matrix_to_pose, pose_to_matrix, robot_bod
 from nrp.sim.kinematics import shared_kinematics
 from nrp.sim.scene import Scene
 
-
 #: Largest joint step (rad) between the checked samples of a path: the physics' own
 #: (``sim.control.PATH_STEP``), so grounding refuses what move_to_point would refuse.
 JOINT_PATH_STEP = PATH_STEP

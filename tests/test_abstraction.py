@@ -17,9 +17,9 @@ from pathlib import Path
 import pytest
 
 from nrp.formats.namespaces import neem_namespace
+from nrp.formats.trace_reader import load_trace
 from nrp.synth import neem
 from nrp.synth.abstraction import abstract
-from nrp.formats.trace_reader import load_trace
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMOS = ROOT / "examples" / "demos"

@@ -194,7 +194,6 @@ def test_an_output_file_may_not_be_a_folder(tmp_path, capsys):
     assert capsys.readouterr().err == f"nrp: -o {tmp_path}: is a folder, expected a file name\n"
 
 
-
 # --------------------------------------------------------------------------- console on a terminal
 
 

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from nrp.synth.evaluate import evaluate_demos, goal_for, parse_goal, plot, summarize, table, variant_of, write_csv
-from nrp.sim.skills.execute import run_program
 from nrp.sim.scene import load_scene
+from nrp.sim.skills.execute import run_program
+from nrp.synth.evaluate import evaluate_demos, goal_for, parse_goal, plot, summarize, table, variant_of, write_csv
 from nrp.synth.neem import read_demonstration
 from nrp.synth.synthesis import synthesize
 

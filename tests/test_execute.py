@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from nrp.formats.program import Program, Skill
+from nrp.formats.trajectories import load_trajectories, save_trajectories
+from nrp.sim.scene import load_scene
 from nrp.sim.skills.execute import ExecutionReport, run_program
 from nrp.sim.skills.goals import GoalCheck, check_goal, product_hangs_on_bar, product_in_basket, product_on
 from nrp.sim.skills.perturb import perturb, unperturb
-from nrp.sim.scene import load_scene
-from nrp.formats.trajectories import load_trajectories, save_trajectories
-from nrp.formats.program import Program, Skill
 
 PROGRAM = Path(__file__).resolve().parent / "data" / "sim" / "lab_hang.json"
 

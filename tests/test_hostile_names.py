@@ -23,18 +23,17 @@ from urllib.parse import unquote
 import pytest
 import rdflib
 import rdflib.compare
+from conftest import DATA, ROOT
 
 from nrp.formats.namespaces import neem_namespace
+from nrp.formats.program_text import from_text, to_text
+from nrp.formats.trace import TraceError
+from nrp.formats.trace_reader import load_trace
 from nrp.kb.bridge import PrologError, quote_atom
 from nrp.sim.scene import load_scene
 from nrp.synth import neem
 from nrp.synth.abstraction import abstract
-from nrp.formats.program_text import from_text, to_text
 from nrp.synth.synthesis import synthesize
-from nrp.formats.trace import TraceError
-from nrp.formats.trace_reader import load_trace
-
-from conftest import DATA, ROOT
 
 HANG = ROOT / "examples" / "demos" / "hang_healingsalve_00.json"
 RECORDED_ACTIONS = DATA / "traces" / "valid_hang.json"  # has typed, recorded actions

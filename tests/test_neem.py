@@ -9,16 +9,15 @@ import numpy as np
 import pytest
 import rdflib
 import rdflib.compare
+from conftest import DATA, ROOT
 
-from nrp.formats.timeline import timeline
 from nrp.formats.namespaces import neem_namespace
+from nrp.formats.timeline import timeline
+from nrp.formats.trace import TraceError
+from nrp.formats.trace_reader import load_trace, read_trace
 from nrp.kb.bridge import PrologError, quote_atom
 from nrp.synth import neem
 from nrp.synth.tf import TFStore
-from nrp.formats.trace import TraceError
-from nrp.formats.trace_reader import load_trace, read_trace
-
-from conftest import DATA, ROOT
 
 HANG = DATA / "traces" / "valid_hang.json"
 GOLDEN = {HANG: DATA / "neem" / "valid_hang.nt",

@@ -6,12 +6,11 @@ from functools import lru_cache
 
 import pytest
 import rdflib
+from conftest import SOMA_DIR, require_shared
 from rdflib import OWL, RDF, RDFS
 
 from nrp.kb.bridge import ONTOLOGY_DIR, KnowledgeBase
 from nrp.kb.consistency import check_consistency
-
-from conftest import SOMA_DIR, require_shared
 
 SOMA = "http://www.ease-crc.org/ont/SOMA.owl#"
 DUL = "http://www.ontologydesignpatterns.org/ont/dul/DUL.owl#"

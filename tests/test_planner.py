@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 import torch
 
-from nrp.sim.geometry import cylinder_spheres
 from nrp.shadow.arm import ArmModel
 from nrp.shadow.planner import Planner, PlannerConfig, interpolate, solve_block_tridiagonal, straight_line
 from nrp.shadow.sdf import scene_sdf
 from nrp.sim import robot as R
 from nrp.sim.control import Controller
+from nrp.sim.geometry import cylinder_spheres
 
 POST = dict(pos=[0.5, 0.0, 0.2], size=[0.06, 0.06, 0.2])     # a 12 x 12 x 40 cm post on the floor
 CFG = PlannerConfig(n_states=30, duration=3.0)

@@ -9,9 +9,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from nrp.sim.demo import env as E
-from nrp.sim import robot as R
 from nrp.formats.namespaces import NRP, scene_namespace
+from nrp.sim import robot as R
+from nrp.sim.demo import env as E
 from nrp.sim.geometry import pose_to_matrix
 from nrp.sim.scene import (SCENE_DIR, Individual, Scene, SceneError, grasp_tcp_pose, list_scenes, load_scene,
                            prehang_tcp_pose)

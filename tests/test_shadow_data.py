@@ -9,14 +9,15 @@ import pytest
 import torch
 
 from nrp.api.cli import main
+from nrp.formats.namespaces import NRP
+from nrp.formats.program import Program, Skill, Subprogram
+from nrp.formats.trajectories import load_trajectories
 from nrp.shadow.blackbox import cma_es, random_search
-from nrp.shadow.collect import (collect, load_executions, peg_search_program, sample_values, save_executions, summarize, worker_pool)
+from nrp.shadow.collect import (collect, load_executions, peg_search_program, sample_values, save_executions, summarize,
+                                worker_pool)
 from nrp.shadow.datasets import SkillDataset
 from nrp.shadow.skills import ShadowSkill
 from nrp.sim.cells.peg import HOLE_PLATE, HOLE_PLATE_GEOMS, PegCell
-from nrp.formats.trajectories import load_trajectories
-from nrp.formats.namespaces import NRP
-from nrp.formats.program import Program, Skill, Subprogram
 
 BOX = {"peg/search.path_increment": (0.001, 0.003), "peg/search.vel": (0.01, 0.03), "peg/search.acc": (0.1, 0.3)}
 

@@ -10,14 +10,14 @@ import pytest
 import torch
 
 from nrp.api.cli import main
+from nrp.formats.program import Program, Subprogram
+from nrp.formats.trajectories import load_trajectories
 from nrp.shadow.collect import SEARCH_PARAMS, collect, peg_search_program, sample_values, save_executions
 from nrp.shadow.datasets import ProgramDataset
 from nrp.shadow.program import ShadowProgram
 from nrp.shadow.tensors import EOS, SUCCESS
 from nrp.shadow.train import TrainConfig, evaluate_adapter, train_adapter
 from nrp.sim.cells.peg import PegCell
-from nrp.formats.trajectories import load_trajectories
-from nrp.formats.program import Program, Subprogram
 
 BOX = {"peg/search.extents_x": (0.002, 0.014), "peg/search.extents_y": (0.002, 0.014),
        "peg/search.path_increment": (0.001, 0.003), "peg/search.vel": (0.01, 0.03), "peg/search.acc": (0.1, 0.3)}

@@ -11,6 +11,9 @@ import numpy as np
 import pytest
 import torch
 
+from nrp.formats.namespaces import NRP
+from nrp.formats.program import Program, Skill, Subprogram
+from nrp.formats.program_text import from_text, to_text
 from nrp.shadow.adapters import Adaptation, MinMax, NeuralAdapter, trajectory_loss
 from nrp.shadow.collect import peg_search_program
 from nrp.shadow.datasets import SkillDataset
@@ -21,9 +24,6 @@ from nrp.shadow.skills import ShadowSkill
 from nrp.shadow.spi import optimize
 from nrp.shadow.tensors import EOS, POS, QUAT, SUCCESS
 from nrp.shadow.train import TrainConfig, evaluate, train_skill
-from nrp.formats.namespaces import NRP
-from nrp.formats.program import Program, Skill, Subprogram
-from nrp.formats.program_text import from_text, to_text
 
 STEPS, DT = 40, 0.25
 

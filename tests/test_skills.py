@@ -12,14 +12,15 @@ import inspect
 import numpy as np
 import pytest
 
-from nrp.sim import robot as R
-from nrp.sim import skills as S
-from nrp.sim.skills.cartesian import spiral_points
-from nrp.sim.cells.peg import (HOLE_HALF, HOLE_PLATE, PEG_HALF, PLATE_TOP, SOLID_PLATE, STAND_TOP, PegCell, above, down, peg_cell)
-from nrp.formats.trajectories import COLUMNS, load_trajectories, save_trajectories
-from nrp.sim.control import Controller, trapezoid
 from nrp.formats.program import Skill
 from nrp.formats.skill_types import SKILL_TYPES
+from nrp.formats.trajectories import COLUMNS, load_trajectories, save_trajectories
+from nrp.sim import robot as R
+from nrp.sim import skills as S
+from nrp.sim.cells.peg import (HOLE_HALF, HOLE_PLATE, PEG_HALF, PLATE_TOP, SOLID_PLATE, STAND_TOP, PegCell, above, down,
+                               peg_cell)
+from nrp.sim.control import Controller, trapezoid
+from nrp.sim.skills.cartesian import spiral_points
 
 
 @pytest.fixture(scope="module")

@@ -9,17 +9,17 @@ import numpy as np
 import pytest
 import torch
 
-from nrp.shadow.planned_motion import PlannedMotion, plan_program
+from nrp.formats.namespaces import NRP
+from nrp.formats.program import Program, Skill, Subprogram
+from nrp.formats.program_text import from_text, to_text
+from nrp.formats.trajectories import COLUMNS
 from nrp.shadow.arm import ArmModel
+from nrp.shadow.planned_motion import PlannedMotion, plan_program
 from nrp.shadow.planner import Planner, PlannerConfig
 from nrp.shadow.sdf import scene_sdf
 from nrp.shadow.spi_dp import motion_constraint_cost, spi_dp
 from nrp.sim import robot as R
-from nrp.formats.trajectories import COLUMNS
 from nrp.sim.skills.execute import run_program
-from nrp.formats.namespaces import NRP
-from nrp.formats.program import Program, Skill, Subprogram
-from nrp.formats.program_text import from_text, to_text
 from nrp.synth.neem import read_demonstration
 
 CFG = PlannerConfig(n_states=30, duration=3.0)
@@ -172,10 +172,10 @@ def test_a_shadow_program_can_plan_its_move_to_point_with_the_planner(cell):
 
 
 def test_the_demonstration_factor_pulls_planned_motions_toward_the_hand_path(kb):
+    from nrp.formats.trace_reader import read_trace
     from nrp.shadow.planned_motion import fit_ends, hand_paths
     from nrp.sim.scene import load_scene
     from nrp.synth.synthesis import synthesize
-    from nrp.formats.trace_reader import read_trace
     from nrp.synth.world import World
 
     demo = "examples/demos/place_healingsalve_00.json"

@@ -11,10 +11,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from nrp.sim.geometry import pose_to_matrix
-from nrp.sim.scene import load_scene
 from nrp.formats.program import Program
 from nrp.formats.program_text import from_text, to_text
+from nrp.sim.geometry import pose_to_matrix
+from nrp.sim.scene import load_scene
 from nrp.synth.neem import read_demonstration
 from nrp.synth.synthesis import synthesize
 
@@ -166,7 +166,6 @@ def test_synth_command(tmp_path):
     report = json.loads((out / "report.json").read_text())
     assert report["grounded_candidates"] == 1 and report["attempts"][-1]["ok"]
     assert "candidate" in (out / "report.txt").read_text()
-
 
 
 @pytest.fixture(scope="module")

@@ -14,9 +14,10 @@ import pytest
 from jsonschema.validators import validator_for
 
 from nrp.formats.json_text import MAX_DEPTH
-from nrp.formats.trace_reader import parse_trace_json as parse_json
 from nrp.formats.trace import SCHEMA, STANDARD_PREFIXES, Trace, TraceError
-from nrp.formats.trace_reader import load_trace, read_trace, read_traces
+from nrp.formats.trace_reader import load_trace
+from nrp.formats.trace_reader import parse_trace_json as parse_json
+from nrp.formats.trace_reader import read_trace, read_traces
 
 TRACES = Path(__file__).parent / "data" / "traces"
 VALID = TRACES / "valid_hang.json"

@@ -43,10 +43,9 @@ from typing import Iterable, Iterator
 import mujoco
 import numpy as np
 
+from nrp.formats.errors import NrpError
 from nrp.sim.demo import env as E
 from nrp.sim.demo.hand import ScriptedHand, Segment
-
-from nrp.formats.errors import NrpError
 from nrp.sim.geometry import quat_angle
 
 SAMPLE_HZ = 30

@@ -46,12 +46,11 @@ import numpy as np
 
 from nrp.formats.namespaces import SCENE_NS
 from nrp.kb.bridge import KnowledgeBase
-from nrp.sim.demo import env as E
 from nrp.sim import robot as R
+from nrp.sim.demo import env as E
 from nrp.sim.geometry import axis_angle_quat, pose_to_matrix, quat_mul, robot_bodies, rotate, wxyz_to_xyzw
 from nrp.sim.kinematics import Kinematics
-from nrp.sim.scene import grasp_tcp_pose, prehang_tcp_pose
-from nrp.sim.scene import load_scene
+from nrp.sim.scene import grasp_tcp_pose, load_scene, prehang_tcp_pose
 
 SCENE_DIR = Path(__file__).resolve().parent
 

@@ -24,12 +24,12 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
-from nrp.sim.control import Controller
-from nrp.sim.skills.goals import GoalCheck, check_goal
-from nrp.sim.skills.perturb import Perturbation, perturb, unperturb
 from nrp.formats.trajectories import load_trajectories, save_trajectories
+from nrp.sim.control import Controller
 from nrp.sim.skills import execute_skill
+from nrp.sim.skills.goals import GoalCheck, check_goal
 from nrp.sim.skills.outcome import SkillResult
+from nrp.sim.skills.perturb import Perturbation, perturb, unperturb
 
 __all__ = ["ExecutionReport", "load_trajectories", "run_program", "save_trajectories"]
 

@@ -2,10 +2,8 @@
 :mod:`nrp.sim.skills`."""
 from __future__ import annotations
 
-
-
 from nrp.sim.control import Controller
-from nrp.sim.skills.outcome import (GRIP_TOL, SkillResult, control_period, fail, run_skill, succeed)
+from nrp.sim.skills.outcome import GRIP_TOL, SkillResult, control_period, fail, run_skill, succeed
 
 
 def _wait_gripper(ctl: Controller, target: float | None = None, timeout: float = 2.0) -> None:

@@ -15,13 +15,13 @@ from nrp.sim.skills.outcome import (JOINT_ACC, JOINT_VEL, POS_TOL, ROT_TOL, Skil
                                     run_skill, succeed)
 
 
-
 def _kinematics():
     """The shared kinematics, imported when a motion first needs it (torch loads then, not
     when the simulator does)."""
     from nrp.sim.kinematics import shared_kinematics
 
     return shared_kinematics()
+
 
 def _batched_ik(ctl: Controller, targets: np.ndarray, q0s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """IK of world TCP targets (B, 4, 4) from references (B, 6): ``(q (B, 6), success (B,))``."""

@@ -27,7 +27,6 @@ GRIP_TOL = 0.002           # gripper width tolerance (m)
 INSERT_GAIN = 0.002        # lateral admittance of insert (m/s per N)
 
 
-
 @dataclass
 class SkillResult:
     """The outcome of one skill execution.
