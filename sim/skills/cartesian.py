@@ -10,7 +10,7 @@ import numpy as np
 from nrp.sim import robot as R
 from nrp.sim.control import Controller, trapezoid
 from nrp.sim.geometry import rotation_error, rotvec_matrix
-from nrp.sim.skills.outcome import (INSERT_GAIN, POS_TOL, ROT_LENGTH, ROT_TOL, SkillResult, control_period, fail,
+from nrp.sim.skills.outcome import (INSERT_GAIN, POS_TOL, ROT_LENGTH, SkillResult, arrived, control_period, fail,
                                     run_skill, succeed, unit_vector)
 
 
@@ -66,13 +66,7 @@ def move_linear(ctl: Controller, goal: Sequence[float], vel: float = 0.1, acc: f
         for _ in range(5):
             ctl.track(T1, iterations=5)
         ctl.settle(timeout=1.0)
-        T = ctl.tcp_matrix()
-        pe = float(np.linalg.norm(T[:3, 3] - T1[:3, 3]))
-        re = float(np.linalg.norm(rotation_error(T1[:3, :3], T[:3, :3])))
-        if pe > POS_TOL or re > ROT_TOL:
-            raise fail(f"did not arrive: {pe * 1000:.1f} mm, {math.degrees(re):.2f} deg from the goal",
-                        pos_error=pe, rot_error=re)
-        raise succeed(f"arrived ({pe * 1000:.2f} mm)", pos_error=pe, rot_error=re)
+        arrived(ctl, T1, "arrived")
 
     return run_skill(ctl, "move_linear", name, {"goal": goal, "vel": vel, "acc": acc}, body)
 

@@ -11,8 +11,8 @@ import numpy as np
 from nrp.sim import robot as R
 from nrp.sim.control import Controller, Trapezoid, trapezoid
 from nrp.sim.geometry import rotation_error
-from nrp.sim.skills.outcome import (JOINT_ACC, JOINT_VEL, POS_TOL, ROT_TOL, SkillResult, control_period, fail,
-                                    run_skill, succeed)
+from nrp.sim.skills.outcome import (JOINT_ACC, JOINT_VEL, POS_TOL, ROT_TOL, SkillResult, arrived, control_period, fail,
+                                    run_skill)
 
 
 def _kinematics():
@@ -85,18 +85,7 @@ def _execute_joint_path(ctl: Controller, q_goal: np.ndarray, path: np.ndarray, v
     duration = max(profile.duration, control_period(ctl))
     ctl.move_joints(q_goal, duration, profile=lambda u: profile.position(u * duration))
     ctl.settle(q_goal, timeout=1.5)
-    _arrived(ctl, T_goal, "arrived")
-
-
-def _arrived(ctl: Controller, T_goal: np.ndarray, how: str) -> None:
-    """End a motion: success if the TCP is within POS_TOL / ROT_TOL of ``T_goal`` (4, 4)."""
-    T = ctl.tcp_matrix()
-    pe = float(np.linalg.norm(T[:3, 3] - T_goal[:3, 3]))
-    re = float(np.linalg.norm(rotation_error(T_goal[:3, :3], T[:3, :3])))
-    if pe > POS_TOL or re > ROT_TOL:
-        raise fail(f"did not arrive: {pe * 1000:.1f} mm, {math.degrees(re):.2f} deg from the goal",
-                    pos_error=pe, rot_error=re)
-    raise succeed(f"{how} ({pe * 1000:.2f} mm)", pos_error=pe, rot_error=re)
+    arrived(ctl, T_goal, "arrived")
 
 
 def _plan_to(ctl: Controller, T_goal: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None, str]:
@@ -183,7 +172,7 @@ def _follow_planned_path(ctl: Controller, waypoints: np.ndarray, vel: float, acc
     q_goal = dense[-1]
     ctl.set_arm_target(q_goal)
     ctl.settle(q_goal, timeout=1.5, tol=2e-4, vel_tol=0.005)      # a planned goal: settle to ~0.1 mm
-    _arrived(ctl, T_goal, "arrived along the planned path")
+    arrived(ctl, T_goal, "arrived along the planned path")
 
 
 def _box_samples(center: np.ndarray, extents: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:

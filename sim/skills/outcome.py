@@ -6,6 +6,7 @@ A skill's body raises :class:`Outcome` (made by :func:`succeed` or :func:`fail`)
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
@@ -13,9 +14,10 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from nrp.sim.control import Controller
+from nrp.sim.geometry import rotation_error
 
 __all__ = ["GRIP_TOL", "INSERT_GAIN", "JOINT_ACC", "JOINT_VEL", "Outcome", "POS_TOL", "ROT_LENGTH", "ROT_TOL",
-           "SkillResult", "fail", "plain", "run_skill", "succeed", "control_period", "unit_vector"]
+           "SkillResult", "arrived", "fail", "plain", "run_skill", "succeed", "control_period", "unit_vector"]
 
 
 POS_TOL = 0.002            # arrival tolerances of the motion skills (m, rad)
@@ -105,3 +107,14 @@ def unit_vector(v: Sequence[float], what: str) -> np.ndarray:
 
 def control_period(ctl: Controller) -> float:
     return ctl.control_steps * ctl.dt
+
+
+def arrived(ctl: Controller, T_goal: np.ndarray, how: str) -> None:
+    """End a motion: success if the TCP is within POS_TOL / ROT_TOL of ``T_goal`` (4, 4)."""
+    T = ctl.tcp_matrix()
+    pe = float(np.linalg.norm(T[:3, 3] - T_goal[:3, 3]))
+    re = float(np.linalg.norm(rotation_error(T_goal[:3, :3], T[:3, :3])))
+    if pe > POS_TOL or re > ROT_TOL:
+        raise fail(f"did not arrive: {pe * 1000:.1f} mm, {math.degrees(re):.2f} deg from the goal",
+                    pos_error=pe, rot_error=re)
+    raise succeed(f"{how} ({pe * 1000:.2f} mm)", pos_error=pe, rot_error=re)
