@@ -12,7 +12,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from nrp.kb.bridge import PROLOG_DIR, KnowledgeBase
+from nrp.kb.bridge import PROLOG_DIR, KnowledgeBase, quote_atom
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SOMA = ROOT.parent / "shared" / "ontologies" / "soma"
@@ -64,16 +64,25 @@ def prolog_figures(soma_dir: Path | None) -> dict[str, float]:
     return {k: float(v) for k, v in (line.split() for line in out.splitlines())}
 
 
-def round_trip_us(n: int = 3000) -> tuple[float, float]:
+GOAL = "holds(shop:'HealingSalve', rdfs:subClassOf, C)"
+
+
+def round_trip_us(n: int = 3000) -> tuple[float, float, float]:
+    """Median and p95 of one Python query (``kb.query``), and the wall time the same query
+    takes inside Prolog (``bridge:answer_json/4`` in a loop): what the boundary itself costs is
+    the difference."""
     with KnowledgeBase() as kb:
         for _ in range(200):
             kb.query("X = 1")
         samples = []
         for _ in range(n):
             t = time.perf_counter()
-            kb.query("holds(shop:'HealingSalve', rdfs:subClassOf, C)")
+            kb.query(GOAL)
             samples.append((time.perf_counter() - t) * 1e6)
-    return statistics.median(samples), statistics.quantiles(samples, n=20)[18]
+        inside = kb.query_one(
+            f"get_time(T0), forall(between(1, {n}, _), bridge:answer_json({quote_atom(GOAL)}, 10000, 10.0, _)), "
+            f"get_time(T1), U is (T1 - T0) / {n} * 1.0e6")["U"]
+    return statistics.median(samples), statistics.quantiles(samples, n=20)[18], inside
 
 
 def main() -> None:
@@ -83,8 +92,10 @@ def main() -> None:
     ours = prolog_figures(None)
     print(f"load bundled ontologies     {ours['load_ms']:8.1f} ms      (target < 500 ms)")
     print(f"holds/3 lookups in Prolog   {ours['holds']:10,.0f} /s  (target >= 500,000/s)")
-    med, p95 = round_trip_us()
-    print(f"Python round trip per query {med:8.0f} us      median, p95 {p95:.0f} us (target <= 200 us)")
+    med, p95, inside = round_trip_us()
+    print(f"Python round trip per query {med:8.0f} us      median, p95 {p95:.0f} us (target < 100 us); "
+          f"the same query inside Prolog {inside:.0f} us: the boundary adds {med - inside:.0f} us "
+          f"({med / inside:.2f}x)")
     if args.soma_dir:
         real = prolog_figures(args.soma_dir.resolve())
         print(f"instance_of/2 over real SOMA+DUL {real['instance_of']:10,.0f} /s (target >= 100,000/s)")

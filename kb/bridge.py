@@ -1,8 +1,9 @@
 """The Python bridge to the nrp knowledge base (SWI-Prolog, via pyswip).
 
-One :class:`KnowledgeBase` owns the embedded SWI-Prolog engine on a single
-thread of its own: pyswip is not thread-safe, so every query, from any
-Python thread, is handed to that thread and waited for. Queries cross the
+One :class:`KnowledgeBase` holds the embedded SWI-Prolog (started by a thread of
+its own). A query runs on the calling Python thread, in a Prolog engine of that
+thread, one query at a time under one lock (SWI-Prolog's C interface through
+ctypes; pyswip only embeds Prolog and is not thread-safe). Queries cross the
 boundary as text, answers come back as one JSON document (see
 ``kb/prolog/bridge.pl``), so values are plain Python ones:
 
@@ -37,7 +38,7 @@ import re
 import threading
 from concurrent.futures import Future
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Iterable
 
 from nrp.formats.errors import NrpError
 
@@ -109,16 +110,96 @@ def config_path() -> Path:
     return base / "nrp" / "config.json"
 
 
-class _Engine:
-    """The embedded SWI-Prolog and the one thread that owns it, for the whole process.
+class _CInterface:
+    """The few SWI-Prolog C functions a query needs, called through ctypes.
 
-    SWI-Prolog is embedded once per process; its owner thread runs every
-    job handed to it, in order, and at exit shuts Prolog down from that same
-    thread (so SWI-Prolog's clean-up finds no foreign threads).
+    A query is one call of ``bridge:answer_json/4`` with the goal text as a Prolog string
+    and the JSON reply read back as a string: no goal text for pyswip to parse, no term
+    conversion (pyswip only embeds SWI-Prolog). ctypes releases the GIL during the call.
+    """
+
+    PL_Q_NODEBUG, PL_Q_CATCH_EXCEPTION = 0x0004, 0x0008
+    PL_STRING, REP_UTF8 = 6, 0x00100000
+    CVT_STRING, BUF_MALLOC = 0x00000002, 0x00020000
+    PL_CLEANUP_NO_RECLAIM_MEMORY = 0x10000
+
+    def __init__(self, lib: Any) -> None:
+        from ctypes import POINTER, c_char_p, c_double, c_int, c_int64, c_size_t, c_uint, c_void_p
+
+        def fn(name: str, restype: Any, *argtypes: Any) -> Any:
+            f = lib[name]                  # a fresh function pointer: pyswip's own stay as they are
+            f.restype, f.argtypes = restype, list(argtypes)
+            return f
+
+        self.open_frame = fn("PL_open_foreign_frame", c_size_t)
+        self.discard_frame = fn("PL_discard_foreign_frame", None, c_size_t)
+        self.new_term_refs = fn("PL_new_term_refs", c_size_t, c_int)
+        self.put_chars = fn("PL_put_chars", c_int, c_size_t, c_int, c_size_t, c_char_p)
+        self.put_int64 = fn("PL_put_int64", c_int, c_size_t, c_int64)
+        self.put_float = fn("PL_put_float", c_int, c_size_t, c_double)
+        self.predicate = fn("PL_predicate", c_void_p, c_char_p, c_int, c_char_p)
+        self.call_predicate = fn("PL_call_predicate", c_int, c_void_p, c_int, c_void_p, c_size_t)
+        self.get_nchars = fn("PL_get_nchars", c_int, c_size_t, POINTER(c_size_t), POINTER(c_char_p), c_uint)
+        self.free = fn("PL_free", None, c_void_p)
+        self.thread_self = fn("PL_thread_self", c_int)
+        self.attach_engine = fn("PL_thread_attach_engine", c_int, c_void_p)
+        self.destroy_engine = fn("PL_thread_destroy_engine", c_int)
+        self.cleanup = fn("PL_cleanup", c_int, c_int)
+        self._answer_json = None
+
+    def answer_json(self, goal: str, max_answers: int, time_limit: float) -> str:
+        """The JSON text of ``bridge:answer_json(Goal, Max, TimeLimit, J)`` on this thread's engine."""
+        from ctypes import byref, c_char_p, c_size_t, string_at
+
+        if self._answer_json is None:
+            self._answer_json = self.predicate(b"answer_json", 4, b"bridge")
+        text = goal.encode("utf-8")
+        fid = self.open_frame()
+        try:
+            t = self.new_term_refs(4)
+            if not (self.put_chars(t, self.PL_STRING | self.REP_UTF8, len(text), text)
+                    and self.put_int64(t + 1, int(max_answers)) and self.put_float(t + 2, float(time_limit))):
+                raise MemoryError("SWI-Prolog could not hold the goal")
+            if not self.call_predicate(None, self.PL_Q_NODEBUG | self.PL_Q_CATCH_EXCEPTION, self._answer_json, t):
+                raise RuntimeError("bridge:answer_json/4 failed, which it never does")
+            length, chars = c_size_t(), c_char_p()
+            if not self.get_nchars(t + 3, byref(length), byref(chars), self.CVT_STRING | self.REP_UTF8 | self.BUF_MALLOC):
+                raise RuntimeError("bridge:answer_json/4 answered no string")
+            try:
+                return string_at(chars, length.value).decode("utf-8")
+            finally:
+                self.free(chars)
+        finally:
+            self.discard_frame(fid)
+
+
+class _ThreadEngine:
+    """A calling thread's own Prolog engine, destroyed (in that thread) when the thread ends."""
+
+    def __init__(self, c: _CInterface) -> None:
+        self.c = c
+        self.attached = c.thread_self() == -1 and c.attach_engine(None) >= 0
+
+    def __del__(self) -> None:
+        if self.attached:
+            self.c.destroy_engine()
+
+
+class _Engine:
+    """The embedded SWI-Prolog, for the whole process.
+
+    SWI-Prolog is embedded once per process by its owner thread, which loads the knowledge
+    base's Prolog and at exit shuts Prolog down. Queries run on the *caller's* thread, each
+    thread with a Prolog engine of its own (attached at its first query, destroyed when it
+    ends), one query at a time under one lock: the safety of a single owner without the two
+    thread hand-offs per query (about 0.2 ms on a busy 2-core machine).
     """
 
     def __init__(self) -> None:
         self.jobs: queue.SimpleQueue = queue.SimpleQueue()
+        self.lock = threading.Lock()
+        self.local = threading.local()
+        self.c: _CInterface | None = None
         started: Future = Future()
         self.thread = threading.Thread(target=self._serve, args=(started,), name="prolog-owner", daemon=True)
         self.thread.start()
@@ -128,12 +209,14 @@ class _Engine:
     def _serve(self, started: Future) -> None:
         try:
             from pyswip import Prolog
+            from pyswip.core import _lib
 
             prolog = Prolog()
             for module in ("nrp", "bridge"):
                 path = (PROLOG_DIR / module).as_posix()
                 list(prolog.query(f"use_module(user:{quote_atom(path)})"))
             list(prolog.query("use_module(user:library(semweb/rdf11))"))
+            self.c = _CInterface(_lib)
         except BaseException as exc:  # report start-up failures to the creator
             started.set_exception(exc)
             return
@@ -145,25 +228,29 @@ class _Engine:
             func, future = job
             if future.set_running_or_notify_cancel():
                 try:
-                    future.set_result(func(prolog))
+                    future.set_result(func())
                 except BaseException as exc:
                     future.set_exception(exc)
 
-    def run(self, func: Callable[[Any], Any]) -> Any:
-        """Run ``func(prolog)`` on the owner thread and return its result."""
-        if threading.current_thread() is self.thread:
-            raise RuntimeError("re-entrant knowledge-base call from inside a query")
+    def answer_json(self, goal: str, max_answers: int, time_limit: float) -> str:
+        """``bridge:answer_json/4`` of ``goal`` on the calling thread (see the class docstring)."""
         if not self.thread.is_alive():
             raise RuntimeError("the Prolog engine has shut down")
-        future: Future = Future()
-        self.jobs.put((func, future))
-        return future.result()
+        with self.lock:
+            if threading.current_thread() is not self.thread and getattr(self.local, "engine", None) is None:
+                self.local.engine = _ThreadEngine(self.c)
+            return self.c.answer_json(goal, max_answers, time_limit)
 
     def shutdown(self) -> None:
         if self.thread.is_alive():
-            from pyswip.core import PL_cleanup
-
-            self.run(lambda prolog: PL_cleanup(0))
+            with self.lock:
+                engine = getattr(self.local, "engine", None)   # this thread's (the main thread's, at exit)
+                if engine is not None:
+                    self.local.engine = None
+                    del engine
+            future: Future = Future()
+            self.jobs.put((lambda: self.c.cleanup(self.c.PL_CLEANUP_NO_RECLAIM_MEMORY), future))
+            future.result()
             self.jobs.put(None)
             self.thread.join()
 
@@ -207,14 +294,10 @@ class KnowledgeBase:
         self.timeout = timeout
         self._closed = False
         self._engine = _get_engine()
-        self._engine.run(lambda prolog: list(prolog.query("rdf_reset_db")))
+        self.query("rdf_reset_db")
         if load_ontologies:
             self.load_ontologies(soma_dir if soma_dir is not None else soma_dir_setting())
 
-    def _submit(self, func: Callable[[Any], Any]) -> Any:
-        if self._closed:
-            raise RuntimeError("this KnowledgeBase is closed")
-        return self._engine.run(func)
 
     # ----------------------------------------------------------------- queries
     def query(self, goal: str, *, max_answers: int = 10_000, timeout: float | None = None) -> list[Answer]:
@@ -229,15 +312,10 @@ class KnowledgeBase:
     def query_page(self, goal: str, *, max_answers: int = 10_000,
                    timeout: float | None = None) -> tuple[list[Answer], bool]:
         """Like :meth:`query`, and also whether more than ``max_answers`` answers exist."""
+        if self._closed:
+            raise RuntimeError("this KnowledgeBase is closed")
         limit = self.timeout if timeout is None else timeout
-        text = f"bridge:answer_json({quote_atom(goal)}, {int(max_answers)}, {float(limit)!r}, J)"
-
-        def run(prolog: Any) -> str:
-            (result,) = list(prolog.query(text))  # read fully: pyswip allows one open query
-            value = result["J"]
-            return value.decode() if isinstance(value, bytes) else str(value)
-
-        reply = json.loads(self._submit(run))
+        reply = json.loads(self._engine.answer_json(goal, max_answers, limit))
         if "error" in reply:
             err = reply["error"]
             cls = QueryTimeout if err["type"] == "time_limit_exceeded" else PrologError

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -90,6 +92,29 @@ def test_queries_from_many_threads(kb):
     for t in threads:
         t.join()
     assert not errors and len(results) == 160 and all(results)
+
+
+def test_threads_query_on_their_own_engines_and_leave_none_behind():
+    """Each thread answers on a Prolog engine of its own, attached at its first query and
+    destroyed when the thread ends; the process then exits cleanly (no engines left over)."""
+    script = (
+        "import gc, threading\n"
+        "from nrp.kb.bridge import KnowledgeBase\n"
+        "kb = KnowledgeBase(load_ontologies=False)\n"
+        "count = lambda: kb.query_one('aggregate_all(count, thread_property(_, status(_)), N)')['N']\n"
+        "before = count()\n"
+        "seen = []\n"
+        "def ask():\n"
+        "    seen.append(count())\n"
+        "threads = [threading.Thread(target=ask) for _ in range(4)]\n"
+        "[t.start() for t in threads]; [t.join() for t in threads]\n"
+        "gc.collect()\n"
+        "print(before, max(seen) > before, count())\n")
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    before, grew, after = proc.stdout.split()
+    assert grew == "True" and after == before           # the threads had engines, and they are gone
+    assert "Failed to stop" not in proc.stderr and not proc.stderr.strip(), proc.stderr
 
 
 def test_malformed_turtle_names_file_and_line_and_changes_nothing(clean_kb, tmp_path: Path):
