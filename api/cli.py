@@ -44,12 +44,6 @@ from typing import Callable, Sequence
 
 from nrp.formats.errors import InputError, NrpError
 from nrp.formats.namespaces import curie
-from nrp.formats.program import Program, diff
-from nrp.formats.program_text import to_text
-from nrp.formats.trace import TraceError
-from nrp.formats.trace_reader import read_trace
-from nrp.formats.trajectories import load_trajectories
-from nrp.formats.values import ProgramError
 from nrp.kb.bridge import ONTOLOGY_DIR, PROLOG_DIR, KnowledgeBase, PrologError, config_path, soma_dir_setting
 
 
@@ -208,6 +202,8 @@ def cmd_kb_use_upper(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------- neem
 def cmd_neem_export(args: argparse.Namespace) -> int:
+    from nrp.formats.trace import TraceError
+    from nrp.formats.trace_reader import read_trace
     from nrp.synth import neem
 
     with KnowledgeBase() as kb:
@@ -240,6 +236,7 @@ def cmd_neem_ingest(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------- abstract
 def cmd_abstract(args: argparse.Namespace) -> int:
+    from nrp.formats.trace import TraceError
     from nrp.synth import neem
     from nrp.synth.abstraction import abstract
 
@@ -284,6 +281,8 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------- run / eval
 def cmd_run(args: argparse.Namespace) -> int:
+    from nrp.formats.program import Program
+    from nrp.formats.values import ProgramError
     if args.render:
         os.environ.setdefault("MUJOCO_GL", "osmesa")   # before mujoco is imported
     from nrp.sim.scene import SceneError, load_scene
@@ -425,6 +424,8 @@ def _boxes(items: Sequence[str]) -> dict[str, tuple[float, float]]:
 def cmd_shadow_collect(args: argparse.Namespace) -> int:
     """``nrp shadow collect``: executions are saved as they finish in ``OUTPUT.partial/``
     (:class:`nrp.shadow.collect.Checkpoint`); after Ctrl-C the same command resumes from there."""
+    from nrp.formats.program import Program
+    from nrp.formats.values import ProgramError
     from nrp.shadow.collect import (SEARCH_PARAMS, Checkpoint, HoleDistribution, collect, peg_search_program,
                                     save_executions)
 
@@ -469,6 +470,7 @@ def cmd_shadow_train(args: argparse.Namespace) -> int:
 
     import numpy as np
 
+    from nrp.formats.trajectories import load_trajectories
     from nrp.shadow.datasets import SkillDataset, data_hash
     from nrp.shadow.train import TrainConfig, evaluate, train_skill
 
@@ -514,6 +516,8 @@ def _train_adapter(args: argparse.Namespace, batch, config) -> int:
     from the ``-o`` folder (its skill checkpoints, else priors alone; the other adapters in it)."""
     from dataclasses import asdict
 
+    from nrp.formats.program import Program
+    from nrp.formats.values import ProgramError
     from nrp.shadow.datasets import ProgramDataset, data_hash
     from nrp.shadow.program import ShadowProgram
     from nrp.shadow.train import evaluate_adapter, train_adapter
@@ -619,6 +623,8 @@ def cmd_shadow_eval(args: argparse.Namespace) -> int:
 def _eval_adapters(models: Path, args: argparse.Namespace) -> dict[str, dict[str, float]]:
     """``nrp shadow eval``: the adapters ``*.adapter.pt`` of ``models`` on the whole executions of
     ``args.data``, if it records its program (``nrp shadow collect`` does)."""
+    from nrp.formats.program import Program
+    from nrp.formats.trajectories import load_trajectories
     from nrp.shadow.datasets import ProgramDataset, data_hash
     from nrp.shadow.program import ShadowProgram
     from nrp.shadow.train import evaluate_adapter
@@ -642,6 +648,9 @@ def _eval_adapters(models: Path, args: argparse.Namespace) -> dict[str, dict[str
 
 
 def cmd_optimize(args: argparse.Namespace) -> int:
+    from nrp.formats.program import Program
+    from nrp.formats.program_text import to_text
+    from nrp.formats.values import ProgramError
     from nrp.shadow.objectives import parse_objective
     from nrp.shadow.plots import plot_optimization
     from nrp.shadow.spi import optimize
@@ -684,6 +693,8 @@ def cmd_optimize(args: argparse.Namespace) -> int:
 
 def _optimize_trajectories(program, args: argparse.Namespace) -> int:
     """``nrp optimize --trajectories``: SPI-DP over the program's planned motions in a scene."""
+    from nrp.formats.program import diff
+    from nrp.formats.program_text import to_text
     from nrp.shadow.spi_dp import optimize_trajectories
     from nrp.sim.scene import SceneError, load_scene
 
@@ -736,7 +747,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         raise UsageError("--query-threads must be at least 1 and --query-backlog at least 0")
     serve(args.host, args.port, data_dir=args.data or default_data_dir(), workers=args.workers,
           token=args.token, max_body=args.max_body, access_log=args.access_log, header_timeout=args.header_timeout,
-          query_threads=args.query_threads, query_backlog=args.query_backlog)
+          query_threads=args.query_threads, query_backlog=args.query_backlog, warm_up=args.warm_up)
     return 0
 
 
@@ -967,6 +978,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--query-threads", type=int, default=16, help="queries answered at once (default 16)")
     p.add_argument("--query-backlog", type=int, default=64,
                    help="queries waiting beyond those; then 429 (default 64)")
+    p.add_argument("--no-warm-up", dest="warm_up", action="store_false",
+                   help="start workers without synthesizing once first (their first task is then slower)")
     p.set_defaults(func=cmd_serve)
     return parser
 

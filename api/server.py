@@ -315,7 +315,8 @@ def _body_schema(model: type[BaseModel]) -> dict[str, Any]:
 
 # --------------------------------------------------------------------- the app
 def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: str | None = None,
-               max_body: int = DEFAULT_MAX_BODY, query_threads: int = 16, query_backlog: int = 64) -> FastAPI:
+               max_body: int = DEFAULT_MAX_BODY, query_threads: int = 16, query_backlog: int = 64,
+               warm_up: bool = True) -> FastAPI:
     """The FastAPI application; the knowledge base, query service, store and workers start
     with its lifespan.
 
@@ -330,7 +331,7 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
         state = app.state
         state.started = time.time()
         state.store = Store(data / "nrp.sqlite3")
-        state.pool = WorkerPool(workers)
+        state.pool = WorkerPool(workers, warmup=tasks.warm_up if warm_up else None)   # fresh workers as fast as used ones
         state.runner = JobRunner(state.store, state.pool)
         state.kb = await run_in_threadpool(KnowledgeBase)
         state.scenes = list_scenes()
@@ -712,7 +713,8 @@ async def _safe_query(state: Any, body: QueryRequest) -> dict[str, Any]:
 # --------------------------------------------------------------------- serving
 def serve(host: str = "127.0.0.1", port: int = 8000, *, data_dir: str | Path | None = None, workers: int = 2,
           token: str | None = None, max_body: int = DEFAULT_MAX_BODY, access_log: bool = False,
-          header_timeout: float = DEFAULT_HEADER_TIMEOUT, query_threads: int = 16, query_backlog: int = 64) -> None:
+          header_timeout: float = DEFAULT_HEADER_TIMEOUT, query_threads: int = 16, query_backlog: int = 64,
+          warm_up: bool = True) -> None:
     """Run the service under uvicorn until interrupted (SIGINT/SIGTERM shut it down cleanly)."""
     import resource
 
@@ -721,7 +723,7 @@ def serve(host: str = "127.0.0.1", port: int = 8000, *, data_dir: str | Path | N
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)   # room for many connections
     resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
     app = create_app(data_dir, workers=workers, token=token, max_body=max_body, query_threads=query_threads,
-                     query_backlog=query_backlog)
+                     query_backlog=query_backlog, warm_up=warm_up)
     config = uvicorn.Config(app, host=host, port=port, access_log=access_log, log_level="info",
                             timeout_graceful_shutdown=10, http=HeaderDeadline.with_timeout(header_timeout))
     uvicorn.Server(config).run()
@@ -746,8 +748,11 @@ class ServerProcess:
     """
 
     def __init__(self, data_dir: str | Path, *, workers: int = 1, token: str | None = None,
-                 max_body: int | None = None, port: int | None = None, options: tuple[str, ...] = ()):
-        self.options = tuple(options)          # more ``nrp serve`` options, e.g. ("--header-timeout", "2")
+                 max_body: int | None = None, port: int | None = None, options: tuple[str, ...] = (),
+                 warm_up: bool = False):
+        # more ``nrp serve`` options, e.g. ("--header-timeout", "2"); workers are not warmed up
+        # unless asked (tests and benchmarks start many servers)
+        self.options = tuple(options) + (() if warm_up else ("--no-warm-up",))
         self.data_dir = Path(data_dir)
         self.workers = workers
         self.token = token

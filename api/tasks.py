@@ -29,7 +29,7 @@ from nrp.api.workers import TaskContext
 from nrp.formats.errors import InputError
 from nrp.kb import queries
 
-__all__ = ["convert_trace", "optimize_program", "synthesize_trace"]
+__all__ = ["convert_trace", "optimize_program", "synthesize_trace", "warm_up"]
 
 
 def _scene(ctx: TaskContext, name: str):
@@ -42,6 +42,27 @@ def _scene(ctx: TaskContext, name: str):
     scene = scenes[name]
     scene.reset()
     return scene
+
+
+def warm_up(ctx: TaskContext) -> None:
+    """Make a fresh worker as fast as a used one (``WorkerPool(warmup=warm_up)``): record one
+    demonstration with the project's recorder and synthesize it for every scene, so that
+    everything a synthesis touches (imports, scenes, kinematics, the knowledge base's
+    predicates) has been used once. Takes a few seconds, while the worker starts."""
+    from nrp.api.pipeline import make_program
+    from nrp.formats.trace_reader import load_trace
+    from nrp.sim.demo.record import record
+    from nrp.sim.scene import list_scenes
+    from nrp.synth import neem
+
+    trace = load_trace(record("hang", 0, variant="healingsalve"), "warm-up",
+                       known_class=neem.known_class_checker(ctx.kb))
+    try:
+        for name in list_scenes():
+            make_program(ctx.kb, trace, _scene(ctx, name))
+            _forget_demonstrations(ctx.kb)
+    finally:
+        _forget_demonstrations(ctx.kb)
 
 
 def _forget_demonstrations(kb) -> None:

@@ -111,8 +111,8 @@ def _watch_parent(parent: int) -> None:
             os._exit(0)
 
 
-def _worker_main(conn: Any, stop: Any, nice: int, parent: int) -> None:
-    """The body of a worker process: open a KB, then run tasks until told to stop."""
+def _worker_main(conn: Any, stop: Any, nice: int, parent: int, warmup: Callable[..., Any] | None) -> None:
+    """The body of a worker process: open a KB, warm up, then run tasks until told to stop."""
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="parent-watch").start()
     if nice:
         os.nice(nice)
@@ -120,6 +120,11 @@ def _worker_main(conn: Any, stop: Any, nice: int, parent: int) -> None:
 
     kb = KnowledgeBase()
     cache: dict[str, Any] = {}
+    if warmup is not None:             # before "ready": the first task finds the worker as warm as later ones
+        try:
+            warmup(TaskContext(kb, conn, stop, cache))
+        except Exception:              # a failed warm-up only costs the first task its speed
+            traceback.print_exc()
     conn.send(("ready", os.getpid()))
     while True:
         try:
@@ -182,10 +187,10 @@ def exit_description(process: Any, wait: float = 2.0) -> str:
 class _Worker:
     """One worker process and the parent's end of its pipe."""
 
-    def __init__(self, ctx: Any, nice: int, start_timeout: float):
+    def __init__(self, ctx: Any, nice: int, start_timeout: float, warmup: Callable[..., Any] | None = None):
         self.conn, child = ctx.Pipe()
         self.stop = ctx.Event()
-        self.process = ctx.Process(target=_worker_main, args=(child, self.stop, nice, os.getpid()),
+        self.process = ctx.Process(target=_worker_main, args=(child, self.stop, nice, os.getpid(), warmup),
                                    name="nrp-worker", daemon=True)
         self.process.start()
         child.close()
@@ -220,19 +225,22 @@ class WorkerPool:
     """``size`` spawned worker processes, each running one :class:`Task` at a time.
 
     Workers start when the pool is made (``warm=True``, each takes a few seconds to open
-    its knowledge base) or with the first task. ``nice`` is added to the workers' CPU
-    niceness; ``cancel_grace`` is how long a running task may take to stop when cancelled
-    before its worker is killed.
+    its knowledge base) or with the first task. ``warmup`` (a module-level function of a
+    :class:`TaskContext`) runs in each new worker before it takes tasks, e.g.
+    :func:`nrp.api.tasks.warm_up`, so that a fresh worker's first task is as fast as its
+    later ones. ``nice`` is added to the workers' CPU niceness; ``cancel_grace`` is how long
+    a running task may take to stop when cancelled before its worker is killed.
     """
 
     def __init__(self, size: int = 2, *, nice: int = 10, cancel_grace: float = 1.0, warm: bool = True,
-                 start_timeout: float = 120.0):
+                 start_timeout: float = 120.0, warmup: Callable[..., Any] | None = None):
         if size < 1:
             raise ValueError(f"size: a pool needs at least one worker, not {size}")
         self.size = size
         self.nice = nice
         self.cancel_grace = cancel_grace
         self.start_timeout = start_timeout
+        self.warmup = warmup
         self._ctx = multiprocessing.get_context("spawn")
         self._queue: queue.Queue[Task | None] = queue.Queue()
         self._workers: list[_Worker | None] = [None] * size
@@ -306,7 +314,7 @@ class WorkerPool:
                 if worker is not None:
                     worker.kill()
                 self._workers[i] = None
-                worker = self._workers[i] = _Worker(self._ctx, self.nice, self.start_timeout)
+                worker = self._workers[i] = _Worker(self._ctx, self.nice, self.start_timeout, self.warmup)
             return worker
 
     def _slot(self, i: int, warm: bool) -> None:

@@ -184,7 +184,7 @@ def main() -> int:
     if args.url:
         return asyncio.run(main_async(args, args.url))
     with tempfile.TemporaryDirectory(prefix="nrp-load-") as tmp:
-        with ServerProcess(tmp, workers=args.workers) as server:
+        with ServerProcess(tmp, workers=args.workers, warm_up=True) as server:
             server_pool = httpx.get(server.url + "/v1/health").json()["workers"]
             print(f"server {server.url} with {server_pool['size']} workers")
             deadline = time.monotonic() + 120                # let the workers open their KBs first

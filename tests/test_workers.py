@@ -35,3 +35,27 @@ def test_a_worker_killed_under_its_task_is_reported_with_its_signal():
         task = pool.submit(_die)
         with pytest.raises(WorkerCrashed, match="killed by SIGKILL"):
             task.future.result(timeout=120)
+
+
+def _warm_up_that_fails(ctx) -> None:
+    raise RuntimeError("no warm-up today")
+
+
+def _graphs(ctx) -> list[str]:
+    return sorted(ctx.kb.graphs())
+
+
+def test_a_warmed_up_worker_has_synthesized_once_and_kept_nothing_of_it():
+    """nrp serve's warm-up (nrp.api.tasks.warm_up): a recorded demonstration synthesized for
+    every scene before the first task; the scenes stay loaded, the demonstration does not."""
+    from nrp.api import tasks
+
+    with WorkerPool(size=1, warmup=tasks.warm_up) as pool:
+        graphs = pool.submit(_graphs).future.result(timeout=600)
+    assert "scene/lab" in graphs and "scene/supermarket" in graphs
+    assert not [g for g in graphs if g.startswith("neem/")]
+
+
+def test_a_failing_warm_up_leaves_a_working_worker():
+    with WorkerPool(size=1, warmup=_warm_up_that_fails) as pool:
+        assert "ontology/nrp" in pool.submit(_graphs).future.result(timeout=300)
