@@ -10,8 +10,9 @@
     summary.converted, summary.skipped, [e["trace"] for e in summary.errors]
 
 Every ``*.json`` / ``*.json.gz`` at the top level of the folder is one job for a
-:class:`~nrp.api.workers.WorkerPool` (:func:`nrp.api.tasks.convert_trace`), shown with a progress
-bar. Output:
+:class:`~nrp.api.workers.WorkerPool` (:func:`nrp.api.tasks.convert_trace`), or with ``--ray`` for
+warm workers on a Ray cluster (:class:`~nrp.api.cluster.RayPool`), shown with a progress bar.
+Output:
 
 - ``OUT/<name>/`` per trace (``<name>`` is the file name without ``.json``/``.json.gz``):
   ``result.json`` (status ``ok`` / ``no_program`` / ``error``, the input's SHA-256, the
@@ -45,7 +46,10 @@ from pathlib import Path
 from typing import Any
 
 from nrp.api import tasks
-from nrp.api.workers import TaskFailed, WorkerCrashed, WorkerPool
+from nrp.api.pipeline import write_folder
+from nrp.api.cluster import open_pool
+from nrp.api.workers import TaskFailed, WorkerCrashed
+from nrp.formats.errors import InputError
 from nrp.sim.scene import list_scenes
 
 __all__ = ["BatchSummary", "run_batch", "summary_table", "trace_files"]
@@ -97,9 +101,14 @@ def _finished(folder: Path, digest: str, settings: dict[str, Any], retry_failed:
 
 def run_batch(folder: str | Path, scene: str, out: str | Path, *, workers: int = 2, simulate: bool = False,
               perturb_seeds: int = 0, max_candidates: int = 4, retry_failed: bool = False,
-              progress: bool = True) -> BatchSummary:
+              progress: bool = True, ray: str | None = None) -> BatchSummary:
     """Convert every trace of ``folder`` for ``scene`` into ``out`` (see the module doc).
 
+    ``ray``: ``None`` converts in a local :class:`~nrp.api.workers.WorkerPool` of ``workers``
+    processes; ``"local"`` in a Ray instance started on this machine (``workers`` CPUs), and
+    an address (``host:port``, ``"auto"``) on that running Ray cluster, one warm worker per
+    CPU (:class:`~nrp.api.cluster.RayPool`). Either way the traces' bytes go to the workers
+    and their folders come back: only this machine reads the input and writes ``out``.
     Raises ``ValueError`` for a folder without traces or an unknown scene.
     """
 
@@ -136,18 +145,21 @@ def run_batch(folder: str | Path, scene: str, out: str | Path, *, workers: int =
             else:
                 todo.append((i, path, out / name))
     if todo:
-        with WorkerPool(min(workers, len(todo))) as pool, _bar(len(todo), progress) as advance:
-            jobs = {pool.submit(tasks.convert_trace, path=str(path), scene=scene, out_dir=str(dest),
-                                simulate=simulate, perturb_seeds=perturb_seeds, max_candidates=max_candidates,
-                                settings=settings).future: (i, path)
+        with open_pool(ray, min(workers, len(todo))) as pool, _bar(len(todo), progress) as advance:
+            jobs = {pool.submit(tasks.convert_trace, name=path.name, data=path.read_bytes(), source=str(path),
+                                scene=scene, simulate=simulate, perturb_seeds=perturb_seeds,
+                                max_candidates=max_candidates, settings=settings).future: (i, path, dest)
                     for i, path, dest in todo}
             for future in as_completed(jobs):
-                i, path = jobs[future]
+                i, path, dest = jobs[future]
                 try:
-                    results[i] = future.result()
+                    done = future.result()
                 except (TaskFailed, WorkerCrashed) as exc:  # the worker itself failed: no folder
                     results[i] = {"trace": path.name, "status": "error", "error": f"{path.name}: {exc}",
                                   "settings": settings}
+                else:
+                    write_folder(dest, done["files"], atomic=True)
+                    results[i] = done["result"]
                 summary.converted += 1
                 advance(path.name)
     summary.results = [results[i] for i in range(len(files))]
@@ -156,6 +168,40 @@ def run_batch(folder: str | Path, scene: str, out: str | Path, *, workers: int =
     _write_json(out / "summary.json", summary.results)
     _write_csv(out / "summary.csv", summary.results)
     return summary
+
+
+def evaluate_folder(folder: str | Path, scene: str, pool: Any, *, perturb_seeds: int = 0, max_candidates: int = 4,
+                    done: dict[str, Any] | None = None, progress: Any = None) -> list[Any]:
+    """``nrp eval --ray``: :func:`nrp.synth.evaluate.evaluate_demos` with one task per
+    demonstration in ``pool`` (:func:`nrp.api.cluster.open_pool`), rows in file-name order.
+
+    ``done`` (file name → row) is kept, ``progress(row)`` is called for each new row as it
+    comes back (in the order they finish). A demonstration that fails does not stop the others:
+    after all ran, :class:`~nrp.formats.errors.InputError` names every one that failed.
+    """
+    from nrp.synth.evaluate import DemoResult
+
+    done = dict(done or {})
+    paths = sorted(Path(folder).glob("*.json"))
+    rows: dict[str, Any] = {p.name: done[p.name] for p in paths if p.name in done}
+    jobs = {pool.submit(tasks.evaluate_trace, name=p.name, data=p.read_bytes(), scene=scene,
+                        perturb_seeds=perturb_seeds, max_candidates=max_candidates).future: p
+            for p in paths if p.name not in rows}
+    failed: list[str] = []
+    for future in as_completed(jobs):
+        path = jobs[future]
+        try:
+            row = DemoResult(**future.result())
+        except (TaskFailed, WorkerCrashed) as exc:
+            failed.append(f"{path}: {exc}")
+            continue
+        rows[path.name] = row
+        if progress is not None:
+            progress(row)
+    if failed:
+        raise InputError(str(folder), f"{len(failed)} of {len(paths)} demonstrations failed (the others are kept): "
+                         + "; ".join(failed))
+    return [rows[p.name] for p in paths]
 
 
 class _bar:

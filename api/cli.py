@@ -319,6 +319,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     """``nrp eval``: each demonstration's row is saved as it is done in ``OUT/eval.partial.json``
     (:class:`nrp.sim.evaluate.Checkpoint`); after Ctrl-C the same command resumes from there."""
 
+    from nrp.api.batch import evaluate_folder
+    from nrp.api.cluster import open_pool
     from nrp.sim.scene import SceneError, load_scene
     from nrp.synth.evaluate import Checkpoint, evaluate_demos, plot, table, write_csv
 
@@ -348,8 +350,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
                 scene = load_scene(kb, args.scene)
             except SceneError as exc:
                 raise UsageError(str(exc)) from None
-            rows = evaluate_demos(kb, folder, scene, perturb_seeds=args.perturb_seeds,
-                                  max_candidates=args.max_candidates, progress=progress, done=done)
+            if args.ray is None:
+                rows = evaluate_demos(kb, folder, scene, perturb_seeds=args.perturb_seeds,
+                                      max_candidates=args.max_candidates, progress=progress, done=done)
+        if args.ray is not None:                    # one task per demonstration on warm Ray workers
+            with open_pool(args.ray, args.workers) as pool:
+                rows = evaluate_folder(folder, args.scene, pool, perturb_seeds=args.perturb_seeds,
+                                       max_candidates=args.max_candidates, done=done, progress=progress)
     except KeyboardInterrupt:
         kept = checkpoint.count()
         raise Interrupted(f"interrupted: kept the results of {kept} of {total} demos in {checkpoint.path}; "
@@ -728,7 +735,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
     try:
         summary = run_batch(args.folder, args.scene, args.output, workers=args.workers, simulate=args.simulate,
                             perturb_seeds=args.perturb_seeds, max_candidates=args.max_candidates,
-                            retry_failed=args.retry_failed)
+                            retry_failed=args.retry_failed, ray=args.ray)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     for error in summary.errors:
@@ -796,6 +803,16 @@ def check_outputs(args: argparse.Namespace) -> None:
             raise UsageError(f"{flag} {value}: is a file, expected a folder")
 
 
+def _ray_options(p: argparse.ArgumentParser, task: str, local: str = "") -> None:
+    """``--workers`` and ``--ray [ADDRESS]`` of a command that runs one task per ``task``."""
+    p.add_argument("--workers", type=int, default=2,
+                   help=f"{local or 'Ray workers of a local instance'} (default 2)")
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help=f"one Ray task per {task} on warm workers: a local Ray instance (no ADDRESS: --workers "
+                        "CPUs) or the running cluster at ADDRESS (host:port or 'auto'), one worker per CPU; "
+                        "needs pip install -e '.[ray]'")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="nrp", description="Knowledge-driven robot program synthesis.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -861,6 +878,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="each program runs unperturbed and once per seed 0..N-1 (default 0: unperturbed only)")
     p.add_argument("--max-candidates", type=int, default=4,
                    help="candidate task sequences synthesis grounds per demo (default 4)")
+    _ray_options(p, "demonstration")
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("record", help="record a scripted demonstration in the MuJoCo supermarket")
@@ -956,12 +974,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("folder", help="a folder of nrp-trace/1 files (*.json, *.json.gz)")
     p.add_argument("--scene", required=True, help="scene name (see sim/scenes/)")
     _output_folder(p, "-o", "--output", required=True, help="result folder: one subfolder per trace, errors.json")
-    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--simulate", action="store_true", help="also execute the programs in MuJoCo (Table 4.1/4.2)")
     p.add_argument("--perturb-seeds", type=int, default=0, help="with --simulate: perturbed runs per program")
     p.add_argument("--max-candidates", type=int, default=4,
                    help="with --simulate: candidate task sequences evaluated per trace (default 4)")
     p.add_argument("--retry-failed", action="store_true", help="convert failed traces again")
+    _ray_options(p, "trace", local="worker processes")
     p.set_defaults(func=cmd_batch)
 
     p = sub.add_parser("serve", help="run the HTTP API (FastAPI under uvicorn; OpenAPI docs at /docs)")

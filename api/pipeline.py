@@ -38,7 +38,8 @@ from nrp.kb.bridge import KnowledgeBase
 from nrp.sim.scene import Scene
 from nrp.synth.synthesis import SynthesisReport, synthesize
 
-__all__ = ["Outcome", "SynthesisOptions", "make_program", "replace_folder", "write_outcome"]
+__all__ = ["Outcome", "SynthesisOptions", "make_program", "outcome_files", "replace_folder", "write_folder",
+           "write_outcome"]
 
 PLANS = ("straight", "dgpmp2")
 
@@ -112,25 +113,36 @@ def make_program(kb: KnowledgeBase, trace: Trace, scene: Scene, options: Synthes
     return outcome
 
 
+def outcome_files(outcome: Outcome | None) -> dict[str, str]:
+    """The files of an outcome by name: ``report.json``, ``report.txt`` and each program as
+    ``program.json``/``.txt`` (``program_2.json``, ... for the others); none without one."""
+    if outcome is None:
+        return {}
+    files = {"report.json": json.dumps(outcome.report.to_json(), indent=2) + "\n",
+             "report.txt": outcome.report.text() + "\n"}
+    for i, program in enumerate(outcome.programs):
+        stem = "program" if i == 0 else f"program_{i + 1}"
+        files[f"{stem}.json"] = program.to_json_text()
+        files[f"{stem}.txt"] = to_text(program)
+    return files
+
+
 def write_outcome(outcome: Outcome | None, folder: str | Path, *, atomic: bool = False,
                   extra: dict[str, str] | None = None) -> Path:
-    """Write ``report.json``, ``report.txt`` and each program as ``program.json``/``.txt``
-    (``program_2.json``, ... for the others) into ``folder``, created if missing; ``extra``
-    maps more file names to their text (with no outcome, only those are written). With
-    ``atomic`` an existing folder is replaced only once the new one is complete."""
+    """Write :func:`outcome_files` and ``extra`` (more file names and their text) into ``folder``
+    (:func:`write_folder`)."""
+    return write_folder(folder, {**outcome_files(outcome), **(extra or {})}, atomic=atomic)
+
+
+def write_folder(folder: str | Path, files: dict[str, str], *, atomic: bool = False) -> Path:
+    """Write ``files`` (name -> text) into ``folder``, created if missing. With ``atomic`` the
+    folder is built beside its place and renamed in: it is complete or absent, and an
+    existing one is replaced only once the new one is complete."""
     folder = Path(folder)
     target = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=folder.parent)) if atomic else folder
     target.mkdir(parents=True, exist_ok=True)
-    files = dict(extra or {})
-    if outcome is not None:
-        files = {"report.json": json.dumps(outcome.report.to_json(), indent=2) + "\n",
-                 "report.txt": outcome.report.text() + "\n", **files}
     for name, text in files.items():
         (target / name).write_text(text, encoding="utf-8")
-    for i, program in enumerate(outcome.programs if outcome is not None else []):
-        stem = "program" if i == 0 else f"program_{i + 1}"
-        program.save(target / f"{stem}.json")
-        (target / f"{stem}.txt").write_text(to_text(program), encoding="utf-8")
     if atomic:
         replace_folder(target, folder)
     return folder

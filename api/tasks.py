@@ -19,8 +19,10 @@ not grow and one task's NEEM never influences the next.
 
 from __future__ import annotations
 
+import gzip
 import hashlib
 import json
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -135,6 +137,27 @@ def optimize_program(ctx: TaskContext, *, program: dict[str, Any], objective: st
     return {"program": result.program.to_json(), "text": to_text(result.program), "spi": spi}
 
 
+# ------------------------------------------------------------------ evaluation
+def evaluate_trace(ctx: TaskContext, *, name: str, data: bytes, scene: str, perturb_seeds: int = 0,
+                   max_candidates: int = 4) -> dict[str, Any]:
+    """One demonstration's row of ``nrp eval`` (:func:`nrp.synth.evaluate.evaluate_demo`) from
+    its file's bytes (``data``, the file ``name``), as a dict of
+    :class:`~nrp.synth.evaluate.DemoResult`'s fields: a worker needs no shared disk."""
+    from dataclasses import asdict
+
+    from nrp.synth.evaluate import evaluate_demo
+
+    loaded = _scene(ctx, scene)
+    try:
+        with tempfile.TemporaryDirectory(prefix="nrp-eval-") as tmp:     # evaluate_demo reads a file
+            path = Path(tmp) / name
+            path.write_bytes(data)
+            return asdict(evaluate_demo(ctx.kb, path, loaded, perturb_seeds=perturb_seeds,
+                                        max_candidates=max_candidates))
+    finally:
+        _forget_demonstrations(ctx.kb)
+
+
 # ---------------------------------------------------------------------- batch
 RESULT_FILE = "result.json"
 
@@ -148,36 +171,38 @@ def file_digest(path: str | Path) -> str:
     return digest.hexdigest()
 
 
-def convert_trace(ctx: TaskContext, *, path: str, scene: str, out_dir: str, simulate: bool = False,
-                  perturb_seeds: int = 0, max_candidates: int = 4,
-                  settings: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Convert one trace file into the folder ``out_dir`` (written atomically), for ``nrp batch``.
+def convert_trace(ctx: TaskContext, *, name: str, data: bytes, scene: str, simulate: bool = False,
+                  perturb_seeds: int = 0, max_candidates: int = 4, settings: dict[str, Any] | None = None,
+                  source: str | None = None) -> dict[str, Any]:
+    """Convert one trace file's bytes (``data``, the file ``name``; errors name it ``source``,
+    e.g. its path), for ``nrp batch``.
 
-    The folder holds ``result.json`` (``status`` ``ok``, ``no_program`` or ``error``, the
-    input's ``sha256``, the ``error`` message, timings) and, once the trace was read, what
-    ``nrp synth`` writes (:func:`nrp.api.pipeline.write_outcome`). With ``simulate`` the
-    demonstration is also evaluated in MuJoCo (:func:`nrp.synth.evaluate.evaluate_demo`: all
-    programs of the first ``max_candidates`` candidates, unperturbed and ``perturb_seeds``
-    perturbed runs each) and ``result.json`` gets its row under ``"evaluation"``. The folder
-    is complete or absent. Any exception becomes an ``error`` entry. ``settings`` are copied
-    into ``result.json`` (how ``nrp batch`` recognises work done with other settings).
-    Returns the ``result.json`` content.
+    Returns ``{"result": ..., "files": {file name: text}}``: the folder's content, which the
+    caller writes (so a worker on another machine needs no shared disk). ``result`` (also the
+    folder's ``result.json``) has ``status`` ``ok``, ``no_program`` or ``error``, the input's
+    ``sha256``, the ``error`` message and timings; the other files are what ``nrp synth``
+    writes (:func:`nrp.api.pipeline.outcome_files`), once the trace was read. With
+    ``simulate`` the demonstration is also evaluated in MuJoCo
+    (:func:`nrp.synth.evaluate.evaluate_demo`: all programs of the first ``max_candidates``
+    candidates, unperturbed and ``perturb_seeds`` perturbed runs each) and ``result`` gets its
+    row under ``"evaluation"``. Any exception becomes an ``error`` result. ``settings`` are
+    copied into ``result`` (how ``nrp batch`` recognises work done with other settings).
     """
-    from dataclasses import asdict
+    from nrp.api.pipeline import make_program, outcome_files
+    from nrp.formats.trace_reader import load_trace, parse_trace_json
+    from nrp.synth import neem
 
-    from nrp.api.pipeline import make_program, write_outcome
-    from nrp.synth.evaluate import evaluate_demo
-    from nrp.synth.neem import read_demonstration
-
-    src, out = Path(path), Path(out_dir)
     t0 = time.perf_counter()
-    result: dict[str, Any] = {"trace": src.name, "sha256": file_digest(src), "scene": scene, "status": "error",
-                              "error": None, "trace_id": None, "program": None, "settings": settings}
+    result: dict[str, Any] = {"trace": name, "sha256": hashlib.sha256(data).hexdigest(), "scene": scene,
+                              "status": "error", "error": None, "trace_id": None, "program": None,
+                              "settings": settings}
     outcome = None
     try:
         kb = ctx.kb
         loaded = _scene(ctx, scene)
-        trace = read_demonstration(kb, src)
+        text = (gzip.decompress(data) if name.endswith(".gz") else data).decode("utf-8")
+        where = source or name
+        trace = load_trace(parse_trace_json(text, where), where, known_class=neem.known_class_checker(kb))
         result["trace_id"] = trace.id
         outcome = make_program(kb, trace, loaded)
         report = outcome.report
@@ -192,13 +217,13 @@ def convert_trace(ctx: TaskContext, *, path: str, scene: str, out_dir: str, simu
             result["program"] = {"name": program.name, "subprograms": [sub.name for sub in program.subprograms]}
         if simulate:
             _forget_demonstrations(kb)
-            row = evaluate_demo(kb, src, loaded, perturb_seeds=perturb_seeds, max_candidates=max_candidates)
-            result["evaluation"] = asdict(row)
+            result["evaluation"] = evaluate_trace(ctx, name=name, data=data, scene=scene, perturb_seeds=perturb_seeds,
+                                                  max_candidates=max_candidates)
     except Exception as exc:  # every failure is an entry of the error report, never the end of the batch
         result["status"] = "error"
         result["error"] = str(exc) if isinstance(exc, InputError) else f"{type(exc).__name__}: {exc}"
     finally:
         _forget_demonstrations(ctx.kb)
     result["time"] = round(time.perf_counter() - t0, 3)
-    write_outcome(outcome, out, atomic=True, extra={RESULT_FILE: json.dumps(result, indent=2) + "\n"})
-    return result
+    files = {**outcome_files(outcome), RESULT_FILE: json.dumps(result, indent=2) + "\n"}
+    return {"result": result, "files": files}

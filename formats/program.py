@@ -297,9 +297,14 @@ class Program:
         except ProgramError as error:
             raise error.located(source) from None
 
+    def to_json_text(self) -> str:
+        """The ``nrp-program/1`` document as JSON text, as :meth:`save` writes it (objects and
+        arrays on one line where they fit)."""
+        return _json_text(self.to_json(), "") + "\n"
+
     def save(self, path: str | Path) -> None:
-        """Write the program as JSON (UTF-8; objects and arrays on one line where they fit)."""
-        Path(path).write_text(_json_text(self.to_json(), "") + "\n", "utf-8")
+        """Write the program as JSON (UTF-8; :meth:`to_json_text`)."""
+        Path(path).write_text(self.to_json_text(), "utf-8")
 
     @classmethod
     def load(cls, path: str | Path) -> Program:

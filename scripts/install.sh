@@ -21,5 +21,5 @@ fi
 PYTHON="${PYTHON:-python3}"
 [ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
-.venv/bin/python -m pip install -q -e '.[test]'
+.venv/bin/python -m pip install -q -e '.[test,ray]'     # the tests run Ray clusters too
 echo "nrp installed: activate with 'source .venv/bin/activate' or call .venv/bin/nrp"
