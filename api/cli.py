@@ -42,6 +42,7 @@ import time
 from pathlib import Path
 from typing import Callable, Sequence
 
+from nrp.api.machine import free_cores, torch_threads
 from nrp.formats.errors import InputError, NrpError
 from nrp.formats.namespaces import curie
 from nrp.kb.bridge import ONTOLOGY_DIR, PROLOG_DIR, KnowledgeBase, PrologError, config_path, soma_dir_setting
@@ -354,7 +355,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
                 rows = evaluate_demos(kb, folder, scene, perturb_seeds=args.perturb_seeds,
                                       max_candidates=args.max_candidates, progress=progress, done=done)
         if args.ray is not None:                    # one task per demonstration on warm Ray workers
-            with open_pool(args.ray, args.workers) as pool:
+            with open_pool(args.ray, _workers(args)) as pool:
                 rows = evaluate_folder(folder, args.scene, pool, perturb_seeds=args.perturb_seeds,
                                        max_candidates=args.max_candidates, done=done, progress=progress)
     except KeyboardInterrupt:
@@ -730,10 +731,9 @@ def _optimize_trajectories(program, args: argparse.Namespace) -> int:
 def cmd_batch(args: argparse.Namespace) -> int:
     from nrp.api.batch import run_batch, summary_table
 
-    if args.workers < 1:
-        raise UsageError(f"--workers {args.workers}: at least 1")
+    workers = _workers(args)
     try:
-        summary = run_batch(args.folder, args.scene, args.output, workers=args.workers, simulate=args.simulate,
+        summary = run_batch(args.folder, args.scene, args.output, workers=workers, simulate=args.simulate,
                             perturb_seeds=args.perturb_seeds, max_candidates=args.max_candidates,
                             retry_failed=args.retry_failed, ray=args.ray)
     except ValueError as exc:
@@ -803,10 +803,20 @@ def check_outputs(args: argparse.Namespace) -> None:
             raise UsageError(f"{flag} {value}: is a file, expected a folder")
 
 
+def _workers(args: argparse.Namespace) -> int:
+    """``--workers``, by default the cores free now (:func:`nrp.api.machine.free_cores`)."""
+    if args.workers is None:
+        return free_cores()
+    if args.workers < 1:
+        raise UsageError(f"--workers {args.workers}: at least 1")
+    return args.workers
+
+
 def _ray_options(p: argparse.ArgumentParser, task: str, local: str = "") -> None:
     """``--workers`` and ``--ray [ADDRESS]`` of a command that runs one task per ``task``."""
-    p.add_argument("--workers", type=int, default=2,
-                   help=f"{local or 'Ray workers of a local instance'} (default 2)")
+    p.add_argument("--workers", type=int, default=None,
+                   help=f"{local or 'Ray workers of a local instance'} (default: the cores free now, "
+                        "cores minus the load average)")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help=f"one Ray task per {task} on warm workers: a local Ray instance (no ADDRESS: --workers "
                         "CPUs) or the running cluster at ADDRESS (host:port or 'auto'), one worker per CPU; "
@@ -1006,6 +1016,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     args.argv = argv
+    os.environ.setdefault("OMP_NUM_THREADS", str(torch_threads()))   # torch (imported later) uses the free cores
     func: Callable[[argparse.Namespace], int] = args.func
     try:
         check_outputs(args)

@@ -51,6 +51,7 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+from nrp.api.machine import torch_threads
 from nrp.formats.errors import NrpError, Unavailable
 
 __all__ = ["Task", "TaskCancelled", "TaskContext", "TaskFailed", "WorkerCrashed", "WorkerPool"]
@@ -111,8 +112,11 @@ def _watch_parent(parent: int) -> None:
             os._exit(0)
 
 
-def _worker_main(conn: Any, stop: Any, nice: int, parent: int, warmup: Callable[..., Any] | None) -> None:
-    """The body of a worker process: open a KB, warm up, then run tasks until told to stop."""
+def _worker_main(conn: Any, stop: Any, nice: int, parent: int, warmup: Callable[..., Any] | None,
+                 threads: int = 1) -> None:
+    """The body of a worker process: open a KB, warm up, then run tasks until told to stop;
+    torch (imported later, by the tasks that need it) uses ``threads`` threads."""
+    os.environ["OMP_NUM_THREADS"] = str(threads)
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="parent-watch").start()
     if nice:
         os.nice(nice)
@@ -187,10 +191,11 @@ def exit_description(process: Any, wait: float = 2.0) -> str:
 class _Worker:
     """One worker process and the parent's end of its pipe."""
 
-    def __init__(self, ctx: Any, nice: int, start_timeout: float, warmup: Callable[..., Any] | None = None):
+    def __init__(self, ctx: Any, nice: int, start_timeout: float, warmup: Callable[..., Any] | None = None,
+                 threads: int = 1):
         self.conn, child = ctx.Pipe()
         self.stop = ctx.Event()
-        self.process = ctx.Process(target=_worker_main, args=(child, self.stop, nice, os.getpid(), warmup),
+        self.process = ctx.Process(target=_worker_main, args=(child, self.stop, nice, os.getpid(), warmup, threads),
                                    name="nrp-worker", daemon=True)
         self.process.start()
         child.close()
@@ -229,14 +234,18 @@ class WorkerPool:
     :class:`TaskContext`) runs in each new worker before it takes tasks, e.g.
     :func:`nrp.api.tasks.warm_up`, so that a fresh worker's first task is as fast as its
     later ones. ``nice`` is added to the workers' CPU niceness; ``cancel_grace`` is how long
-    a running task may take to stop when cancelled before its worker is killed.
+    a running task may take to stop when cancelled before its worker is killed. ``threads``:
+    each worker's torch threads (default :func:`nrp.api.machine.torch_threads` of ``size``:
+    the free cores shared among the workers).
     """
 
     def __init__(self, size: int = 2, *, nice: int = 10, cancel_grace: float = 1.0, warm: bool = True,
-                 start_timeout: float = 120.0, warmup: Callable[..., Any] | None = None):
+                 start_timeout: float = 120.0, warmup: Callable[..., Any] | None = None,
+                 threads: int | None = None):
         if size < 1:
             raise ValueError(f"size: a pool needs at least one worker, not {size}")
         self.size = size
+        self.threads = threads or torch_threads(size)
         self.nice = nice
         self.cancel_grace = cancel_grace
         self.start_timeout = start_timeout
@@ -314,7 +323,8 @@ class WorkerPool:
                 if worker is not None:
                     worker.kill()
                 self._workers[i] = None
-                worker = self._workers[i] = _Worker(self._ctx, self.nice, self.start_timeout, self.warmup)
+                worker = self._workers[i] = _Worker(self._ctx, self.nice, self.start_timeout, self.warmup,
+                                                             self.threads)
             return worker
 
     def _slot(self, i: int, warm: bool) -> None:

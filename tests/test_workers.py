@@ -59,3 +59,23 @@ def test_a_warmed_up_worker_has_synthesized_once_and_kept_nothing_of_it():
 def test_a_failing_warm_up_leaves_a_working_worker():
     with WorkerPool(size=1, warmup=_warm_up_that_fails) as pool:
         assert "ontology/nrp" in pool.submit(_graphs).future.result(timeout=300)
+
+
+def _torch_threads(ctx) -> tuple[str, int]:
+    import torch
+
+    return os.environ["OMP_NUM_THREADS"], torch.get_num_threads()
+
+
+def test_workers_share_the_free_cores_as_torch_threads(monkeypatch):
+    """Each worker's torch uses its share of the free cores, or what NRP_THREADS says."""
+    from nrp.api.machine import free_cores, torch_threads
+
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.delenv("NRP_THREADS", raising=False)
+    assert 1 <= free_cores() <= os.cpu_count()
+    assert torch_threads(2) == max(1, free_cores() // 2) and torch_threads(1000) == 1
+    monkeypatch.setenv("NRP_THREADS", "3")
+    assert torch_threads(2) == 3
+    with WorkerPool(1, threads=1) as pool:
+        assert pool.submit(_torch_threads).future.result(timeout=120) == ("1", 1)
