@@ -377,8 +377,9 @@ def _diff_text(params: Mapping[str, Param], name: str) -> str:
     if name not in params:
         return "(none)"
     param = params[name]
-    if param.kind == "path":
-        return f"path of {len(param.value)} waypoints to ({', '.join(number_text(v) for v in param.value[-1])})"
+    if param.kind in ("path", "poses"):
+        what = "waypoints" if param.kind == "path" else "poses"
+        return f"{param.kind} of {len(param.value)} {what} to ({', '.join(number_text(v) for v in param.value[-1])})"
     return param.text()
 
 

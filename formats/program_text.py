@@ -43,7 +43,7 @@ from typing import Any, NamedTuple
 from nrp.formats.namespaces import STANDARD_PREFIXES as PREFIXES
 from nrp.formats.program import FORMAT, IRI, NAME, Program, Provenance, Skill, Subprogram
 from nrp.formats.skill_types import SKILL_TYPES
-from nrp.formats.values import UNITS, Param, ParamSpec, ProgramError, param_path
+from nrp.formats.values import UNITS, Param, ParamSpec, ProgramError, number_text, param_path
 
 __all__ = ["from_text", "to_text"]
 
@@ -88,6 +88,14 @@ def _provenance_lines(provenance: Provenance, indent: str) -> list[str]:
     return _call("@provenance", args, indent)
 
 
+def _param_text(param: Param, indent: str) -> str:
+    """A parameter's value in a skill line; a path of poses one pose a line (it reads back the same)."""
+    if param.kind != "poses":
+        return param.text()
+    poses = [f"{indent}{_INDENT}({', '.join(map(number_text, pose))})" for pose in param.value]
+    return "poses(\n" + ",\n".join(poses) + f",\n{indent})"
+
+
 def to_text(program: Program) -> str:
     """The program as readable, editable text; :func:`from_text` reads it back to an equal program."""
     header = [f"{name}={_string(getattr(program, name))}" for name in ("scene", "robot") if getattr(program, name)]
@@ -101,7 +109,7 @@ def to_text(program: Program) -> str:
                   f"{_INDENT}subprogram {sub.name}(task_type={_iri_text(sub.task_type)}{task}):"]
         for skill in sub.skills:
             lines += _provenance_lines(skill.provenance, 2 * _INDENT)
-            args = [f"{name}={param.text()}" for name, param in skill.params.items()]
+            args = [f"{name}={_param_text(param, 3 * _INDENT)}" for name, param in skill.params.items()]
             lines += _call(f"{skill.name} = {skill.type}", args, 2 * _INDENT)
     return "\n".join(lines) + "\n"
 
@@ -157,9 +165,10 @@ class _Literal(NamedTuple):
 
 
 _LITERAL_NAMES = {"number": "a number", "pose": "a pose", "vec": "a vector", "str": "a string",
-                  "iri": "an IRI", "bool": "True or False", "list": "a list", "path": "a path"}
+                  "iri": "an IRI", "bool": "True or False", "list": "a list", "path": "a path",
+                  "poses": "a path of poses"}
 _LITERAL_OF_KIND = {"pose": "pose", "vector3": "vec", "scalar": "number", "int": "number", "bool": "bool",
-                    "str": "str", "path": "path"}
+                    "str": "str", "path": "path", "poses": "poses"}
 _PROGRAM_KEYS = {"scene": "str", "robot": "str"}
 _SUBPROGRAM_KEYS = {"task_type": "iri", "task": "iri"}
 _PROVENANCE_KEYS = {"task_type": "iri", "actions": "list", "trace_states": "list", "kb_facts": "list",
@@ -175,7 +184,7 @@ def _param_of(literal: _Literal, spec: ParamSpec) -> Param:
         raise ProgramError("", f"expected an integer, got {value}")
     if spec.kind in ("int", "scalar"):
         value = int(value) if spec.kind == "int" else float(value)
-    unit = literal.unit or {"pose": "m", "path": "rad"}.get(spec.kind, "")
+    unit = literal.unit or {"pose": "m", "path": "rad", "poses": "m"}.get(spec.kind, "")
     return spec.check(Param(value, unit, spec.kind))
 
 
@@ -234,15 +243,17 @@ class _Parser:
             return _Literal("bool", self.next().text == "True", "", token)
         if token.kind == "word" and token.text in ("pose", "vec") and self.peek(1).text == "(":
             return _Literal(self.next().text, self.numbers(), self.unit(), token)
-        if token.kind == "word" and token.text == "path" and self.peek(1).text == "(":
+        if token.kind == "word" and token.text in ("path", "poses") and self.peek(1).text == "(":
             self.next()
             self.expect("op", "(")
             waypoints = [self.numbers()]
-            while self.peek().text == ",":
+            while self.peek().text == "," and self.peek(1).text != ")":
                 self.next()
                 waypoints.append(self.numbers())
+            if self.peek().text == ",":            # a trailing comma (one pose a line)
+                self.next()
             self.expect("op", ")")
-            return _Literal("path", tuple(waypoints), "", token)
+            return _Literal(token.text, tuple(waypoints), "", token)
         if token.text == "[":
             return _Literal("list", self.strings(), "", token)
         raise self.error(token, f"expected a value, got {self.describe(token)}")

@@ -124,6 +124,17 @@ SKILL_TYPES: Mapping[str, SkillType] = MappingProxyType({skill.name: skill for s
               {"width": _width(0.085, "finger distance to open to")}),
     SkillType("close_gripper", NRP + "CloseGripper", "close the gripper to a given width",
               {"width": _width(0.0, "finger distance to close to"), "force": _GRIP_FORCE}),
+    SkillType("follow_path_force", NRP + "FollowPathForce",
+              "hybrid force-position motion along a planned Cartesian path: the path overlaid with a force set-point "
+              "along the TCP's z axis, within a bounded deviation from the path", {
+                  "path": ParamSpec("poses", "m", doc="TCP poses of the planned path in the world frame"),
+                  "force": _force(10.0, "force set-point along the TCP's z axis"),
+                  "max_deviation": _scalar_spec("m", 0.005, (0.0005, 0.02),
+                                                "largest offset from the path along the TCP's z axis"),
+                  "max_force": _force(30.0, "force at which the motion fails (safety limit)"),
+                  "vel": _scalar_spec("m/s", 0.02, (0.001, 0.1), "TCP speed along the path"),
+                  "acc": _CONTACT_ACC},
+              ordered=(("force", "max_force"),)),
     SkillType("move_to_region", NRP + "MoveToRegion", "planned motion of the TCP to any free pose inside a box", {
         "center": ParamSpec("pose", "m", doc="centre and orientation of the box in the world frame"),
         "extents": ParamSpec("vector3", "m", (0.05, 0.05, 0.05), (0.0, 0.5), "size of the box along its axes"),

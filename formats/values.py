@@ -1,7 +1,7 @@
 """Typed, unit-carrying values of robot-program parameters, and the errors that name their place.
 
 A :class:`Param` is a value with its unit and kind (``pose``, ``vector3``, ``scalar``,
-``int``, ``bool``, ``str``, ``path``), normalised; a :class:`ParamSpec` declares one
+``int``, ``bool``, ``str``, ``path``, ``poses``), normalised; a :class:`ParamSpec` declares one
 (kind, unit, default, domain) and checks values against it:
 
 >>> Param(20, "N")
@@ -30,13 +30,13 @@ from nrp.formats.errors import InputError
 __all__ = ["KINDS", "QUATERNION_TOLERANCE", "UNITS", "Kind", "Param", "ParamSpec", "ProgramError", "Value", "at",
            "check_str", "number_text", "param_path", "show"]
 
-KINDS = ("pose", "vector3", "scalar", "int", "bool", "str", "path")
+KINDS = ("pose", "vector3", "scalar", "int", "bool", "str", "path", "poses")
 #: The units of scalars and vectors; ``""`` is dimensionless.
 UNITS = ("", "m", "m/s", "m/s^2", "N", "Nm", "s", "rad")
 #: How far a pose's quaternion norm may be from 1.
 QUATERNION_TOLERANCE = 1e-3
 
-Kind = Literal["pose", "vector3", "scalar", "int", "bool", "str", "path"]
+Kind = Literal["pose", "vector3", "scalar", "int", "bool", "str", "path", "poses"]
 Value = tuple[float, ...] | tuple[tuple[float, ...], ...] | float | int | bool | str
 
 
@@ -130,6 +130,19 @@ def _path(value: Any, unit: str) -> tuple[tuple[float, ...], ...]:
     return tuple(waypoints)
 
 
+def _poses(value: Any, unit: str) -> tuple[tuple[float, ...], ...]:
+    items = None if isinstance(value, (str, bytes)) or not isinstance(value, Iterable) else list(value)
+    if items is None or len(items) < 2:
+        raise ProgramError("", f"expected poses: at least 2 poses of 7 numbers, got {show(value)}")
+    if unit != "m":
+        raise ProgramError("", f"a path of poses is in 'm', got unit {unit!r}")
+    poses = []
+    for index, item in enumerate(items):
+        with at(f"[{index}]"):
+            poses.append(_pose(item, unit))
+    return tuple(poses)
+
+
 def _scalar(value: Any, unit: str) -> float:
     if not _finite(value):
         raise ProgramError("", f"expected a finite number, got {show(value)}")
@@ -154,7 +167,7 @@ def _str(value: Any, unit: str) -> str:
 
 
 _NORMALISERS = {"pose": _pose, "vector3": _vector3, "scalar": _scalar, "int": _int, "bool": _bool, "str": _str,
-                "path": _path}
+                "path": _path, "poses": _poses}
 
 
 def _normalised(kind: Any, value: Any, unit: Any) -> Value:
@@ -184,7 +197,9 @@ class Param:
     ``kind`` is one of :data:`KINDS`: ``pose`` (7 numbers ``[x, y, z, qx, qy, qz, qw]``,
     scalar-last unit quaternion, unit ``"m"``), ``vector3``, ``scalar`` (unit one of
     :data:`UNITS`), ``int``, ``bool`` or ``str`` (no unit), ``path`` (2 or more joint
-    waypoints of 6 numbers, unit ``"rad"``: a planned joint path, text ``path((...), (...))``). Values are normalised: numbers
+    waypoints of 6 numbers, unit ``"rad"``: a planned joint path, text ``path((...), (...))``), ``poses``
+    (2 or more poses of 7 numbers, unit ``"m"``: a planned Cartesian path, text
+    ``poses((x, y, z, qx, qy, qz, qw), ...)``). Values are normalised: numbers
     to ``float`` (``int`` for an int), sequences to tuples.
 
     >>> Param(20, "N")
@@ -212,6 +227,8 @@ class Param:
                 return f"pose({', '.join(map(number_text, self.value))})"
             case "path":
                 return "path(" + ", ".join(f"({', '.join(map(number_text, q))})" for q in self.value) + ")"
+            case "poses":
+                return "poses(" + ", ".join(f"({', '.join(map(number_text, p))})" for p in self.value) + ")"
             case "vector3":
                 return f"vec({', '.join(map(number_text, self.value))}){unit}"
             case "scalar":
@@ -224,7 +241,7 @@ class Param:
     def to_json(self) -> dict[str, Any]:
         """``{"kind": ..., "value": ..., "unit": ...}``."""
         value = self.value
-        if self.kind == "path":
+        if self.kind in ("path", "poses"):
             value = [list(q) for q in value]
         elif isinstance(value, tuple):
             value = list(value)
@@ -250,7 +267,8 @@ class ParamSpec:
     def describe(self) -> str:
         """``'a scalar in m/s'``, ``'a pose'``."""
         article = "an" if self.kind == "int" else "a"
-        return f"{article} {self.kind}" + (f" in {self.unit}" if self.unit and self.kind not in ("pose", "path") else "")
+        return f"{article} {self.kind}" + (f" in {self.unit}" if self.unit and self.kind not in ("pose", "path", "poses")
+                                          else "")
 
     def check(self, value: Param | Value) -> Param:
         """``value`` (a :class:`Param`, or a bare value in this spec's unit) if it fits."""

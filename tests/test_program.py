@@ -6,6 +6,7 @@ import copy
 import dataclasses
 import json
 import random
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -178,16 +179,17 @@ def test_registry_matches_the_ontology_skill_names():
 
 @pytest.mark.parametrize("skill_type", SKILL_TYPES.values(), ids=lambda skill_type: skill_type.name)
 def test_defaults_fit_their_specs(skill_type):
-    required = {name: (0.4, 0.1, 0.9, 0, 0, 0, 1) for name, spec in skill_type.params.items()
+    example = {"pose": (0.4, 0.1, 0.9, 0, 0, 0, 1), "poses": ((0.4, 0.1, 0.9, 0, 0, 0, 1), (0.5, 0.1, 0.9, 0, 0, 0, 1))}
+    required = {name: example[spec.kind] for name, spec in skill_type.params.items()
                 if spec.default is None and not spec.optional}
-    assert all(skill_type.params[name].kind == "pose" for name in required)
+    assert all(skill_type.params[name].kind in example for name in required)
     skill = Skill(skill_type.name, "s", required)
     assert list(skill.params) == [name for name, spec in skill_type.params.items() if not spec.optional]
     for name, spec in skill_type.params.items():
         if spec.optional:                       # e.g. move_to_point's planned path: absent unless given
             assert spec.default is None and name not in skill.params
             continue
-        assert spec.domain is not None or spec.kind == "pose", name
+        assert spec.domain is not None or spec.kind in example, name
         assert skill.params[name].unit == spec.unit
 
 
@@ -419,6 +421,8 @@ def _random_value(spec, rng: random.Random):
         q = [rng.gauss(0, 1) for _ in range(4)]
         norm = sum(c * c for c in q) ** 0.5
         return (rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0, 2), *(c / norm for c in q))
+    if spec.kind == "poses":
+        return tuple(_random_value(replace(spec, kind="pose"), rng) for _ in range(rng.randint(2, 5)))
     if spec.kind == "path":
         return tuple(tuple(rng.uniform(-6.28, 6.28) for _ in range(6)) for _ in range(rng.randint(2, 5)))
     lo, hi = spec.domain

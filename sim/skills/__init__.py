@@ -61,12 +61,21 @@ skill's start when the tool touches nothing, see :mod:`nrp.sim.control`):
 ``close_gripper``
     Closes to ``width`` with the force limit; success when the width is reached or the
     fingers are stopped by an object between them (then held).
+``follow_path_force``
+    Hybrid force-position control along a planned Cartesian ``path`` of TCP poses (e.g. a
+    coverage path of :mod:`nrp.sim.coverage`): trapezoidal in arc length (``vel``, ``acc``),
+    with an admittance law along each pose's z axis that keeps the force the tool exerts at
+    ``force``, the commanded pose moved at most ``max_deviation`` off the path along that axis.
+    Starts where a contact move stopped (within ``max_deviation`` of the first pose along its
+    axis, 2 mm across); fails above ``max_force`` or when contact is lost. Its ``info`` holds the
+    force error against the set-point (mean, RMS, max) and the largest offset.
 ``move_to_region``
     Samples ``attempts`` goal poses in the box (the centre first, then uniform), and moves
     like ``move_to_point`` to the first reachable one with a collision-free path.
 
 The skills live in :mod:`~nrp.sim.skills.joint`, :mod:`~nrp.sim.skills.cartesian` and
-:mod:`~nrp.sim.skills.gripper`; what they share (the result, how a skill ends, the recorder)
+:mod:`~nrp.sim.skills.gripper`, the hybrid force-position path in
+:mod:`~nrp.sim.skills.path_force`; what they share (the result, how a skill ends, the recorder)
 in :mod:`~nrp.sim.skills.outcome`. Every skill records its trajectory
 (:data:`nrp.formats.trajectories.COLUMNS`, 50 Hz), which
 :func:`nrp.formats.trajectories.save_trajectories` writes to disk.
@@ -81,6 +90,7 @@ from nrp.sim.skills.cartesian import insert, move_linear, move_linear_relative_c
 from nrp.sim.skills.gripper import close_gripper, grasp, open_gripper, release
 from nrp.sim.skills.joint import move_to_point, move_to_region
 from nrp.sim.skills.outcome import SkillResult
+from nrp.sim.skills.path_force import follow_path_force
 
 __all__ = ["SKILLS", "execute_skill", "skill_parameters"]
 
@@ -96,6 +106,7 @@ SKILLS: Mapping[str, Callable[..., SkillResult]] = {
     "release": release,
     "open_gripper": open_gripper,
     "close_gripper": close_gripper,
+    "follow_path_force": follow_path_force,
     "move_to_region": move_to_region,
 }
 
