@@ -13,13 +13,15 @@ from __future__ import annotations
 from collections.abc import Mapping
 from types import MappingProxyType
 
-__all__ = ["DUL", "NEEM_NS", "NRP", "OWL", "PREFIXES", "RDF", "RDFS", "SCENE_NS", "SHOP", "SOMA",
+__all__ = ["DUL", "NEEM_NS", "NRP", "OWL", "PREFIXES", "RDF", "RDFS", "SCENE_NS", "SFT", "SHOP", "SOMA",
            "STANDARD_PREFIXES", "XSD", "curie", "expand", "neem_namespace", "scene_namespace"]
 
 SOMA = "http://www.ease-crc.org/ont/SOMA.owl#"
 DUL = "http://www.ontologydesignpatterns.org/ont/dul/DUL.owl#"
 NRP = "http://w3id.org/nrp/robot#"
 SHOP = "http://w3id.org/nrp/shop#"
+#: The surface-treatment application module of the assistant (``kb/ontologies/surface.ttl``).
+SFT = "http://w3id.org/nrp/surface#"
 RDF = "http://www.w3.org/1999/02/22-rdf-syntax-ns#"
 RDFS = "http://www.w3.org/2000/01/rdf-schema#"
 OWL = "http://www.w3.org/2002/07/owl#"
@@ -33,7 +35,7 @@ SCENE_NS = "http://w3id.org/nrp/scene/"
 #: they are also the CURIEs of a program's text form.
 STANDARD_PREFIXES: Mapping[str, str] = MappingProxyType({"soma": SOMA, "dul": DUL, "nrp": NRP, "shop": SHOP})
 #: The prefixes registered in the knowledge base.
-PREFIXES: Mapping[str, str] = MappingProxyType({**STANDARD_PREFIXES, "rdf": RDF, "rdfs": RDFS, "owl": OWL,
+PREFIXES: Mapping[str, str] = MappingProxyType({**STANDARD_PREFIXES, "sft": SFT, "rdf": RDF, "rdfs": RDFS, "owl": OWL,
                                                 "xsd": XSD})
 
 

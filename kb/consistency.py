@@ -22,7 +22,8 @@ import rdflib
 from nrp.formats.namespaces import curie
 from nrp.kb.bridge import ONTOLOGY_DIR
 
-OUR_ONTOLOGIES = ("nrp.ttl", "shop.ttl", "skills.ttl")
+OUR_ONTOLOGIES = ("nrp.ttl", "shop.ttl", "skills.ttl", "metatask.ttl", "surface.ttl", "surface_iterative.ttl",
+                  "polishing.ttl")
 
 
 @dataclass
@@ -36,8 +37,8 @@ class ConsistencyReport:
 
     @property
     def ours_unsatisfiable(self) -> list[str]:
-        """The unsatisfiable classes that nrp defines (``nrp:``/``shop:``), not SOMA's or DUL's own."""
-        return [c for c in self.unsatisfiable if c.startswith(("nrp:", "shop:"))]
+        """The unsatisfiable classes that nrp defines (``nrp:``/``shop:``/``sft:``), not SOMA's or DUL's own."""
+        return [c for c in self.unsatisfiable if c.startswith(("nrp:", "shop:", "sft:"))]
 
     @property
     def ok(self) -> bool:

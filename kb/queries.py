@@ -10,7 +10,7 @@ answers come back as Python values::
     queries.feature(kb, bar_iri, NRP + "Tip")                              # the tip's IRI, or None
 
 The predicates themselves live in ``kb/prolog/`` (``query.pl``, ``neem.pl``, ``tf.pl``,
-``abstraction.pl``, ``grounding.pl``); the boundary between Python and Prolog is this file
+``abstraction.pl``, ``grounding.pl``, ``metatasks.pl``); the boundary between Python and Prolog is this file
 and :class:`~nrp.kb.bridge.KnowledgeBase`. Arbitrary goals from users (the console, ``nrp
 query``, the HTTP service's sandbox) do not come through here.
 """
@@ -23,9 +23,12 @@ from typing import Any
 from nrp.formats.namespaces import DUL, NRP, RDF, SOMA
 from nrp.kb.bridge import KnowledgeBase, quote_atom
 
-__all__ = ["abstraction_page", "asserted_type", "assignments", "count_classes", "episode", "feature", "is_class",
-           "is_designed_object", "is_instance", "is_subclass", "load_neem", "skill_parameter", "task_info",
-           "time_interval", "unload_tracks", "unload_neem", "value"]
+__all__ = ["abstraction_page", "asserted_type", "assignments", "count_classes", "coverage_policy", "episode", "feature",
+           "first_subtask", "is_class", "is_designed_object", "is_instance", "is_subclass", "labels", "load_neem",
+           "material_candidates", "metatask_assert", "metatask_new", "metatask_parameters", "metatask_requirements",
+           "metatask_type", "metatask_types", "option_candidates", "parameter_info", "parameter_value",
+           "process_setting", "skill_parameter", "subtask_grounds", "successor", "task_info", "time_interval",
+           "tool_candidates", "unload_tracks", "unload_neem", "value", "workflow_steps", "workpiece_candidates"]
 
 _OWL_NAMED_INDIVIDUAL = "http://www.w3.org/2002/07/owl#NamedIndividual"
 
@@ -148,3 +151,121 @@ def skill_parameter(kb: KnowledgeBase, task_type: str, skill_class: str, name: s
     grounding ``task_type`` (``skill_parameter/4``, from ``kb/ontologies/skills.ttl``), or None."""
     answer = kb.query_one("skill_parameter(%s, %s, %s, V)" % _atoms(task_type, skill_class, name))
     return None if answer is None else float(answer["V"])
+
+
+# ------------------------------------------------------------------ metatasks (kb/prolog/metatasks.pl)
+def metatask_types(kb: KnowledgeBase) -> list[str]:
+    """The metatask types the assistant can ground (``metatask_types/1``)."""
+    return kb.query_one("metatask_types(Ts)")["Ts"]
+
+
+def metatask_new(kb: KnowledgeBase, graph: str) -> str:
+    """A fresh anonymous metatask individual, asserted into ``graph`` (``metatask_new/2``)."""
+    return kb.query_one("metatask_new(%s, M)" % _atoms(graph))["M"]
+
+
+def metatask_type(kb: KnowledgeBase, metatask: str) -> str | None:
+    """The metatask's most specific type, or None while it is unknown (``metatask_type/2``)."""
+    answer = kb.query_one("metatask_type(%s, T)" % _atoms(metatask))
+    return None if answer is None else answer["T"]
+
+
+def metatask_requirements(kb: KnowledgeBase, metatask: str, prop: str) -> list[str]:
+    """The classes the metatask's type requires values of ``prop`` to be (``metatask_requirement/3``)."""
+    return sorted({a["C"] for a in kb.query("metatask_requirement(%s, %s, C)" % _atoms(metatask, prop))})
+
+
+def metatask_parameters(kb: KnowledgeBase, metatask: str) -> list[str]:
+    """The parameter classes the metatask's type requires (``metatask_parameters/2``)."""
+    return kb.query_one("metatask_parameters(%s, Ps)" % _atoms(metatask))["Ps"]
+
+
+def parameter_info(kb: KnowledgeBase, parameter: str) -> dict[str, Any]:
+    """How a parameter is asked (``parameter_info/2``): ``kind`` (``option``/``parameter``),
+    ``prompt``, ``unit``, ``min``, ``max`` (None where not given) and ``label``."""
+    args = kb.query_one("parameter_info(%s, I)" % _atoms(parameter))["I"]["args"]
+    kind, prompt, unit, low, high, label = (None if a == "none" else a for a in args)
+    return {"kind": kind, "prompt": prompt, "unit": unit, "min": low, "max": high, "label": label}
+
+
+def option_candidates(kb: KnowledgeBase, metatask: str, parameter: str) -> list[str]:
+    """The options of an option query about ``parameter`` (``option_candidates/3``)."""
+    answer = kb.query_one("option_candidates(%s, %s, Os)" % _atoms(metatask, parameter))
+    return [] if answer is None else answer["Os"]
+
+
+def tool_candidates(kb: KnowledgeBase, metatask: str) -> list[str]:
+    """The known tools that satisfy the metatask type's tool restriction (``tool_candidates/2``)."""
+    return kb.query_one("tool_candidates(%s, Ts)" % _atoms(metatask))["Ts"]
+
+
+def workpiece_candidates(kb: KnowledgeBase, metatask: str, scene_graph: str) -> list[str]:
+    """The scene's objects that satisfy the metatask type's workpiece restriction (``workpiece_candidates/3``)."""
+    return kb.query_one("workpiece_candidates(%s, %s, Ws)" % _atoms(metatask, scene_graph))["Ws"]
+
+
+def material_candidates(kb: KnowledgeBase) -> list[str]:
+    """The known workpiece materials (``material_candidates/1``)."""
+    return kb.query_one("material_candidates(Ms)")["Ms"]
+
+
+def parameter_value(kb: KnowledgeBase, metatask: str, parameter: str) -> Any:
+    """The metatask's value of ``parameter`` (an option IRI or a number), or None (``parameter_value/3``)."""
+    answer = kb.query_one("parameter_value(%s, %s, V)" % _atoms(metatask, parameter))
+    return None if answer is None else answer["V"]
+
+
+def metatask_assert(kb: KnowledgeBase, graph: str, metatask: str, fact: str, *values: str | float) -> None:
+    """Assert a grounded fact about the metatask into ``graph`` (``metatask_assert/3``): ``fact`` is
+    ``type``, ``option``, ``quantity``, ``tool``, ``workpiece`` or ``material``, ``values`` its
+    arguments (IRIs, or a number for a quantity)."""
+    if fact not in ("type", "option", "quantity", "tool", "workpiece", "material"):
+        raise ValueError(f"unknown metatask fact {fact!r}")
+    args = ", ".join(repr(float(v)) if isinstance(v, (int, float)) and not isinstance(v, bool) else quote_atom(v)
+                     for v in values)
+    kb.query("metatask_assert(%s, %s, %s(%s))" % (*_atoms(graph, metatask), fact, args))
+
+
+def first_subtask(kb: KnowledgeBase, metatask: str) -> str | None:
+    """The subtask type the metatask starts with (``first_subtask/2``)."""
+    answer = kb.query_one("first_subtask(%s, S)" % _atoms(metatask))
+    return None if answer is None else answer["S"]
+
+
+def successor(kb: KnowledgeBase, metatask: str, subtask: str) -> str | None:
+    """The subtask type after ``subtask``, or None at the metatask's end (``successor/3``)."""
+    answer = kb.query_one("successor(%s, %s, S)" % _atoms(metatask, subtask))
+    return None if answer is None else answer["S"]
+
+
+def workflow_steps(kb: KnowledgeBase, subtask: str) -> list[str]:
+    """The step types of the subtask's workflow, in order (``workflow_steps/2``)."""
+    return kb.query_one("workflow_steps(%s, Ss)" % _atoms(subtask))["Ss"]
+
+
+def subtask_grounds(kb: KnowledgeBase, subtask: str) -> str | None:
+    """The parameter class the subtask's asking steps ground (``subtask_grounds/2``)."""
+    answer = kb.query_one("subtask_grounds(%s, P)" % _atoms(subtask))
+    return None if answer is None else answer["P"]
+
+
+def process_setting(kb: KnowledgeBase, metatask: str) -> dict[str, Any] | None:
+    """The experts' force (N), velocity (m/s) and removal per pass (m) for the metatask, with the
+    setting's IRI (``process_setting/5``, the seed's mat_to_vel_f), or None."""
+    answer = kb.query_one("process_setting(%s, F, V, R, S)" % _atoms(metatask))
+    if answer is None:
+        return None
+    return {"force": float(answer["F"]), "velocity": float(answer["V"]), "removal": float(answer["R"]),
+            "setting": answer["S"]}
+
+
+def coverage_policy(kb: KnowledgeBase, metatask: str) -> tuple[str, float | None]:
+    """What the tool path covers (``nrp:DefectRegions``/``nrp:WholeSurface``) and the default lane
+    overlap (0..1, or None) of the metatask's type (``coverage_policy/3``)."""
+    answer = kb.query_one("coverage_policy(%s, R, O)" % _atoms(metatask))
+    return answer["R"], None if answer["O"] == "none" else float(answer["O"])
+
+
+def labels(kb: KnowledgeBase, term: str) -> list[str]:
+    """The label and synonyms a user may say for ``term`` (``labels/2``)."""
+    return kb.query_one("labels(%s, Ws)" % _atoms(term))["Ws"]

@@ -13,6 +13,9 @@ ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
 SOMA_DIR = SHARED / "ontologies" / "soma"
 DATA = Path(__file__).resolve().parent / "data"
+#: The graphs of the bundled ontologies.
+ONTOLOGY_GRAPHS = {"ontology/upper", "ontology/nrp", "ontology/shop", "ontology/skills", "ontology/metatask",
+                   "ontology/surface", "ontology/surface_iterative", "ontology/polishing"}
 
 
 def require_shared(path: Path) -> Path:
@@ -48,5 +51,5 @@ def clean_kb(kb: KnowledgeBase) -> KnowledgeBase:
         if not graph.startswith("ontology/"):
             kb.unload(graph)
     queries.unload_tracks(kb)  # TF tracks of every NEEM
-    if set(kb.graphs()) != {"ontology/upper", "ontology/nrp", "ontology/shop", "ontology/skills"}:
+    if set(kb.graphs()) != ONTOLOGY_GRAPHS:
         kb.load_ontologies()

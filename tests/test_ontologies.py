@@ -71,7 +71,7 @@ def test_every_axiom_between_soma_and_dul_terms_is_entailed():
 
 
 def test_our_terms_live_in_our_namespaces():
-    allowed = ("http://w3id.org/nrp/robot#", "http://w3id.org/nrp/shop#", SOMA, DUL,
+    allowed = ("http://w3id.org/nrp/robot#", "http://w3id.org/nrp/shop#", "http://w3id.org/nrp/surface#", SOMA, DUL,
                str(RDF), str(RDFS), str(OWL), "http://www.w3.org/2001/XMLSchema#", "http://w3id.org/nrp/")
     for t in set(ours().subjects()):
         if isinstance(t, rdflib.BNode):  # rdf:List cells of nrp:taskParameters

@@ -17,7 +17,8 @@ PROLOG_FILES = sorted(PROLOG_DIR.glob("*.pl")) + sorted((PROLOG_DIR / "tests").g
 
 # The plunit units of kb/prolog/*.plt and how many tests each has at least.
 PLUNIT_UNITS = {"query": 23, "graphs": 4, "tf_pose": 12, "tf_replace": 9, "neem_load_json": 3,
-                "neem_demo": 10, "tasks": 4, "abstraction": 20, "grounding": 20, "safe_query": 15}
+                "neem_demo": 10, "tasks": 4, "abstraction": 20, "grounding": 20, "safe_query": 15,
+                "metatasks": 16}
 
 
 def _swipl() -> str:

@@ -14,7 +14,8 @@ $ swipl kb/prolog/nrp.pl
 ```
 
 It re-exports the query layer (query.pl), graph management (graphs.pl),
-the TF store (tf.pl) and the NEEM predicates (neem.pl).
+the TF store (tf.pl), the NEEM predicates (neem.pl) and the
+assistant's metatask reasoning (metatasks.pl).
 */
 
 :- reexport(query).
@@ -25,8 +26,9 @@ the TF store (tf.pl) and the NEEM predicates (neem.pl).
 :- reexport(tasks).
 :- reexport(abstraction).
 :- reexport(grounding).
+:- reexport(metatasks).
 :- use_module(library(option), [option/2]).
-:- use_module(library(lists), [append/3]).
+:- use_module(library(lists), [append/2, member/2]).
 :- use_module(library(filesex), [directory_file_path/3]).
 
 :- prolog_load_context(directory, Dir),
@@ -38,8 +40,10 @@ the TF store (tf.pl) and the NEEM predicates (neem.pl).
 %!  nrp_load_ontologies(+Options) is det.
 %
 %   Load the bundled ontologies, each into its own graph: `ontology/upper`
-%   (our SOMA/DUL subset), `ontology/nrp`, `ontology/shop` and
-%   `ontology/skills` (skill parameter knowledge). Options:
+%   (our SOMA/DUL subset), `ontology/nrp`, `ontology/shop`,
+%   `ontology/skills` (skill parameter knowledge) and the assistant's
+%   `ontology/metatask`, `ontology/surface`, `ontology/surface_iterative`
+%   (sanding made iterative) and `ontology/polishing`. Options:
 %
 %     - soma_dir(+Dir): load Dir/SOMA.owl and Dir/DUL.owl (the real
 %       ontologies) into `ontology/soma` and `ontology/dul` instead of the
@@ -65,7 +69,13 @@ nrp_load_ontologies(Options) :-
     directory_file_path(Dir, 'nrp.ttl', Nrp),
     directory_file_path(Dir, 'shop.ttl', Shop),
     directory_file_path(Dir, 'skills.ttl', Skills),
-    append(Upper, [Nrp-'ontology/nrp', Shop-'ontology/shop', Skills-'ontology/skills'], Pairs),
+    findall(File-Graph,
+            ( member(Name, [metatask, surface, surface_iterative, polishing]),
+              file_name_extension(Name, ttl, Base),
+              directory_file_path(Dir, Base, File),
+              atom_concat('ontology/', Name, Graph) ),
+            Metatasks),
+    append([Upper, [Nrp-'ontology/nrp', Shop-'ontology/shop', Skills-'ontology/skills'], Metatasks], Pairs),
     kb_load_all(Pairs).
 
 %!  nrp_ontology_graphs(-Graphs) is det.

@@ -66,6 +66,7 @@ unknown property given to holds/3 raises `existence_error(property, IRI)`.
 :- rdf_register_prefix(dul, 'http://www.ontologydesignpatterns.org/ont/dul/DUL.owl#', [keep(true)]).
 :- rdf_register_prefix(nrp, 'http://w3id.org/nrp/robot#', [keep(true)]).
 :- rdf_register_prefix(shop, 'http://w3id.org/nrp/shop#', [keep(true)]).
+:- rdf_register_prefix(sft, 'http://w3id.org/nrp/surface#', [keep(true)]).
 
 :- meta_predicate
     kb_call(:),
