@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from types import MappingProxyType
 
 __all__ = ["DUL", "NEEM_NS", "NRP", "OWL", "PREFIXES", "RDF", "RDFS", "SCENE_NS", "SFT", "SHOP", "SOMA",
-           "STANDARD_PREFIXES", "XSD", "curie", "expand", "neem_namespace", "scene_namespace"]
+           "STANDARD_PREFIXES", "TEXT_PREFIXES", "XSD", "curie", "expand", "neem_namespace", "scene_namespace"]
 
 SOMA = "http://www.ease-crc.org/ont/SOMA.owl#"
 DUL = "http://www.ontologydesignpatterns.org/ont/dul/DUL.owl#"
@@ -32,8 +32,10 @@ NEEM_NS = "http://w3id.org/nrp/neem/"
 SCENE_NS = "http://w3id.org/nrp/scene/"
 
 #: The prefixes a demonstration trace may use without declaring them (the spec's four);
-#: they are also the CURIEs of a program's text form.
+#: the CURIEs of a program's text form are these and ``sft`` (:data:`TEXT_PREFIXES`).
 STANDARD_PREFIXES: Mapping[str, str] = MappingProxyType({"soma": SOMA, "dul": DUL, "nrp": NRP, "shop": SHOP})
+#: The CURIE prefixes of a program's text form: the standard four and the assistant's ``sft``.
+TEXT_PREFIXES: Mapping[str, str] = MappingProxyType({**STANDARD_PREFIXES, "sft": SFT})
 #: The prefixes registered in the knowledge base.
 PREFIXES: Mapping[str, str] = MappingProxyType({**STANDARD_PREFIXES, "sft": SFT, "rdf": RDF, "rdfs": RDFS, "owl": OWL,
                                                 "xsd": XSD})

@@ -22,7 +22,7 @@ The text form (:func:`to_text`, :func:`from_text`) is Python-like::
   ``vec(x, y, z)`` with an optional unit, numbers with a unit (``0.25 m/s``, ``20 N``;
   none for dimensionless ones), ``True``/``False``, JSON string literals;
 - IRIs as CURIEs (``soma:PickingUp``, prefixes
-  :data:`~nrp.formats.namespaces.STANDARD_PREFIXES`) or ``<full IRI>``;
+  :data:`~nrp.formats.namespaces.TEXT_PREFIXES`: ``soma``, ``dul``, ``nrp``, ``shop``, ``sft``) or ``<full IRI>``;
 - the optional ``"..."`` line after ``program`` is the description; an ``@provenance(...)``
   line belongs to the program, subprogram or skill below it;
 - ``#`` comments are ignored (``# nrp-program/1`` on the first line is checked).
@@ -40,7 +40,7 @@ import re
 from collections.abc import Mapping
 from typing import Any, NamedTuple
 
-from nrp.formats.namespaces import STANDARD_PREFIXES as PREFIXES
+from nrp.formats.namespaces import TEXT_PREFIXES as PREFIXES
 from nrp.formats.program import FORMAT, IRI, NAME, Program, Provenance, Skill, Subprogram
 from nrp.formats.skill_types import SKILL_TYPES
 from nrp.formats.values import UNITS, Param, ParamSpec, ProgramError, number_text, param_path

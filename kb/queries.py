@@ -25,7 +25,7 @@ from nrp.kb.bridge import KnowledgeBase, quote_atom
 
 __all__ = ["abstraction_page", "asserted_type", "assignments", "count_classes", "coverage_policy", "episode", "feature",
            "first_subtask", "is_class", "is_designed_object", "is_instance", "is_subclass", "labels", "load_neem",
-           "material_candidates", "metatask_assert", "metatask_new", "metatask_parameters", "metatask_requirements",
+           "material_candidates", "metatask_assert", "metatask_level_parameters", "metatask_new", "metatask_restore", "metatask_parameters", "metatask_requirements",
            "metatask_type", "metatask_types", "option_candidates", "parameter_info", "parameter_value",
            "process_setting", "skill_parameter", "subtask_grounds", "successor", "task_info", "time_interval",
            "tool_candidates", "unload_tracks", "unload_neem", "value", "workflow_steps", "workpiece_candidates"]
@@ -178,6 +178,17 @@ def metatask_requirements(kb: KnowledgeBase, metatask: str, prop: str) -> list[s
 def metatask_parameters(kb: KnowledgeBase, metatask: str) -> list[str]:
     """The parameter classes the metatask's type requires (``metatask_parameters/2``)."""
     return kb.query_one("metatask_parameters(%s, Ps)" % _atoms(metatask))["Ps"]
+
+
+def metatask_level_parameters(kb: KnowledgeBase, metatask: str) -> list[str]:
+    """The required parameters no subtask grounds, asked before the subtasks (``metatask_level_parameters/2``)."""
+    return kb.query_one("metatask_level_parameters(%s, Ps)" % _atoms(metatask))["Ps"]
+
+
+def metatask_restore(kb: KnowledgeBase, graph: str, metatask: str) -> None:
+    """Assert the metatask individual ``metatask`` (of a session being restored) into ``graph``
+    (``metatask_new/2`` with the IRI given)."""
+    kb.query("metatask_new(%s, %s)" % _atoms(graph, metatask))
 
 
 def parameter_info(kb: KnowledgeBase, parameter: str) -> dict[str, Any]:

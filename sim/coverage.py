@@ -25,7 +25,7 @@ import numpy as np
 
 from nrp.sim.geometry import matrix_to_pose, quat_angle
 
-__all__ = ["meander", "path_quality", "region_around", "tool_frames"]
+__all__ = ["defect_coverage", "meander", "path_quality", "region_around", "tool_frames"]
 
 
 def region_around(regions, pad_diameter: float, bounds: Sequence[float], margin: float | None = None
@@ -102,3 +102,25 @@ def path_quality(poses: np.ndarray) -> dict[str, float]:
     turns = [quat_angle(a, b) for a, b in zip(poses[:-1, 3:], poses[1:, 3:])]
     return {"max_step": float(steps.max()) if len(steps) else 0.0, "max_turn": float(max(turns, default=0.0)),
             "length": float(steps.sum()), "poses": int(len(poses))}
+
+
+def defect_coverage(defects, tool_xy: np.ndarray, pad_diameter: float, resolution: float = 0.001) -> float:
+    """The fraction (0..1) of the defects' area (their regions sampled every ``resolution`` m) that
+    the pad touched: points within a pad radius of a TCP position ``tool_xy`` (N, 2) in contact."""
+    from scipy.spatial import cKDTree
+
+    points = []
+    for defect in defects:
+        reach = defect.radius + defect.length / 2
+        xs = np.arange(defect.center[0] - reach, defect.center[0] + reach + 1e-12, resolution)
+        ys = np.arange(defect.center[1] - reach, defect.center[1] + reach + 1e-12, resolution)
+        X, Y = np.meshgrid(xs, ys)
+        inside = defect.contains(X, Y)
+        points.append(np.column_stack([X[inside], Y[inside]]))
+    area = np.concatenate(points) if points else np.zeros((0, 2))
+    if not len(area):
+        return 1.0
+    if not len(tool_xy):
+        return 0.0
+    distance, _ = cKDTree(np.asarray(tool_xy, float)).query(area)
+    return float(np.mean(distance <= pad_diameter / 2))

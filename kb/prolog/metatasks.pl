@@ -1,9 +1,10 @@
 :- module(metatasks,
     [ metatask_types/1,            % -Types
-      metatask_new/2,              % +Graph, -Metatask
+      metatask_new/2,              % +Graph, ?Metatask
       metatask_type/2,             % +Metatask, -Type
       metatask_requirement/3,      % +MetataskOrType, ?Property, -Class
       metatask_parameters/2,       % +Metatask, -ParameterClasses
+      metatask_level_parameters/2, % +Metatask, -ParameterClasses
       parameter_info/2,            % +ParameterClass, -Info
       option_candidates/3,         % +Metatask, +ParameterClass, -Options
       tool_candidates/2,           % +Metatask, -Tools
@@ -61,13 +62,14 @@ metatask_types(Types) :-
     findall(T, ( subclass_of(T, nrp:'MetaTask'), rdf(T, nrp:firstSubtask, _) ), Ts),
     sort(Ts, Types).
 
-%!  metatask_new(+Graph, -Metatask) is det.
+%!  metatask_new(+Graph, ?Metatask) is det.
 %
-%   Metatask is a fresh anonymous individual of nrp:'MetaTask', asserted
-%   into Graph: nothing else is known about it yet.
+%   Metatask is a fresh anonymous individual of nrp:'MetaTask' (or the
+%   IRI given, for a session restored), asserted into Graph: nothing else
+%   is known about it yet.
 
 metatask_new(Graph, M) :-
-    new_iri(M, nrp:'MetaTask'),
+    (   var(M) -> new_iri(M, nrp:'MetaTask') ; true ),
     with_graph(Graph, kb_project(instance_of(M, nrp:'MetaTask'))).
 
 %!  metatask_type(+Metatask, -Type) is semidet.
@@ -106,6 +108,16 @@ metatask_requirement(M0, Property, Class) :-
 metatask_parameters(M, Ps) :-
     findall(P, metatask_requirement(M, dul:hasParameter, P), Ps0),
     sort(Ps0, Ps).
+
+%!  metatask_level_parameters(+Metatask, -ParameterClasses) is det.
+%
+%   The required parameters that no subtask grounds (nrp:grounds): the
+%   assistant grounds them with the workpiece and tool, before the
+%   subtasks start.
+
+metatask_level_parameters(M, Ps) :-
+    metatask_parameters(M, All),
+    findall(P, ( member(P, All), \+ rdf(_, nrp:grounds, P) ), Ps).
 
 %!  parameter_info(+ParameterClass, -Info) is det.
 %

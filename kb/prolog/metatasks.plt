@@ -4,7 +4,7 @@
 :- use_module(nrp, [nrp_load_ontologies/0, kb_unload/1, kb_load/2, kb_project/1, kb_unproject/1, with_graph/2,
                     instance_of/2]).
 :- use_module(metatasks, [metatask_types/1, metatask_new/2, metatask_type/2, metatask_requirement/3,
-                          metatask_parameters/2, parameter_info/2, option_candidates/3, tool_candidates/2,
+                          metatask_parameters/2, metatask_level_parameters/2, parameter_info/2, option_candidates/3, tool_candidates/2,
                           material_candidates/1, parameter_value/3, metatask_assert/3, first_subtask/2,
                           successor/3, workflow_steps/2, subtask_grounds/2, mat_to_vel_f/4, process_setting/5,
                           coverage_policy/3, labels/2]).
@@ -46,7 +46,8 @@ test(requirements) :-
     iri(sft:'CuttingDepth', C), iri(sft:'Finish', F),
     Ps == [C, F],
     iri(sft:'Sander', Sander),
-    once(metatask_requirement(M, nrp:hasTool, Sander)).
+    once(metatask_requirement(M, nrp:hasTool, Sander)),
+    metatask_level_parameters(M, [C]).
 
 test(tools_satisfy_the_tbox) :-
     sanding(M),

@@ -5,16 +5,16 @@ sander held in front of its gripper, a curved rotor-blade section with seeded su
 ::
 
     from nrp.sim.cells.blade import BladeCell
-    cell = BladeCell(seed=0)                  # defects seeded by the seed
+    cell = BladeCell(seed=0)                  # 6 defects seeded by the seed (defects=N: N of them)
     cell.defects                               # [Defect(kind='dent', center=(x, y), radius=..., depth=...), ...]
     cell.surface.height(x, y)                  # the true surface (world z, metres) with its defects
     ctl = cell.controller()                    # a Controller on the cell's initial state
     cell.workpieces                            # {"BladeSection_0": Workpiece(...), "TestPanel_0": ...}
 
-The tool: a sander (a 2.5 kg housing and a pad of diameter :data:`PAD_DIAMETER`) fixed to the
-gripper's housing, the TCP site moved to the pad's face; the F/T sensor at the flange measures
-the contact force. The pad diameter of the physical tool is the cell's; the knowledge base's
-tools differ in pad diameter, which the planner uses for the path spacing.
+The tool: a sander or polisher (a 0.4 kg housing and a pad, :data:`PAD_DIAMETER` unless
+``pad_diameter`` says otherwise: the assistant inserts the chosen tool's) fixed to the gripper's
+housing, the TCP site moved to the pad's face; the F/T sensor at the flange measures the contact
+force.
 
 The cell's semantic map is ``blade.ttl`` beside this file (graph ``scene/blade``, loaded by
 :meth:`BladeCell.load_map`): the two workpieces, their frames and sizes.
@@ -157,10 +157,14 @@ class BladeCell:
 
     name = SCENE
 
-    def __init__(self, seed: int = 0, defects: list[Defect] | None = None) -> None:
-        self.defects = seeded_defects(seed) if defects is None else list(defects)
+    def __init__(self, seed: int = 0, defects: list[Defect] | int | None = None,
+                 pad_diameter: float = PAD_DIAMETER) -> None:
+        if defects is None or isinstance(defects, int):
+            defects = seeded_defects(seed, 6 if defects is None else defects)
+        self.defects = list(defects)
+        self.pad_diameter = float(pad_diameter)
         self.surface = BladeSurface(self.defects)
-        self.model = _build(self.surface)
+        self.model = _build(self.surface, self.pad_diameter)
         self.data = R.home_data(self.model)
         self.workpieces = {
             "BladeSection_0": Workpiece("BladeSection_0", "blade", (
@@ -199,7 +203,7 @@ class BladeCell:
         return graph
 
 
-def _build(surface: BladeSurface) -> mujoco.MjModel:
+def _build(surface: BladeSurface, pad_diameter: float) -> mujoco.MjModel:
     spec = mujoco.MjSpec()
     spec.modelname = "blade_cell"
     R.set_recommended_options(spec)
@@ -225,7 +229,7 @@ def _build(surface: BladeSurface) -> mujoco.MjModel:
     sander = spec.body(R.GRIPPER_BASE_BODY).add_body(name="sander", pos=[0, 0, 0.0])
     sander.add_geom(name="sander_housing", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.03, 0.01],
                     pos=[0, 0, TCP_FROM_FLANGE - 0.025], mass=0.4, contype=0, conaffinity=0, rgba=[0.2, 0.3, 0.8, 1])
-    sander.add_geom(name="sander_pad", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[PAD_DIAMETER / 2, 0.005],
+    sander.add_geom(name="sander_pad", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[pad_diameter / 2, 0.005],
                     pos=[0, 0, TCP_FROM_FLANGE - 0.005], mass=0.1, rgba=[0.9, 0.5, 0.1, 1], **CONTACT)
     spec.site(R.TCP_SITE).pos = [0, 0, TCP_FROM_FLANGE]
     return spec.compile()
