@@ -16,6 +16,7 @@ Usage::
     nrp eval examples/demos --scene lab -o out/          # synthesize + execute every demo: table, CSV, plot
     nrp batch examples/demos --scene lab -o out/ --workers 2   # convert every trace, resumable
     nrp serve [--port 8000] [--data DIR] [--token T]     # the HTTP API (docs at /docs)
+    nrp assist [-o out/] [--script answers.txt] [--save state.json] [--resume state.json]   # the dialogue assistant
     nrp shadow collect -n 500 -o out/spiral.npz          # executions in the MuJoCo peg cell (sampled parameters)
     nrp shadow train out/spiral.npz -o out/models        # a shadow skill per skill of the data
     nrp shadow train out/spiral.npz -o out/models --adapter _program   # then the program-level adapter
@@ -741,6 +742,93 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 # ----------------------------------------------------------------------- main
+def _answers(args: argparse.Namespace):
+    """The user's answers: the script's lines, else standard input (the terminal: with a prompt)."""
+    if args.script:
+        try:
+            lines = Path(args.script).read_text("utf-8").splitlines()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise UsageError(f"{args.script}: {exc}") from None
+        for line in lines:
+            if line.strip().startswith("#"):
+                continue
+            print(f"> {line}")
+            yield line
+        return
+    if sys.stdin.isatty():
+        try:
+            import readline  # noqa: F401  (line editing and history for input())
+        except ImportError:
+            pass
+        while True:
+            try:
+                yield input("> ")
+            except EOFError:
+                print()
+                return
+    for line in sys.stdin:
+        print(f"> {line.rstrip()}")
+        yield line.rstrip("\n")
+
+
+def cmd_assist(args: argparse.Namespace) -> int:
+    from nrp.synth.assist import Assistant
+    from nrp.synth.assist.speech import speech_to_text, text_to_speech
+
+    say = text_to_speech() if args.speak else None
+    listen = speech_to_text() if args.listen else None
+    resumed = None
+    if args.resume:
+        try:
+            resumed = json.loads(Path(args.resume).read_text("utf-8"))
+        except (OSError, ValueError) as exc:
+            raise UsageError(f"{args.resume}: {exc}") from None
+
+    def show(lines: list[str], question) -> None:
+        for line in lines:
+            print(f"assistant: {line}")
+            if say:
+                say(line)
+        if question is not None:
+            print(f"assistant: {question.text()}")
+            if say:
+                say(question.prompt)
+
+    with KnowledgeBase() as kb:
+        assistant = Assistant(kb, seed=args.seed, defects=args.defects)
+        if resumed is not None:
+            try:
+                session = assistant.restore(resumed)
+            except (KeyError, TypeError, ValueError, PrologError) as exc:
+                raise UsageError(f"{args.resume}: not a saved assistant session ({exc})") from None
+            show([], session.pending)
+        else:
+            session, reply = assistant.start()
+            show(reply.messages, reply.question)
+        answers = iter(listen, None) if listen else _answers(args)
+        while session.pending is not None:
+            text = next(answers, None)
+            if text is None:
+                break
+            reply = assistant.answer(session, text)
+            show(reply.messages, reply.question)
+        state = session.to_json()
+        if args.save:
+            _write(Path(args.save), json.dumps(state, indent=1) + "\n")
+            print(f"wrote {args.save}")
+        if args.output and session.program is not None:
+            out = Path(args.output)
+            Program.from_json(session.program["program"]).save(out / "program.json")
+            _write(out / "program.txt", session.program["text"])
+            _write(out / "session.json", json.dumps(state, indent=1) + "\n")
+            print(f"wrote {out / 'program.json'}, {out / 'program.txt'}, {out / 'session.json'}")
+    if session.state == "asking":
+        print("nrp: the answers ended before the task was done" + ("" if args.save else " (--save keeps the session)"),
+              file=sys.stderr)
+        return 1
+    return 0 if session.state == "done" else 1
+
+
 def _output_file(parser: argparse.ArgumentParser, *flags: str, **kwargs) -> None:
     """Add an option naming a file the command writes; :func:`check_outputs` makes sure its
     folder exists before the command runs (nrp writes files, it never creates their folders)::
@@ -952,6 +1040,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --simulate: candidate task sequences evaluated per trace (default 4)")
     p.add_argument("--retry-failed", action="store_true", help="convert failed traces again")
     p.set_defaults(func=cmd_batch)
+
+    p = sub.add_parser("assist", help="the interactive assistant: a sanding or polishing program made in a dialogue, "
+                                      "planned from a scan, simulated and executed in the blade cell")
+    p.add_argument("--seed", type=int, default=0, help="the cell's seed: where its defects are (default 0)")
+    p.add_argument("--defects", type=int, default=6, help="defects on the blade section (default 6)")
+    p.add_argument("--script", metavar="FILE", help="answers one per line (# comments), instead of the terminal")
+    _output_file(p, "--save", metavar="STATE.json", help="save the session when the answers end (resume it later)")
+    p.add_argument("--resume", metavar="STATE.json", help="go on with a session saved by --save")
+    _output_folder(p, "-o", "--output", help="folder for program.json, program.txt and session.json")
+    p.add_argument("--speak", action="store_true", help="speak the questions (optional plug-in: pyttsx3)")
+    p.add_argument("--listen", action="store_true", help="hear the answers (optional plug-in: SpeechRecognition)")
+    p.set_defaults(func=cmd_assist)
 
     p = sub.add_parser("serve", help="run the HTTP API (FastAPI under uvicorn; OpenAPI docs at /docs)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")

@@ -21,7 +21,13 @@ Endpoints (OpenAPI at ``/docs`` and ``/openapi.json``):
   ``POST /v1/optimizations``: optimise a stored program (SPI) as a background job;
   ``GET /v1/jobs``, ``GET /v1/jobs/{id}``: jobs with state and progress;
   ``POST /v1/jobs/{id}/cancel``;
-- ``POST /v1/query``: a Prolog goal, answered under the sandbox.
+- ``POST /v1/query``: a Prolog goal, answered under the sandbox;
+- ``POST /v1/assist/sessions``: a dialogue with the interactive assistant (a sanding or polishing
+  program for the blade cell); ``GET /v1/assist/sessions``, ``GET /v1/assist/sessions/{id}``
+  (state, question, messages, transcript, runs, program); ``POST /v1/assist/sessions/{id}/answers``
+  ``{"text": ..., "wait": s}``: the answer is worked on in a worker (perception, planning,
+  simulation and execution are long), the session ``working`` meanwhile; ``wait`` seconds (at most
+  60) the request waits for the next question.
 
 How it holds up:
 
@@ -277,6 +283,20 @@ class OptimizationRequest(BaseModel):
     seed: int = 0
 
 
+class AssistSessionRequest(BaseModel):
+    """A new dialogue with the assistant over the blade cell."""
+
+    seed: int = Field(0, ge=0, le=1_000_000, description="the cell's seed: where its defects are")
+    defects: int = Field(6, ge=1, le=8, description="defects on the blade section")
+
+
+class AssistAnswer(BaseModel):
+    """The user's answer to the session's pending question, in free text."""
+
+    text: str = Field(max_length=2000, description="e.g. 'point two millimetres', 'Use an orbital sander.'")
+    wait: float = Field(0.0, ge=0, le=60, description="seconds to wait for the assistant's reply (0: answer at once)")
+
+
 class QueryRequest(BaseModel):
     """A Prolog goal for the knowledge base, answered under the sandbox."""
 
@@ -330,6 +350,8 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
         state = app.state
         state.started = time.time()
         state.store = Store(data / "nrp.sqlite3")
+        state.store.interrupt_sessions("The server restarted before I finished with your last answer: "
+                                       "please answer again.")
         state.pool = WorkerPool(workers)
         state.runner = JobRunner(state.store, state.pool)
         state.kb = await run_in_threadpool(KnowledgeBase)
@@ -516,9 +538,109 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
         under library(sandbox) and the limits given."""
         return await _safe_query(request.app.state, body)
 
+    # ---------------------------------------------------------- assistant
+    @routes.post("/assist/sessions", status_code=201, tags=["assistant"],
+                 openapi_extra=_body_schema(AssistSessionRequest))
+    async def start_session(request: Request,
+                            body: AssistSessionRequest = Depends(_json_body(AssistSessionRequest))) -> dict[str, Any]:
+        """A new dialogue: the session with the assistant's first question."""
+        state = request.app.state
+        key = state.store.new_session_id()
+        output = await _in_worker(state, tasks.assist_start, session_id=key, seed=body.seed, defects=body.defects)
+        await run_in_threadpool(state.store.add_session, key, data=output["session"], reply=output["reply"],
+                                state=output["session"]["state"])
+        return await _session_view(state, key)
+
+    @routes.get("/assist/sessions", tags=["assistant"])
+    async def list_sessions(request: Request, limit: int = Query(100, ge=1, le=1000)) -> dict[str, Any]:
+        return {"sessions": await run_in_threadpool(request.app.state.store.sessions, limit)}
+
+    @routes.get("/assist/sessions/{session_id}", tags=["assistant"])
+    async def get_session(request: Request, session_id: str) -> dict[str, Any]:
+        """A session: state (asking, working, done, failed), question, last messages, transcript, runs,
+        program id."""
+        return await _session_view(request.app.state, _checked_id(session_id, "s", "path.session_id"))
+
+    @routes.post("/assist/sessions/{session_id}/answers", status_code=202, tags=["assistant"],
+                 openapi_extra=_body_schema(AssistAnswer))
+    async def answer_session(request: Request, session_id: str,
+                             body: AssistAnswer = Depends(_json_body(AssistAnswer))) -> JSONResponse:
+        """Answer the pending question; 202 while the assistant works on it (poll the session), 200
+        with the next question when it finished within ``wait`` seconds; 409 if the session is
+        working on an answer already or is over."""
+        state = request.app.state
+        key = _checked_id(session_id, "s", "path.session_id")
+        view = await _session_view(state, key)
+        if view["state"] != "asking":
+            raise ApiError(409, "session_busy" if view["state"] == "working" else "session_over",
+                           f"session {key} is {view['state']}: it takes no answer now", place="path.session_id")
+        row = await run_in_threadpool(state.store.session, key)
+        if not await run_in_threadpool(state.store.update_session, key, state="working", expect="asking"):
+            raise ApiError(409, "session_busy", f"session {key} is working on another answer", place="path.session_id")
+
+        def finish(output: dict[str, Any]) -> tuple[Any, dict | None]:
+            return _finish_answer(state.store, key, row, output)
+
+        job = state.runner.start("assist", {"session": key}, tasks.assist_answer,
+                                 dict(session=row["data"], text=body.text), finish)
+        await run_in_threadpool(state.store.update_session, key, state="working", job=job)
+        deadline = time.monotonic() + body.wait
+        view = await _session_view(state, key)
+        while view["state"] == "working" and time.monotonic() < deadline:
+            await asyncio.sleep(0.1)
+            view = await _session_view(state, key)
+        return JSONResponse(view, status_code=202 if view["state"] == "working" else 200)
+
     app.include_router(open_routes)
     app.include_router(routes)
     return app
+
+
+async def _in_worker(state: Any, func: Any, **kwargs: Any) -> Any:
+    """Run ``func`` in the worker pool and wait for its result (a failure as an API error)."""
+    task = state.pool.submit(func, **kwargs)
+    try:
+        return await asyncio.wrap_future(task.future)
+    except TaskFailed as exc:
+        raise ApiError(500, exc.type, exc.message) from None
+    except (WorkerCrashed, TaskCancelled) as exc:
+        raise ApiError(503, "worker_unavailable", str(exc)) from None
+
+
+def _finish_answer(store: Store, key: str, before: dict[str, Any], output: dict[str, Any]) -> tuple[Any, dict | None]:
+    """Store what the worker made of an answer: the new state and reply, the program (as a stored
+    program of source ``assistant`` when it changed); an error leaves the session as it was."""
+    if "error" in output:
+        reply = {**before["reply"], "messages": [f"I could not go on: {output['error']['message']}"],
+                 "understood": False}
+        store.update_session(key, state="asking", reply=reply)
+        return None, output["error"]
+    data = output["session"]
+    program_id = None
+    if data.get("program") and data["program"] != before["data"].get("program"):
+        doc = data["program"]
+        program_id = store.add_program(trace=None, scene="blade", options={"session": key}, program=doc["program"],
+                                       text=doc["text"], report={"runs": data.get("runs", [])}, source="assistant")
+    store.update_session(key, state=data["state"], data=data, reply=output["reply"], program=program_id)
+    return {"session": key, "state": data["state"], "program": program_id}, None
+
+
+async def _session_view(state: Any, key: str) -> dict[str, Any]:
+    row = await run_in_threadpool(state.store.session, key)
+    if row is None:
+        raise ApiError(404, "not_found", f"no session {key}", place="path.session_id")
+    if row["state"] == "working" and row["job"]:                # a job that ended without finishing the answer
+        job = await run_in_threadpool(state.store.job, row["job"])
+        if job is not None and job["state"] in ("failed", "cancelled", "interrupted"):
+            reply = {**row["reply"], "messages": [f"The work on your answer stopped ({job['message']}): please "
+                                                  "answer again."], "understood": False}
+            await run_in_threadpool(state.store.update_session, key, state="asking", reply=reply, expect="working")
+            row = await run_in_threadpool(state.store.session, key)
+    data, reply = row["data"], row["reply"]
+    return {"id": row["id"], "state": row["state"], "question": reply.get("question") if row["state"] != "done" else None,
+            "messages": reply.get("messages", []), "understood": reply.get("understood", True),
+            "transcript": data.get("transcript", []), "runs": data.get("runs", []), "program": row["program"],
+            "job": row["job"], "created": row["created"], "updated": row["updated"]}
 
 
 _JSON_BODY = {"requestBody": {"required": True, "content": {"application/json": {

@@ -45,7 +45,7 @@ from typing import Any
 __all__ = ["ID_PATTERN", "FINAL_STATES", "Store", "check_id", "trace_key"]
 
 #: The shape of every id the store hands out: a kind letter, a dash, 32 hex digits.
-ID_PATTERN = re.compile(r"[tpj]-[0-9a-f]{32}")
+ID_PATTERN = re.compile(r"[tpjs]-[0-9a-f]{32}")
 #: Job states after which nothing changes any more.
 FINAL_STATES = frozenset({"done", "failed", "cancelled", "interrupted"})
 
@@ -62,6 +62,9 @@ CREATE TABLE IF NOT EXISTS jobs (
     id TEXT PRIMARY KEY, kind TEXT NOT NULL, state TEXT NOT NULL, params TEXT NOT NULL,
     progress REAL NOT NULL DEFAULT 0, message TEXT NOT NULL DEFAULT '',
     result TEXT, error TEXT, created REAL NOT NULL, started REAL, finished REAL);
+CREATE TABLE IF NOT EXISTS sessions (
+    id TEXT PRIMARY KEY, state TEXT NOT NULL, created REAL NOT NULL, updated REAL NOT NULL,
+    data TEXT NOT NULL, reply TEXT NOT NULL, job TEXT, program TEXT);
 """
 
 
@@ -76,7 +79,7 @@ def check_id(value: str, kind: str) -> str:
     return value
 
 
-_KIND_NAMES = {"t": "trace", "p": "program", "j": "job"}
+_KIND_NAMES = {"t": "trace", "p": "program", "j": "job", "s": "session"}
 
 
 def trace_key(data: Any) -> str:
@@ -92,6 +95,7 @@ def _dumps(value: Any) -> str:
 #: The columns of the programs and jobs tables that hold JSON.
 _PROGRAM_JSON = ("options", "program", "report")
 _JOB_JSON = ("params", "result", "error")
+_SESSION_JSON = ("data", "reply")
 
 
 def _decoded(columns: tuple[str, ...], row: sqlite3.Row) -> dict[str, Any]:
@@ -259,5 +263,59 @@ class Store:
 
 
     def counts(self) -> dict[str, int]:
-        """How many traces, programs and jobs are stored."""
-        return {table: self._run(f"SELECT count(*) FROM {table}")[0][0] for table in ("traces", "programs", "jobs")}
+        """How many traces, programs, jobs and assistant sessions are stored."""
+        return {table: self._run(f"SELECT count(*) FROM {table}")[0][0]
+                for table in ("traces", "programs", "jobs", "sessions")}
+
+    # --------------------------------------------------------- assistant sessions
+    def new_session_id(self) -> str:
+        """A fresh session id (``s-`` and a random UUID)."""
+        return "s-" + uuid.uuid4().hex
+
+    def add_session(self, key: str, *, data: dict[str, Any], reply: dict[str, Any], state: str) -> str:
+        """Store a new assistant session (its whole state ``data`` and last ``reply``); its id."""
+        now = time.time()
+        self._write("INSERT INTO sessions (id, state, created, updated, data, reply) VALUES (?,?,?,?,?,?)",
+                    (key, state, now, now, _dumps(data), _dumps(reply)))
+        return key
+
+    def session(self, key: str) -> dict[str, Any] | None:
+        """A session: ``id state created updated data reply job program``, JSON columns parsed."""
+        rows = self._run("SELECT * FROM sessions WHERE id = ?", (key,))
+        return _decoded(_SESSION_JSON, rows[0]) if rows else None
+
+    def update_session(self, key: str, *, state: str, data: dict[str, Any] | None = None,
+                       reply: dict[str, Any] | None = None, job: str | None = None, program: str | None = None,
+                       expect: str | None = None) -> bool:
+        """Change a session; with ``expect``, only if its state is ``expect`` now (a compare-and-set:
+        one answer at a time). Whether it changed."""
+        sets, params = ["state = ?", "updated = ?"], [state, time.time()]
+        for column, value in (("data", data), ("reply", reply)):
+            if value is not None:
+                sets.append(f"{column} = ?")
+                params.append(_dumps(value))
+        for column, value in (("job", job), ("program", program)):
+            if value is not None:
+                sets.append(f"{column} = ?")
+                params.append(value)
+        where, tail = "id = ?", [key]
+        if expect is not None:
+            where += " AND state = ?"
+            tail.append(expect)
+        return self._write(f"UPDATE sessions SET {', '.join(sets)} WHERE {where}", (*params, *tail)) == 1
+
+    def sessions(self, limit: int = 100) -> list[dict[str, Any]]:
+        """Session summaries (``id state created updated job program``), newest first."""
+        rows = self._run("SELECT id, state, created, updated, job, program FROM sessions ORDER BY created DESC "
+                         "LIMIT ?", (limit,))
+        return [dict(r) for r in rows]
+
+    def interrupt_sessions(self, message: str) -> list[str]:
+        """Sessions left ``working`` by a previous server go back to ``asking`` (their stored state is
+        the one before the answer), with ``message``; their ids."""
+        keys = [r["id"] for r in self._run("SELECT id FROM sessions WHERE state = 'working'")]
+        for key in keys:
+            row = self.session(key)
+            reply = {**row["reply"], "messages": [message], "understood": False}
+            self.update_session(key, state="asking", reply=reply, expect="working")
+        return keys

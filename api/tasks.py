@@ -29,7 +29,7 @@ from nrp.api.workers import TaskContext
 from nrp.formats.errors import InputError
 from nrp.kb import queries
 
-__all__ = ["convert_trace", "optimize_program", "synthesize_trace"]
+__all__ = ["assist_answer", "assist_start", "convert_trace", "optimize_program", "synthesize_trace"]
 
 
 def _scene(ctx: TaskContext, name: str):
@@ -181,3 +181,33 @@ def convert_trace(ctx: TaskContext, *, path: str, scene: str, out_dir: str, simu
     result["time"] = round(time.perf_counter() - t0, 3)
     write_outcome(outcome, out, atomic=True, extra={RESULT_FILE: json.dumps(result, indent=2) + "\n"})
     return result
+
+
+# ------------------------------------------------------------------- the assistant
+def assist_start(ctx: TaskContext, *, session_id: str, seed: int = 0, defects: int = 6) -> dict[str, Any]:
+    """A new assistant session ``session_id``: ``{"session": state, "reply": first reply}``."""
+    from nrp.synth.assist import Assistant
+
+    assistant = Assistant(ctx.kb, seed=seed, defects=defects)
+    session, reply = assistant.start(session_id)
+    state = session.to_json()
+    assistant.close(session)
+    return {"session": state, "reply": reply.to_json()}
+
+
+def assist_answer(ctx: TaskContext, *, session: dict[str, Any], text: str) -> dict[str, Any]:
+    """Restore the session, take the answer (perception, planning, simulation and execution run
+    here when the workflow reaches them), and return ``{"session": new state, "reply": ...}``, or
+    ``{"error": {...}}`` with the state unchanged if nrp could not go on."""
+    from nrp.synth.assist import Assistant
+
+    assistant = Assistant(ctx.kb, seed=session.get("seed", 0), defects=session.get("defects", 6))
+    ctx.progress(0, 1, "working on the answer")
+    restored = assistant.restore(session)
+    try:
+        reply = assistant.answer(restored, text)
+        return {"session": restored.to_json(), "reply": reply.to_json()}
+    except Exception as exc:  # any failure: report it, keep the session as it was
+        return {"session": session, "error": {"type": type(exc).__name__, "message": str(exc)}}
+    finally:
+        assistant.close(restored)

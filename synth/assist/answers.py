@@ -121,8 +121,10 @@ def _words_to_digits(text: str) -> str:
     t = re.sub(r"(\d+(?:\.\d+)?) (halves|quarters|thirds|tenths|half|quarter|third|tenth)\b( of an?\b)?",
                lambda m: f"{float(m[1]) * _FRACTIONS[m[2]]:g}", t)
     t = re.sub(r"\ban? (quarter|third|tenth)\b( of an?\b)?", lambda m: f"{_FRACTIONS[m[1]]:g}", t)
+    t = re.sub(r"(\d+) (\d+)(?:st|nd|rd|th)s?\b(?: of an?\b)?", lambda m: f"{int(m[1]) / int(m[2]):g}", t)
+    t = re.sub(r"\ban? (\d+)(?:st|nd|rd|th)\b(?: of an?\b)?", lambda m: f"{1 / int(m[1]):g}", t)   # a tenth
     t = re.sub(r"\bminus (\d)", r"-\1", t)
-    return t
+    return re.sub(r"(\d)([a-zµ%\"])", r"\1 \2", t)                     # 2mm
 
 
 def _unit_of(words: str) -> str | None:
@@ -252,9 +254,10 @@ def match_option(text: str, options: list[Option]) -> OptionAnswer:
     tokens = [w for w in _tokens(t)]
     content = [w for w in tokens if w not in _FILLER]
     partial = {}                             # words of an option's longer name ("the rotor blade")
-    for option in options:
+    for option in options:                   # names of up to 3 words ("glass fibre reinforced plastic" is no "plastic")
         names = [set(_tokens(normalise(word))) - _FILLER for word in option.words]
-        hits = max((sum(any(_similarity(c, n) >= 85 for n in name) for c in content) for name in names), default=0)
+        names = [name for name in names if len(name) <= 3]
+        hits = max((sum(any(_similarity(c, n) >= 80 for n in name) for c in content) for name in names), default=0)
         if content and hits == len(content):
             partial[option.key] = hits
     if partial:
@@ -296,6 +299,8 @@ def match_option(text: str, options: list[Option]) -> OptionAnswer:
 def _similarity(a: str, b: str) -> float:
     """0..100: the better of rapidfuzz's ratio and a Damerau-Levenshtein similarity (a swap of two
     letters is one typo)."""
+    if len(a) == len(b) and sorted(a) == sorted(b) and DamerauLevenshtein.distance(a, b) == 1:
+        return 90.0                          # two neighbouring letters swapped ("yse")
     return max(fuzz.ratio(a, b), 100.0 * DamerauLevenshtein.normalized_similarity(a, b))
 
 

@@ -56,7 +56,7 @@ from nrp.kb.bridge import KnowledgeBase
 from nrp.sim.cells.blade import SCENE, BladeCell
 from nrp.sim.coverage import meander, path_quality, region_around
 from nrp.sim.perception import DefectRegion, SurfaceModel, detect_defects, scan
-from nrp.synth.assist.answers import Option, match_option, parse_quantity
+from nrp.synth.assist.answers import Option, OptionAnswer, QuantityAnswer, match_option, parse_quantity
 from nrp.synth.assist.program import TreatmentPlan, run_treatment, treatment_program
 
 __all__ = ["Assistant", "Question", "Reply", "Session"]
@@ -240,19 +240,56 @@ class Assistant:
     def _options(self, iris: list[str]) -> tuple[Option, ...]:
         return tuple(Option(iri, self._words(iri)) for iri in iris)
 
+    def understand(self, question: Question, text: str) -> OptionAnswer | QuantityAnswer:
+        """``text`` parsed as an answer to ``question``, nothing asserted: an option (its IRI in
+        ``choice``) or a quantity in the question's unit (``value``); ``ok`` False for a re-ask."""
+        if question.kind == "option":
+            return match_option(text, list(self._options([iri for iri, _ in question.options])))
+        return parse_quantity(text, question.unit or "", question.min, question.max)
+
+    def question(self, metatask_type: str, slot: str) -> Question:
+        """The question the assistant asks for ``slot`` (``type``, ``workpiece``, ``material``,
+        ``tool``, ``parameter:<IRI>``, ``adapt:<IRI>``) of a metatask of ``metatask_type``."""
+        graph = "assist/question"
+        self.kb.unload(graph)
+        m = queries.metatask_new(self.kb, graph)
+        queries.metatask_assert(self.kb, graph, m, "type", metatask_type)
+        try:
+            session = Session("question", m)
+            kind, _, arg = slot.partition(":")
+            if kind == "type":
+                return self._option_question(slot, "What task do you want me to help with?", queries.metatask_types(self.kb))
+            if kind == "workpiece":
+                return self._option_question(slot, "Which workpiece should I work on?",
+                                             queries.workpiece_candidates(self.kb, m, SCENE_GRAPH))
+            if kind == "material":
+                return self._option_question(slot, "Please specify the material of the workpiece.",
+                                             queries.material_candidates(self.kb))
+            if kind == "tool":
+                return self._option_question(slot, "What tool should the robot use?", queries.tool_candidates(self.kb, m))
+            if kind == "adapt":
+                label = queries.parameter_info(self.kb, arg)["label"]
+                return self._option_question(slot, f"Should I change the {label}?", [NRP + "Yes", NRP + "No"])
+            try:
+                self._ask_parameter(session, arg)
+            except _Ask as ask:
+                return ask.question
+            raise ValueError(f"no question for slot {slot!r}")
+        finally:
+            self.kb.unload(graph)
+
     def _ground(self, session: Session, question: Question, text: str) -> list[str] | None:
         """Parse ``text`` for ``question`` and assert it; the confirmations, or None after a re-ask."""
         session.answers += 1
         source = {"answer": session.answers, "text": text, "run": len(session.runs)}
         if question.kind == "option":
-            options = list(self._options([iri for iri, _ in question.options]))
-            parsed = match_option(text, options)
+            parsed = self.understand(question, text)
             if not parsed.ok:
                 self._reask(session, parsed.reason, question)
                 return None
             label = next(label for iri, label in question.options if iri == parsed.choice)
             return self._assert_choice(session, question.slot, parsed.choice, label, source)
-        parsed = parse_quantity(text, question.unit or "", question.min, question.max)
+        parsed = self.understand(question, text)
         if not parsed.ok:
             self._reask(session, parsed.reason, question)
             return None
