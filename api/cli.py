@@ -12,7 +12,8 @@ Usage::
     nrp neem ingest examples/demos/*.json                # check traces, build NEEMs
     nrp abstract demo.json [--json] [--max N]            # candidate task sequences + explanations
     nrp synth demo.json --scene lab -o out/              # a program for the lab workcell
-    nrp run program.json --scene lab [--perturb 3] [--render out.png]   # execute it in MuJoCo
+    nrp run program.json --scene lab [--perturb 3] [--render out.png]   # execute it in MuJoCo (--scene blade: the
+                                                         # assistant's cell, --perturb its seed)
     nrp eval examples/demos --scene lab -o out/          # synthesize + execute every demo: table, CSV, plot
     nrp batch examples/demos --scene lab -o out/ --workers 2   # convert every trace, resumable
     nrp serve [--port 8000] [--data DIR] [--token T]     # the HTTP API (docs at /docs)
@@ -295,6 +296,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         program = Program.load(args.program)
     except (OSError, ValueError, ProgramError) as exc:
         raise UsageError(f"{args.program}: {exc}") from None
+    if args.scene == "blade":                     # the assistant's surface-treatment cell, built in code
+        from nrp.sim.cells.blade import BladeCell
+        from nrp.synth.assist.program import run_treatment
+
+        result = run_treatment(program, BladeCell(args.perturb or 0))
+        print(json.dumps(result))
+        return 0 if result["success"] else 1
     with KnowledgeBase() as kb:
         try:
             scene = load_scene(kb, args.scene)
@@ -923,8 +931,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="execute a program (JSON) in a scene's MuJoCo physics")
     p.add_argument("program", help="a program.json (nrp-program/1)")
-    p.add_argument("--scene", required=True, help="a scene name (lab, supermarket) or a path to its .xml/.ttl")
-    p.add_argument("--perturb", type=int, metavar="SEED", help="perturb the bars and products with this seed")
+    p.add_argument("--scene", required=True, help="a scene name (lab, supermarket) or a path to its .xml/.ttl; blade: "
+                                                  "the assistant's surface-treatment cell")
+    p.add_argument("--perturb", type=int, metavar="SEED", help="perturb the bars and products with this seed "
+                                                              "(blade: the cell's seed)")
     _output_file(p, "--render", metavar="PNG", help="write an image of the final state (offscreen, OSMesa)")
     p.add_argument("--goal", metavar="REL:OBJ:TARGET",
                    help="e.g. hangs_on:HealingSalve_0:ShelfMountingBar_0 (default: inferred from the program)")

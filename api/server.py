@@ -583,7 +583,7 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
 
         job = state.runner.start("assist", {"session": key}, tasks.assist_answer,
                                  dict(session=row["data"], text=body.text), finish)
-        await run_in_threadpool(state.store.update_session, key, state="working", job=job)
+        await run_in_threadpool(state.store.update_session, key, job=job)     # the state is the job's to set now
         deadline = time.monotonic() + body.wait
         view = await _session_view(state, key)
         while view["state"] == "working" and time.monotonic() < deadline:

@@ -284,12 +284,15 @@ class Store:
         rows = self._run("SELECT * FROM sessions WHERE id = ?", (key,))
         return _decoded(_SESSION_JSON, rows[0]) if rows else None
 
-    def update_session(self, key: str, *, state: str, data: dict[str, Any] | None = None,
+    def update_session(self, key: str, *, state: str | None = None, data: dict[str, Any] | None = None,
                        reply: dict[str, Any] | None = None, job: str | None = None, program: str | None = None,
                        expect: str | None = None) -> bool:
-        """Change a session; with ``expect``, only if its state is ``expect`` now (a compare-and-set:
-        one answer at a time). Whether it changed."""
-        sets, params = ["state = ?", "updated = ?"], [state, time.time()]
+        """Change a session (what is given); with ``expect``, only if its state is ``expect`` now (a
+        compare-and-set: one answer at a time). Whether it changed."""
+        sets, params = ["updated = ?"], [time.time()]
+        if state is not None:
+            sets.append("state = ?")
+            params.append(state)
         for column, value in (("data", data), ("reply", reply)):
             if value is not None:
                 sets.append(f"{column} = ?")

@@ -11,6 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from nrp.formats.program import Program
+from nrp.formats.program_text import from_text
+
 NRP = [sys.executable, "-m", "nrp.api.cli"]
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -265,3 +268,27 @@ def test_console_on_a_terminal_has_line_editing_and_history(tmp_path):
             pass
         os.waitpid(pid, 0)
         os.close(fd)
+
+
+def test_assist_from_a_script_saves_resumes_and_writes_the_program(tmp_path):
+    first = tmp_path / "first.txt"
+    first.write_text("# the first answers\nPolish it, please.\nthirty percent\n")
+    state = tmp_path / "state.json"
+    proc = subprocess.run([*NRP, "assist", "--defects", "1", "--script", str(first), "--save", str(state)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert proc.returncode == 1 and "the answers ended before the task was done" in proc.stderr
+    assert "assistant: I've set the overlap to 30 percent." in proc.stdout
+    assert "assistant: Which workpiece should I work on? (rotor blade section, test panel)" in proc.stdout
+    rest = tmp_path / "rest.txt"
+    rest.write_text("the test panel\nsatin\nno\n")
+    out = tmp_path / "out"
+    proc = subprocess.run([*NRP, "assist", "--resume", str(state), "--script", str(rest), "-o", str(out)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=600,
+                          env={**os.environ, "MUJOCO_GL": "osmesa"})
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "assistant: The task is complete." in proc.stdout
+    program = Program.load(out / "program.json")
+    assert program.scene == "blade" and from_text((out / "program.txt").read_text()) == program
+    proc = subprocess.run([*NRP, "run", str(out / "program.json"), "--scene", "blade"], capture_output=True,
+                          text=True, cwd=ROOT, timeout=600, env={**os.environ, "MUJOCO_GL": "osmesa"})
+    assert proc.returncode == 0 and json.loads(proc.stdout)["success"] is True, proc.stdout + proc.stderr
