@@ -826,6 +826,7 @@ def cmd_assist(args: argparse.Namespace) -> int:
             print(f"wrote {args.save}")
         if args.output and session.program is not None:
             out = Path(args.output)
+            out.mkdir(parents=True, exist_ok=True)
             Program.from_json(session.program["program"]).save(out / "program.json")
             _write(out / "program.txt", session.program["text"])
             _write(out / "session.json", json.dumps(state, indent=1) + "\n")
