@@ -27,7 +27,7 @@ __all__ = ["abstraction_page", "asserted_type", "assignments", "count_classes", 
            "first_subtask", "is_class", "is_designed_object", "is_instance", "is_subclass", "labels", "load_neem",
            "material_candidates", "metatask_assert", "metatask_level_parameters", "metatask_new", "metatask_restore", "metatask_parameters", "metatask_requirements",
            "metatask_type", "metatask_types", "option_candidates", "parameter_info", "parameter_value",
-           "process_setting", "skill_parameter", "subtask_grounds", "successor", "task_info", "time_interval",
+           "process_setting", "role_parameter", "skill_parameter", "subtask_grounds", "successor", "task_info", "time_interval",
            "tool_candidates", "unload_tracks", "unload_neem", "value", "workflow_steps", "workpiece_candidates"]
 
 _OWL_NAMED_INDIVIDUAL = "http://www.w3.org/2002/07/owl#NamedIndividual"
@@ -183,6 +183,13 @@ def metatask_parameters(kb: KnowledgeBase, metatask: str) -> list[str]:
 def metatask_level_parameters(kb: KnowledgeBase, metatask: str) -> list[str]:
     """The required parameters no subtask grounds, asked before the subtasks (``metatask_level_parameters/2``)."""
     return kb.query_one("metatask_level_parameters(%s, Ps)" % _atoms(metatask))["Ps"]
+
+
+def role_parameter(kb: KnowledgeBase, metatask: str, role: str) -> str | None:
+    """The metatask's required parameter class that plays ``role`` (``nrp:LaneOverlap``,
+    ``nrp:RemovalDepth``: the class or below it), or None (``role_parameter/3``)."""
+    answer = kb.query_one("role_parameter(%s, %s, P)" % _atoms(metatask, role))
+    return None if answer is None else answer["P"]
 
 
 def metatask_restore(kb: KnowledgeBase, graph: str, metatask: str) -> None:

@@ -5,6 +5,7 @@
       metatask_requirement/3,      % +MetataskOrType, ?Property, -Class
       metatask_parameters/2,       % +Metatask, -ParameterClasses
       metatask_level_parameters/2, % +Metatask, -ParameterClasses
+      role_parameter/3,            % +Metatask, +Role, -ParameterClass
       parameter_info/2,            % +ParameterClass, -Info
       option_candidates/3,         % +Metatask, +ParameterClass, -Options
       tool_candidates/2,           % +Metatask, -Tools
@@ -118,6 +119,18 @@ metatask_parameters(M, Ps) :-
 metatask_level_parameters(M, Ps) :-
     metatask_parameters(M, All),
     findall(P, ( member(P, All), \+ rdf(_, nrp:grounds, P) ), Ps).
+
+%!  role_parameter(+Metatask, +Role, -ParameterClass) is semidet.
+%
+%   ParameterClass is the required parameter of the metatask's type that
+%   plays Role (a class below nrp:'MetataskParameter', e.g.
+%   nrp:'LaneOverlap' or nrp:'RemovalDepth'): it is Role or below it.
+
+role_parameter(M, Role0, P) :-
+    kb_iri(Role0, Role),
+    metatask_parameters(M, Ps),
+    member(P, Ps),
+    subclass_of(P, Role), !.
 
 %!  parameter_info(+ParameterClass, -Info) is det.
 %

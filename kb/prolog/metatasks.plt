@@ -4,7 +4,7 @@
 :- use_module(nrp, [nrp_load_ontologies/0, kb_unload/1, kb_load/2, kb_project/1, kb_unproject/1, with_graph/2,
                     instance_of/2]).
 :- use_module(metatasks, [metatask_types/1, metatask_new/2, metatask_type/2, metatask_requirement/3,
-                          metatask_parameters/2, metatask_level_parameters/2, parameter_info/2, option_candidates/3, tool_candidates/2,
+                          metatask_parameters/2, metatask_level_parameters/2, role_parameter/3, parameter_info/2, option_candidates/3, tool_candidates/2,
                           material_candidates/1, parameter_value/3, metatask_assert/3, first_subtask/2,
                           successor/3, workflow_steps/2, subtask_grounds/2, mat_to_vel_f/4, process_setting/5,
                           coverage_policy/3, labels/2]).
@@ -68,6 +68,15 @@ test(polishing_options) :-
     iri(sft:'GlossFinish', G), iri(sft:'SatinFinish', S),
     Os == [G, S],
     tool_candidates(M, [Tool]), iri(sft:'FoamPolisher', Tool).
+
+test(role_parameters) :-
+    sanding(M),
+    role_parameter(M, nrp:'RemovalDepth', D), iri(sft:'CuttingDepth', D),
+    \+ role_parameter(M, nrp:'LaneOverlap', _),
+    metatask_new(mt_test, P),
+    metatask_assert(mt_test, P, type(sft:'Polishing')),
+    role_parameter(P, nrp:'LaneOverlap', O), iri(sft:'PathOverlap', O),
+    \+ role_parameter(P, nrp:'RemovalDepth', _).
 
 test(parameter_info) :-
     parameter_info(sft:'CuttingDepth', info(parameter, Prompt, Unit, Min, _, _)),

@@ -37,7 +37,7 @@ from rapidfuzz import fuzz, process
 from rapidfuzz.distance import DamerauLevenshtein
 from text_to_num import alpha2digit
 
-__all__ = ["Option", "OptionAnswer", "QuantityAnswer", "is_refusal", "match_option", "normalise", "parse_quantity"]
+__all__ = ["Option", "OptionAnswer", "QuantityAnswer", "convert", "is_refusal", "match_option", "normalise", "parse_quantity"]
 
 _REFUSALS = ("i don't know", "i dont know", "don't know", "dont know", "no idea", "not sure", "dunno", "skip",
              "you decide", "you choose", "whatever", "no clue", "pass", "i can't say", "cant say", "can't say",
@@ -145,6 +145,15 @@ def _unit_of(words: str) -> str | None:
         return str(_units().parse_units(words.replace(" per ", "/")))
     except Exception:  # pint raises several kinds for unknown names
         return None
+
+
+def convert(value: float, unit: str, target: str) -> float:
+    """``value`` in ``unit`` expressed in ``target`` (pint unit names)::
+
+        convert(30, "percent", "")    # 0.3
+        convert(15, "mm/s", "m/s")    # 0.015
+    """
+    return float(_units().Quantity(float(value), unit).to(target or "dimensionless").magnitude)
 
 
 def _dimension(unit: str) -> str:

@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 
 from nrp.formats.errors import InputError
-from nrp.formats.namespaces import NRP, SFT, curie
+from nrp.formats.namespaces import NRP, curie
 from nrp.formats.program import Program
 from nrp.formats.program_text import to_text
 from nrp.kb import queries
@@ -56,7 +56,7 @@ from nrp.kb.bridge import KnowledgeBase
 from nrp.sim.cells.blade import SCENE, BladeCell
 from nrp.sim.coverage import meander, path_quality, region_around
 from nrp.sim.perception import DefectRegion, SurfaceModel, detect_defects, scan
-from nrp.synth.assist.answers import Option, OptionAnswer, QuantityAnswer, match_option, parse_quantity
+from nrp.synth.assist.answers import Option, OptionAnswer, QuantityAnswer, convert, match_option, parse_quantity
 from nrp.synth.assist.program import TreatmentPlan, run_treatment, treatment_program
 
 __all__ = ["Assistant", "Question", "Reply", "Session"]
@@ -380,6 +380,11 @@ class Assistant:
                                              queries.option_candidates(self.kb, session.metatask, parameter)))
         raise _Ask(Question(slot, "parameter", info["prompt"], unit=info["unit"], min=info["min"], max=info["max"]))
 
+    def _quantity(self, session: Session, parameter: str, target: str) -> float:
+        """The metatask's number for ``parameter`` (in the unit the knowledge base asks it in) in ``target``."""
+        unit = queries.parameter_info(self.kb, parameter)["unit"] or ""
+        return convert(float(queries.parameter_value(self.kb, session.metatask, parameter)), unit, target)
+
     def _known(self, session: Session, parameter: str) -> bool:
         return queries.parameter_value(self.kb, session.metatask, parameter) is not None
 
@@ -506,9 +511,9 @@ class Assistant:
         pad = float(queries.value(kb, tool, NRP + "padDiameter") or 0.05)
         policy, overlap = queries.coverage_policy(kb, m)
         overlap_source = f"nrp:defaultOverlap of {curie(mtype)}"
-        overlap_param = SFT + "PathOverlap"
-        if overlap_param in queries.metatask_parameters(kb, m):
-            overlap = float(queries.parameter_value(kb, m, overlap_param)) / 100.0
+        overlap_param = queries.role_parameter(kb, m, NRP + "LaneOverlap")
+        if overlap_param is not None and self._known(session, overlap_param):
+            overlap = self._quantity(session, overlap_param, "")
             overlap_source = self._source(session, "quantity", overlap_param)
         overlap = 0.5 if overlap is None else min(max(overlap, 0.0), 0.9)
         setting = queries.process_setting(kb, m)
@@ -527,8 +532,8 @@ class Assistant:
             for parameter in (NRP + "ContactForce", NRP + "ToolSpeed"):
                 if not self._known(session, parameter):
                     self._ask_parameter(session, parameter)
-            force = float(queries.parameter_value(kb, m, NRP + "ContactForce"))
-            velocity = float(queries.parameter_value(kb, m, NRP + "ToolSpeed")) / 1000.0
+            force = self._quantity(session, NRP + "ContactForce", "N")
+            velocity = self._quantity(session, NRP + "ToolSpeed", "m/s")
             force_source = (f"asked: force ({self._source(session, 'quantity', NRP + 'ContactForce')}), speed "
                             f"({self._source(session, 'quantity', NRP + 'ToolSpeed')}); no process setting applies")
         cell = self._cell(session)
@@ -539,12 +544,14 @@ class Assistant:
         region = region_around(use, pad, bounds)
         path = meander(surface, region, pad, overlap)
         quality = path_quality(path)
-        depth = queries.parameter_value(kb, m, SFT + "CuttingDepth")
+        depth_param = queries.role_parameter(kb, m, NRP + "RemovalDepth")
         passes, passes_source = 1, "one pass"
-        if depth is not None and setting is not None and setting["removal"] > 0:
-            passes = max(1, min(MAX_PASSES, math.ceil(float(depth) / 1000.0 / setting["removal"] - 1e-9)))
-            passes_source = (f"{passes} pass(es): cutting depth {float(depth):g} mm "
-                             f"({self._source(session, 'quantity', SFT + 'CuttingDepth')}) at "
+        if (depth_param is not None and self._known(session, depth_param) and setting is not None
+                and setting["removal"] > 0):
+            depth = self._quantity(session, depth_param, "m")
+            passes = max(1, min(MAX_PASSES, math.ceil(depth / setting["removal"] - 1e-9)))
+            passes_source = (f"{passes} pass(es): {curie(depth_param)} {depth * 1000:g} mm "
+                             f"({self._source(session, 'quantity', depth_param)}) at "
                              f"{setting['removal'] * 1000:g} mm a pass, at most {MAX_PASSES}")
         where = (f"{len(use)} detected defect regions" if use else "the whole surface")
         path_source = (f"meander over {where} of {curie(workpiece)} ({self._source(session, 'workpiece', workpiece)}), "
