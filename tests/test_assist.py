@@ -128,3 +128,30 @@ def test_answers_need_a_question(assistant):
     session.pending = None
     with pytest.raises(InputError, match="no question to answer"):
         assistant.answer(session, "sanding")
+
+
+def test_a_metatask_of_knowledge_alone_is_grounded_planned_and_executed(assistant, kb):
+    """Wiping (tests/data/assist/wiping.ttl, a namespace no Python knows): its own tool,
+    parameters, subtasks and workflows; the workpiece and tool follow from its TBox, the overlap
+    is used by the planner through the nrp:LaneOverlap role, the force from its process setting."""
+    wip = "http://example.org/nrp-test/wiping#"
+    kb.load(DATA / "assist" / "wiping.ttl", graph="test/wiping")
+    try:
+        session, reply = assistant.start()
+        assert wip + "Wiping" in {iri for iri, _ in reply.question.options}
+        log, reply = converse(assistant, session, reply, ["Wipe the panel down, please", "20 %", "a damp one"])
+        assert [slot for slot, _ in log] == ["type", f"parameter:{wip}StrokeOverlap", f"parameter:{wip}Wetness"]
+        assert all(understood for _, understood in log)
+        assert reply.state == "done" and reply.question is None, reply
+        facts = {(f["fact"], f["values"][0]) for f in session.facts}
+        assert ("workpiece", BLADE + "TestPanel_0") in facts and ("tool", wip + "Sponge") in facts
+        assert len(session.runs) == 1 and session.runs[0]["success"]
+        assert session.runs[0]["force_error_mean"] < 2.0
+        program = Program.from_json(session.program["program"])
+        assert from_text(session.program["text"]) == program and program.provenance.task_type == wip + "Wiping"
+        treat = program.subprograms[0].skills[2]
+        assert treat.params["force"].value == 4.0 and treat.params["vel"].value == pytest.approx(0.04)
+        assert "DampAluminiumWiping" in treat.provenance.note and "the whole surface" in treat.provenance.note
+        assert 'overlap 20 % (answer 2: "20 %")' in treat.provenance.note and "pad 70 mm" in treat.provenance.note
+    finally:
+        kb.unload("test/wiping")

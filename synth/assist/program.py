@@ -23,6 +23,12 @@ __all__ = ["TreatmentPlan", "run_treatment", "treatment_program"]
 #: How far above the path's first pose the approach stops, and how far the retract lifts (m).
 APPROACH = 0.02
 RETRACT = 0.03
+#: The contact move's speed (m/s) and the bounds of its force threshold (N; half the set-point in
+#: between). Touching faster, or stopping at a lower force, leaves an impact transient that the path
+#: skill's first ticks read as a force far above the set-point (measured in the cell: 20-37 N at
+#: 10 mm/s or a 1-2 N threshold, with set-points of 1-4 N).
+TOUCH_SPEED = 0.005
+TOUCH_FORCE = (3.0, 5.0)
 #: The bound of the path skill's deviation from the planned path along the tool axis (m).
 MAX_DEVIATION = 0.004
 
@@ -54,14 +60,14 @@ def treatment_program(plan: TreatmentPlan) -> Program:
     """The program of ``plan`` (module docs)."""
     path = [tuple(round(float(v), 6 if i < 3 else 7) for i, v in enumerate(pose)) for pose in plan.path]
     max_force = min(40.0, max(plan.force * 2.0, plan.force + 10.0))
-    touch = max(1.0, min(0.5 * plan.force, 5.0))
+    touch = max(TOUCH_FORCE[0], min(0.5 * plan.force, TOUCH_FORCE[1]))
     subprograms = []
     for k in range(plan.passes):
         skills = [
             Skill("move_linear", "approach", {"goal": _lifted(path[0], APPROACH), "vel": 0.1, "acc": 0.25},
                   Provenance(note=f"{APPROACH * 1000:.0f} mm above the path's first pose, along the surface normal")),
             Skill("move_linear_relative_contact", "touch",
-                  {"direction": (0.0, 0.0, 1.0), "max_distance": 0.04, "force_threshold": touch, "vel": 0.01,
+                  {"direction": (0.0, 0.0, 1.0), "max_distance": 0.04, "force_threshold": touch, "vel": TOUCH_SPEED,
                    "acc": 0.1}, Provenance(note="down the tool axis until the pad touches the surface")),
             Skill("follow_path_force", "treat",
                   {"path": path, "force": plan.force, "max_deviation": MAX_DEVIATION, "max_force": max_force,
@@ -84,7 +90,8 @@ def run_treatment(program: Program, cell: BladeCell) -> dict:
     defects' area the pad touched (``defect_coverage``)."""
     report = run_program(program, cell, reset=False, controller=cell.controller())
     treat = [r for r in report.skill_results if r.skill == "follow_path_force"]
-    xy = np.concatenate([r.trajectory[:, 2:4] for r in treat if r.success]) if treat else np.zeros((0, 2))
+    touched = [r.trajectory[:, 2:4] for r in treat if r.success]
+    xy = np.concatenate(touched) if touched else np.zeros((0, 2))
     failed = next((r for r in report.skill_results if not r.success), None)
     out = {"success": report.success, "failed": report.failed, "reason": failed.reason if failed else "",
            "sim_time": round(report.sim_time, 3), "wall_time": round(report.wall_time, 3),
