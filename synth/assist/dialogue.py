@@ -28,7 +28,8 @@ subtask's workflow steps run in turn, one handler per step type: ``nrp:AskUser``
 parameter the subtask grounds), ``nrp:Perceive`` (scan the workpiece, find defects),
 ``nrp:PlanPath`` (the coverage path over the defects or the whole surface, the force and speed
 from the experts' settings, ``mat_to_vel_f``, asking for them when no setting applies, and the
-program), ``nrp:SimulateProgram``, ``nrp:ExecuteProgram`` (both in the cell's physics),
+program), ``nrp:SimulateProgram`` (in the planning model: the cell with the workpiece as designed,
+no defects), ``nrp:ExecuteProgram`` (in the cell itself, the workpiece with its defects),
 ``nrp:AskFeedback`` (the done flag) and ``nrp:AskAdapt`` (change an adaptable parameter?).
 When no successor follows, the session is ``done``.
 
@@ -465,10 +466,12 @@ class Assistant:
                                              [NRP + "Yes", NRP + "No"]))
         session.adapt = None
 
-    def _cell(self, session: Session) -> BladeCell:
+    def _cell(self, session: Session, *, model: bool = False) -> BladeCell:
+        """The cell with the chosen tool's pad; ``model``: the planning model (the workpieces as
+        designed, without the defects the robot is to treat)."""
         tool = queries.value(self.kb, session.metatask, NRP + "hasTool")
         pad = float(queries.value(self.kb, tool, NRP + "padDiameter") or 0.05)
-        return BladeCell(session.seed, session.defects, pad_diameter=pad)
+        return BladeCell(session.seed, [] if model else session.defects, pad_diameter=pad)
 
     def _workpiece(self, session: Session) -> str:
         return queries.value(self.kb, session.metatask, NRP + "hasWorkpiece")
@@ -574,10 +577,11 @@ class Assistant:
         return Program.from_json(session.program["program"])
 
     def _step_SimulateProgram(self, session: Session, messages: list[str]) -> None:
-        result = run_treatment(self._program(session), self._cell(session))
+        result = run_treatment(self._program(session), self._cell(session, model=True))
         if not result["success"]:
             raise _Failed(f"The simulation failed at {result['failed']}: {result['reason']}. I stop here.")
-        self._say(session, messages, f"The simulation succeeded ({result['sim_time']:.1f} s).")
+        self._say(session, messages, f"The simulation on the workpiece's model succeeded ({result['sim_time']:.1f} s, "
+                                     f"force within {result['force_error_mean']:.1f} N of the set-point on average).")
 
     def _step_ExecuteProgram(self, session: Session, messages: list[str]) -> None:
         result = run_treatment(self._program(session), self._cell(session))
