@@ -1,13 +1,14 @@
 """The interactive assistant's perception, planning, execution and dialogue, measured.
 
-    MUJOCO_GL=osmesa .venv/bin/python bench/assistant.py [--seeds 10] [--runs 2] [--defects 3]
+    MUJOCO_GL=osmesa .venv/bin/python bench/assistant.py [--seeds 10] [--runs 2] [--defects 3] [--only PART ...]
 
 1. Defect detection over ``--seeds`` blade sections with 6 seeded defects each (dents, bumps,
    scratches of 0.3-1.5 mm): true and false positives and false negatives, with the default
    scanner (0.05 mm noise, 0.2 % lost rays) and a poor one (0.1 mm noise, 5 % lost rays).
 2. Tool-path deviation: the planned meander (over the detected defects, 50 mm pad, 50 % overlap)
    against the true surface (normal distance, defects included) and against the scanned cloud
-   (the nearest point's height): RMSE, MAE, max in mm (the seed: 0.37 / 0.35 / 1.05 mm).
+   (the nearest point's height), also outside the defects' regions and against the surface as
+   designed (no defects): RMSE, MAE, max in mm (the seed: 0.37 / 0.35 / 1.05 mm).
 3. Execution: ``--runs`` sanding programs per force set-point (10 N fine, 20 N rough fiberglass),
    each on a blade section with ``--defects`` defects: force error against the set-point on the
    path (mean and max, N, after 0.3 s of build-up) and the share of the seeded defects' area the
@@ -66,7 +67,11 @@ def deviation(seeds: int) -> None:
         steps.append(q["max_step"])
         x, y, z = path[:, 0], path[:, 1], path[:, 2]
         normal = found.surface.normal(x, y)
-        rows["true surface (with defects)"].append((z - cell.surface.height(x, y)) * normal[:, 2])
+        true = (z - cell.surface.height(x, y)) * normal[:, 2]
+        rows["true surface (with defects)"].append(true)
+        away = ~np.any([d.contains(x, y) for d in cell.defects], axis=0)
+        rows["true surface, outside defects"].append(true[away])
+        rows["as designed (no defects)"].append((z - cell.surface.nominal(x, y)) * normal[:, 2])
         _, nearest = cKDTree(cloud[:, :2]).query(path[:, :2])
         rows["scanned cloud (nearest point)"].append(z - cloud[nearest, 2])
     print(f"{'against':<32} {'RMSE':>6} {'MAE':>6} {'MAX':>6}  (RMSE over sections: mean, std)")
@@ -138,15 +143,22 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=10, help="blade sections for detection and deviation (default 10)")
     ap.add_argument("--runs", type=int, default=2, help="executions per force set-point (default 2)")
     ap.add_argument("--defects", type=int, default=3, help="defects per section in the executions (default 3)")
+    ap.add_argument("--only", nargs="+", choices=("detection", "deviation", "execution", "parser"),
+                    help="run only these parts (default all)")
     args = ap.parse_args()
+    parts = set(args.only or ("detection", "deviation", "execution", "parser"))
     os.environ.setdefault("MUJOCO_GL", "osmesa")
     load = os.getloadavg()
     print(f"load average before: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} ({os.cpu_count()} cores)")
     t0 = time.perf_counter()
-    detection(args.seeds)
-    deviation(args.seeds)
-    execution(args.runs, args.defects)
-    parser_accuracy()
+    if "detection" in parts:
+        detection(args.seeds)
+    if "deviation" in parts:
+        deviation(args.seeds)
+    if "execution" in parts:
+        execution(args.runs, args.defects)
+    if "parser" in parts:
+        parser_accuracy()
     load = os.getloadavg()
     print(f"\ntotal {time.perf_counter() - t0:.0f} s; load average after: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
 
