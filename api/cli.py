@@ -311,8 +311,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"goal: {short(goal['object'])} {goal['relation']} {short(goal['target'])}")
     print(report.summary())
     if args.render:
-        render(scene, args.render)
-        print(f"wrote {args.render}")
+        render(scene, args.render, focus=goal["object"] if goal else None)   # the product in the close-up
+        print(f"wrote {args.render} (workcell | close-up)")
     return 0 if report.success and report.task_success is not False else 1
 
 

@@ -50,9 +50,10 @@ class JobRunner:
         self.interrupted = store.interrupt_unfinished()
 
     def start(self, kind: str, params: dict[str, Any], func: Callable[..., Any], kwargs: dict[str, Any],
-              finish: Finish) -> str:
+              finish: Finish, *, finish_with_key: bool = False) -> str:
         """Record a ``queued`` job of ``kind`` (``params`` are shown to clients) and queue
-        ``func(ctx, **kwargs)``; the job's id."""
+        ``func(ctx, **kwargs)``; the job's id. With ``finish_with_key``, ``finish`` is called as
+        ``finish(output, job_id)`` (to store more of the output under the job's id)."""
         key = self.store.add_job(kind, params)
         last = [0.0, -1.0]        # time and fraction last written
 
@@ -70,7 +71,8 @@ class JobRunner:
         task = self.pool.submit(func, on_progress=on_progress, on_start=on_start, **kwargs)
         with self._lock:
             self._tasks[key] = task
-        task.future.add_done_callback(lambda future: self._done(key, task, finish))
+        done = (lambda output: finish(output, key)) if finish_with_key else finish
+        task.future.add_done_callback(lambda future: self._done(key, task, done))
         return key
 
     def cancel(self, key: str) -> bool:

@@ -21,7 +21,15 @@ Endpoints (OpenAPI at ``/docs`` and ``/openapi.json``):
   ``POST /v1/optimizations``: optimise a stored program (SPI) as a background job;
   ``GET /v1/jobs``, ``GET /v1/jobs/{id}``: jobs with state and progress;
   ``POST /v1/jobs/{id}/cancel``;
-- ``POST /v1/query``: a Prolog goal, answered under the sandbox.
+- ``POST /v1/query``: a Prolog goal, answered under the sandbox;
+- for the workbench page (:mod:`nrp.api.workbench`, served at ``/``):
+  ``GET /v1/examples``, ``POST /v1/examples/{name}``: the bundled demonstrations, stored as traces;
+  ``GET /v1/traces/{id}/timeline`` and ``/poses``: a trace's states, actions and objects, its
+  tracked positions; ``GET /v1/traces/{id}/abstraction``: the candidate task sequences with
+  their proofs (or why there is none); ``POST /v1/programs/validate``: parse edited program text;
+  ``POST /v1/programs/{id}/edits``: store it as a new program; ``POST /v1/runs``: execute a
+  stored program in its scene as a job (kind ``run``), its frames at
+  ``GET /v1/jobs/{id}/frames/{n}``.
 
 How it holds up:
 
@@ -48,8 +56,9 @@ How it holds up:
   ``max_body`` bytes get 413; a connection that has not sent its request head within
   ``header_timeout`` seconds is closed. Ids are made by the server and checked against
   a strict pattern before use; no client string becomes a file path. With a token
-  (``--token`` or ``NRP_API_TOKEN``) every endpoint but ``/v1/health`` and the API docs
-  (``/docs``, ``/openapi.json``) needs ``Authorization: Bearer <token>`` (the scheme in
+  (``--token`` or ``NRP_API_TOKEN``) every endpoint but ``/v1/health``, the API docs
+  (``/docs``, ``/openapi.json``) and the workbench's page and static files (``/``,
+  ``/static/...``: no data in them) needs ``Authorization: Bearer <token>`` (the scheme in
   any case, the token compared in constant time), checked before the body is read.
 - **Errors** are JSON ``{"error": {"type", "message", ...}}``, with ``place`` naming the
   part of the request that is wrong where there is one (``"body.scene"``,
@@ -79,17 +88,20 @@ from typing import Any, Literal
 from fastapi import APIRouter, Depends, FastAPI, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, PlainTextResponse
+from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from pydantic import BaseModel, Field, ValidationError, field_validator
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
-from nrp.api import tasks
+from nrp.api import tasks, views, workbench
 from nrp.api.jobs import JobRunner
 from nrp.api.store import Store, check_id
 from nrp.api.workers import TaskCancelled, TaskFailed, WorkerCrashed, WorkerPool
 from nrp.formats.errors import InputError, NrpError, Unavailable
 from nrp.formats.json_text import parse_json
+from nrp.formats.program import Program, diff
+from nrp.formats.program_text import from_text, outline, to_text
+from nrp.formats.values import ProgramError
 from nrp.formats.trace import TraceError
 from nrp.formats.trace_reader import load_trace
 from nrp.kb.bridge import KnowledgeBase
@@ -102,8 +114,10 @@ __all__ = ["ApiError", "HeaderDeadline", "ServerProcess", "create_app", "default
 DEFAULT_MAX_BODY = 16 * 1024 * 1024
 MAX_GOAL_LENGTH = 10_000
 DEFAULT_HEADER_TIMEOUT = 10.0
-#: Paths answered without the token: liveness and the API's own description.
-OPEN_PATHS = frozenset({"/v1/health", "/docs", "/docs/oauth2-redirect", "/redoc", "/openapi.json"})
+#: Paths answered without the token: liveness, the API's own description and the workbench page.
+OPEN_PATHS = frozenset({"/v1/health", "/docs", "/docs/oauth2-redirect", "/openapi.json", "/", "/favicon.ico"})
+#: Path prefixes answered without the token: the workbench's and the API docs' static files.
+OPEN_PREFIXES = ("/static/",)
 
 
 def default_data_dir() -> Path:
@@ -172,7 +186,8 @@ class _BodyLimit:
 
 
 class _TokenCheck:
-    """ASGI middleware: with a token set, every path but :data:`OPEN_PATHS` needs
+    """ASGI middleware: with a token set, every path but :data:`OPEN_PATHS` (and those under
+    :data:`OPEN_PREFIXES`) needs
     ``Authorization: Bearer <token>`` (the scheme in any case, RFC 7235); checked before
     anything of the request body is read, so a client without the token learns nothing
     from how its body would have been parsed."""
@@ -182,7 +197,8 @@ class _TokenCheck:
         self.expected = token.encode("utf-8")
 
     async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
-        if scope["type"] != "http" or scope["path"] in OPEN_PATHS or self._authorized(scope):
+        path = scope.get("path", "")
+        if scope["type"] != "http" or path in OPEN_PATHS or path.startswith(OPEN_PREFIXES) or self._authorized(scope):
             await self.app(scope, receive, send)
             return
         response = JSONResponse({"error": {"type": "unauthorized", "place": "header.authorization",
@@ -293,6 +309,30 @@ class QueryRequest(BaseModel):
         return goal
 
 
+class ProgramTextRequest(BaseModel):
+    """Program text (the ``nrp-program/1`` text form) to parse; with ``base``, the changes from that
+    stored program."""
+
+    text: str = Field(description="the program as text (GET /v1/programs/{id}/text), edited")
+    base: str | None = Field(None, description="a program id (p-...) to compare with")
+
+
+class EditRequest(BaseModel):
+    """Edited program text, stored as a new program whose parent is the program edited."""
+
+    text: str = Field(description="the program as text, edited")
+
+
+class RunRequest(BaseModel):
+    """Execute a stored program in its scene's physics (``nrp run``), filmed."""
+
+    program: str = Field(description="a program id (p-...)")
+    perturb_seed: int | None = Field(None, ge=0, le=2**31 - 1, description="perturb the scene with this seed "
+                                     "(bars and products shifted by up to 1 cm); null: the nominal scene")
+    render: bool = Field(True, description="render frames of the execution (workcell | close-up on the product)")
+    fps: float = Field(2.0, gt=0, le=10, description="frames per simulated second")
+
+
 def _json_body(model: type[BaseModel]) -> Any:
     """A dependency giving the request body as ``model``: the JSON read as strictly as a trace
     (``nrp.formats.json_text.parse_json``: no duplicate keys, NaN, over-long integers or deep nesting),
@@ -350,8 +390,10 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
             state.kb.close()
             state.store.close()
 
-    app = FastAPI(title="nrp", version="1", lifespan=lifespan,
-                  description="Knowledge-driven robot program synthesis: traces, programs, jobs, queries.")
+    app = FastAPI(title="nrp", version="1", lifespan=lifespan, docs_url=None, redoc_url=None,
+                  description="Knowledge-driven robot program synthesis: traces, programs, jobs, queries. "
+                              "The workbench page is at /.")
+    workbench.mount(app)        # /, /static/..., /docs from the package's own files (no CDN)
     app.add_middleware(_BodyLimit, max_bytes=max_body)
     if token is not None:
         app.add_middleware(_TokenCheck, token=token)      # outermost: before the body is read
@@ -432,8 +474,10 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
 
     @routes.get("/programs/{program_id}", tags=["programs"])
     async def get_program(request: Request, program_id: str) -> dict[str, Any]:
-        """A stored program: the nrp-program/1 document, its text form and the synthesis report."""
-        return _program_view(await _program(request.app.state, program_id))
+        """A stored program: the nrp-program/1 document, its text form, the synthesis report and the
+        text's ``outline`` (each program part's lines and provenance)."""
+        row = await _program(request.app.state, program_id)
+        return {**_program_view(row), "outline": await run_in_threadpool(_outline_of, row["program"])}
 
     @routes.get("/programs/{program_id}/text", tags=["programs"], response_class=PlainTextResponse)
     async def get_program_text(request: Request, program_id: str) -> str:
@@ -507,6 +551,116 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
             raise ApiError(409, "job_finished", f"job {job['id']} is {job['state']}: nothing to cancel",
                            place="path.job_id")
         return await run_in_threadpool(state.store.job, job["id"])
+
+    # ---------------------------------------------------------- workbench
+    @routes.get("/examples", tags=["workbench"])
+    async def list_examples() -> dict[str, Any]:
+        """The bundled demonstrations (``examples/demos``) the workbench offers to pick from."""
+        return {"examples": workbench.examples()}
+
+    @routes.post("/examples/{name}", status_code=201, tags=["workbench"])
+    async def store_example(request: Request, name: str) -> JSONResponse:
+        """Store a bundled demonstration as a trace (as POST /v1/traces with its file); 201 if new."""
+        path = workbench.example_path(name)
+        if path is None:
+            raise ApiError(404, "not_found", f"no bundled demonstration {name!r}: see GET /v1/examples",
+                           place="path.name")
+        data = _parse_trace_text(await run_in_threadpool(path.read_bytes))
+        key, created, summary = await _store_trace(request.app.state, data)
+        return JSONResponse({"id": key, "created": created, **summary}, status_code=201 if created else 200)
+
+    @routes.get("/traces/{trace_id}/timeline", tags=["workbench"])
+    async def trace_timeline(request: Request, trace_id: str) -> dict[str, Any]:
+        """A stored trace laid out in time: objects and agents (types as CURIEs), states (relations
+        with their roles, start and end in s) and the NEEM's actions (recorded and anonymous) with
+        the trace states of their initial, runtime and terminal situations."""
+        data = await _trace_document(request.app.state, trace_id)
+        return {"id": trace_id, **await run_in_threadpool(views.trace_timeline, data)}
+
+    @routes.get("/traces/{trace_id}/poses", tags=["workbench"])
+    async def trace_poses(request: Request, trace_id: str,
+                          max_samples: int = Query(300, ge=2, le=10_000)) -> dict[str, Any]:
+        """The tracked positions (m) of every frame of a stored trace over time (s), thinned to
+        ``max_samples`` per track."""
+        data = await _trace_document(request.app.state, trace_id)
+        return {"id": trace_id, **await run_in_threadpool(views.trace_poses, data, max_samples)}
+
+    @routes.get("/traces/{trace_id}/abstraction", tags=["workbench"])
+    async def trace_abstraction(request: Request, trace_id: str,
+                                max_candidates: int = Query(20, ge=1, le=200)) -> dict[str, Any]:
+        """Why these tasks: the trace's candidate task sequences, most specific first, each task with
+        its action, parameters and proof (which condition held in which situation, from which trace
+        states), as ``nrp abstract --json``; or ``failure``: the action no task fits and, per task
+        type, the condition that failed. ``descriptions`` says what each task type does. Computed
+        by a worker (it needs a knowledge base with the trace's NEEM)."""
+        state = request.app.state
+        data = await _trace_document(state, trace_id)
+        result = await _in_pool(state, tasks.abstract_trace, trace=data, max_candidates=max_candidates)
+        return {"id": trace_id, **result}
+
+    @routes.post("/programs/validate", tags=["workbench"], openapi_extra=_body_schema(ProgramTextRequest))
+    async def validate_program(request: Request,
+                               body: ProgramTextRequest = Depends(_json_body(ProgramTextRequest))) -> dict[str, Any]:
+        """Parse program text (``nrp.formats.program_text.from_text``): 200 with the program, its
+        canonical text, outline and (with ``base``) the changed parameters; 422 ``invalid_program``
+        naming the line and column (``place`` ``body.text: line L column C``, ``line``, ``column``)
+        and the program part (``where``, e.g. ``hang/search.vel``)."""
+        base = await _program(request.app.state, body.base, place="body.base") if body.base else None
+        program = await run_in_threadpool(_parse_program_text, body.text)
+        return await run_in_threadpool(_program_check, program, base)
+
+    @routes.post("/programs/{program_id}/edits", status_code=201, tags=["workbench"],
+                 openapi_extra=_body_schema(EditRequest))
+    async def edit_program(request: Request, program_id: str,
+                           body: EditRequest = Depends(_json_body(EditRequest))) -> dict[str, Any]:
+        """Store edited program text as a new program (``source: edit``, ``parent``: the program
+        edited, same trace and scene); its text is stored in canonical form. 422 as
+        ``/programs/validate`` for text that does not parse."""
+        state = request.app.state
+        parent = await _program(state, program_id)
+        program = await run_in_threadpool(_parse_program_text, body.text)
+        check = await run_in_threadpool(_program_check, program, parent)
+        pid = await run_in_threadpool(lambda: state.store.add_program(
+            trace=parent["trace"], scene=parent["scene"], options={"edited": parent["id"]}, program=program.to_json(),
+            text=check["text"], report={"edited_from": parent["id"], "diff": check["diff"]}, source="edit",
+            parent=parent["id"]))
+        return {**_program_view(await _program(state, pid)), "outline": check["outline"], "diff": check["diff"]}
+
+    @routes.post("/runs", status_code=202, tags=["workbench"], openapi_extra=_body_schema(RunRequest))
+    async def start_run(request: Request, body: RunRequest = Depends(_json_body(RunRequest))) -> dict[str, Any]:
+        """Execute a stored program in its scene as a background job (kind ``run``): the goal is
+        inferred as by ``nrp run``. Its result: success, task success and the goal's check, the
+        per-skill table (path, skill type, outcome, start and duration in s, parameters), the
+        trace (``t`` s, TCP ``x y z`` m, ``gripper`` m, ``fx fy fz`` N, ``tx ty tz`` N m at
+        50 Hz, ``skill`` index per row) and ``frames`` ``[{number, time}]``, each a JPEG at
+        ``GET /v1/jobs/{id}/frames/{number}``."""
+        state = request.app.state
+        row = await _program(state, body.program, place="body.program")
+        scene = _checked_scene(state, row["scene"])
+        params = body.model_dump()
+
+        def finish(output: dict[str, Any], job: str) -> tuple[Any, dict | None]:
+            frames = output.pop("frames")
+            state.store.add_frames(job, frames)
+            output["frames"] = [{"number": i, "time": round(t, 4)} for i, (t, _) in enumerate(frames)]
+            return {"program": row["id"], **output}, None
+
+        job = state.runner.start("run", {**params, "scene": scene}, tasks.execute_program,
+                                 dict(program=row["program"], scene=scene, perturb_seed=body.perturb_seed,
+                                      render=body.render, fps=body.fps), finish, finish_with_key=True)
+        return await run_in_threadpool(state.store.job, job)
+
+    @routes.get("/jobs/{job_id}/frames/{number}", tags=["workbench"],
+                responses={200: {"content": {"image/jpeg": {}}, "description": "the frame"}})
+    async def get_frame(request: Request, job_id: str, number: int) -> Response:
+        """Frame ``number`` of a run job: workcell overview | close-up on the product (JPEG)."""
+        state = request.app.state
+        job = await _job(state, job_id)
+        frame = await run_in_threadpool(state.store.frame, job["id"], number)
+        if frame is None:
+            raise ApiError(404, "not_found", f"job {job['id']} has no frame {number}", place="path.number")
+        return Response(frame["body"], media_type=frame["type"],
+                        headers={"X-Frame-Time": str(frame["time"]), "Cache-Control": "private, max-age=3600"})
 
     # -------------------------------------------------------------- query
     @routes.post("/query", tags=["knowledge base"], openapi_extra=_body_schema(QueryRequest))
@@ -680,6 +834,54 @@ def _program_view(row: dict[str, Any]) -> dict[str, Any]:
                                 "program", "text", "report")}
 
 
+async def _trace_document(state: Any, trace_id: str) -> Any:
+    """The parsed JSON of a stored trace (404 if there is none)."""
+    key = _checked_id(trace_id, "t", "path.trace_id")
+    row = await run_in_threadpool(state.store.trace, key, body=True)
+    if row is None:
+        raise ApiError(404, "not_found", f"no trace {key}", place="path.trace_id")
+    return json.loads(row["body"])
+
+
+async def _in_pool(state: Any, func: Any, **kwargs: Any) -> Any:
+    """Run ``func(ctx, **kwargs)`` in the worker pool and wait for it, failures mapped to answers:
+    an ``InputError`` of the task 422, a crashed or cancelled worker 503, anything else 500."""
+    task = state.pool.submit(func, **kwargs)
+    try:
+        return await asyncio.wrap_future(task.future)
+    except TaskFailed as exc:
+        status = 422 if isinstance(exc.cause, InputError) else 500
+        place = getattr(exc.cause, "place", "") or ""
+        raise ApiError(status, "task_failed", f"{exc.type}: {exc.message}", **({"place": place} if place else {})
+                       ) from None
+    except (TaskCancelled, WorkerCrashed) as exc:
+        raise ApiError(503, "unavailable", str(exc), retry_after=1) from None
+
+
+def _parse_program_text(text: str) -> Program:
+    """``from_text`` of edited text; 422 ``invalid_program`` with the line and column."""
+    try:
+        return from_text(text, source="text")
+    except ProgramError as exc:
+        where = f": line {exc.line} column {exc.column}" if exc.line is not None else ""
+        head = f"line {exc.line}, column {exc.column}: " if exc.line is not None else ""
+        raise ApiError(422, "invalid_program", head + (f"{exc.place}: " if exc.place else "") + exc.message,
+                       place="body.text" + where, line=exc.line, column=exc.column, where=exc.place) from None
+    except ValueError as exc:
+        raise ApiError(422, "invalid_program", str(exc), place="body.text") from None
+
+
+def _program_check(program: Program, base: dict[str, Any] | None) -> dict[str, Any]:
+    """What ``/programs/validate`` answers for a parsed program (``base``: a stored program's row)."""
+    changes = diff(Program.from_json(base["program"]), program) if base is not None else []
+    return {"valid": True, "program": program.to_json(), "text": to_text(program), "outline": outline(program),
+            "skills": sum(1 for _ in program.skills()), "base": base["id"] if base else None, "diff": changes}
+
+
+def _outline_of(document: dict[str, Any]) -> list[dict[str, Any]]:
+    return outline(Program.from_json(document))
+
+
 async def _job(state: Any, job_id: str) -> dict[str, Any]:
     key = _checked_id(job_id, "j", "path.job_id")
     row = await run_in_threadpool(state.store.job, key)
@@ -718,6 +920,8 @@ def serve(host: str = "127.0.0.1", port: int = 8000, *, data_dir: str | Path | N
 
     import uvicorn
 
+    os.environ.setdefault("MUJOCO_GL", "osmesa")              # the workers render run frames offscreen
+    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)   # room for many connections
     resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
     app = create_app(data_dir, workers=workers, token=token, max_body=max_body, query_threads=query_threads,

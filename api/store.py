@@ -11,6 +11,8 @@ Usage::
     store.program(pid)["program"]                   # the nrp-program/1 document
     jid = store.add_job("synthesize", {"trace": tid, "scene": "lab"})
     store.update_job(jid, state="running", progress=0.5, message="grounding")
+    store.add_frames(jid, [(0.0, jpeg_bytes), ...])  # the rendered frames of a run job
+    store.frame(jid, 0)                              # {"time": 0.0, "type": "image/jpeg", "body": b"..."}
 
 Design:
 
@@ -62,6 +64,9 @@ CREATE TABLE IF NOT EXISTS jobs (
     id TEXT PRIMARY KEY, kind TEXT NOT NULL, state TEXT NOT NULL, params TEXT NOT NULL,
     progress REAL NOT NULL DEFAULT 0, message TEXT NOT NULL DEFAULT '',
     result TEXT, error TEXT, created REAL NOT NULL, started REAL, finished REAL);
+CREATE TABLE IF NOT EXISTS frames (
+    job TEXT NOT NULL, number INTEGER NOT NULL, time REAL NOT NULL, type TEXT NOT NULL, body BLOB NOT NULL,
+    PRIMARY KEY (job, number));
 """
 
 
@@ -249,6 +254,24 @@ class Store:
         else:
             rows = self._run("SELECT * FROM jobs WHERE state = ? ORDER BY created DESC LIMIT ?", (state, limit))
         return [_decoded(_JOB_JSON, r) for r in rows]
+
+    # ----------------------------------------------------------------- frames
+    def add_frames(self, job: str, frames: list[tuple[float, bytes]], content_type: str = "image/jpeg") -> int:
+        """Store the rendered frames of job ``job`` (``(time, image bytes)``, numbered from 0) in
+        one transaction, replacing any it had; how many."""
+        with self._lock:
+            with self._db:
+                self._db.execute("BEGIN IMMEDIATE")
+                self._db.execute("DELETE FROM frames WHERE job = ?", (job,))
+                self._db.executemany("INSERT INTO frames (job, number, time, type, body) VALUES (?,?,?,?,?)",
+                                     [(job, i, float(t), content_type, sqlite3.Binary(body))
+                                      for i, (t, body) in enumerate(frames)])
+        return len(frames)
+
+    def frame(self, job: str, number: int) -> dict[str, Any] | None:
+        """Frame ``number`` of job ``job``: ``time`` (s), content ``type`` and ``body`` bytes; None if absent."""
+        rows = self._run("SELECT time, type, body FROM frames WHERE job = ? AND number = ?", (job, number))
+        return {"time": rows[0]["time"], "type": rows[0]["type"], "body": bytes(rows[0]["body"])} if rows else None
 
     def interrupt_unfinished(self, message: str = "the server stopped before the job finished") -> list[str]:
         """Mark every ``queued`` or ``running`` job ``interrupted``; their ids."""

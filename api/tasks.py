@@ -1,5 +1,6 @@
-"""The work that runs in worker processes (:mod:`nrp.api.workers`): synthesis, optimisation and
-the conversion of one trace file for ``nrp batch``.
+"""The work that runs in worker processes (:mod:`nrp.api.workers`): synthesis, optimisation, the
+abstraction of a trace and the execution of a program in its scene (for the workbench), and the
+conversion of one trace file for ``nrp batch``.
 
 Each function takes the worker's :class:`~nrp.api.workers.TaskContext` first and returns plain
 JSON-able data, so results cross the process boundary and go into SQLite unchanged::
@@ -29,7 +30,8 @@ from nrp.api.workers import TaskContext
 from nrp.formats.errors import InputError
 from nrp.kb import queries
 
-__all__ = ["convert_trace", "optimize_program", "synthesize_trace"]
+__all__ = ["RUN_COLUMNS", "abstract_trace", "convert_trace", "execute_program", "optimize_program",
+           "synthesize_trace"]
 
 
 def _scene(ctx: TaskContext, name: str):
@@ -86,6 +88,135 @@ def synthesize_trace(ctx: TaskContext, *, trace: dict[str, Any], scene: str, sou
         _forget_demonstrations(kb)
     ctx.progress(3, 3, f"{len(outcome.programs)} program(s)")
     return {"programs": _programs_json(outcome.programs), "report": outcome.report.to_json(), "reason": outcome.reason}
+
+
+# ----------------------------------------------------------------- abstraction
+def abstract_trace(ctx: TaskContext, *, trace: dict[str, Any], max_candidates: int = 20) -> dict[str, Any]:
+    """The candidate task sequences of a trace document with their proofs
+    (:func:`nrp.synth.abstraction.abstract`, as ``nrp abstract --json``), or its failure; plus
+    ``descriptions``: each task type named (CURIE) -> its one-line ``nrp:taskDescription``."""
+    from nrp.formats.namespaces import NRP, expand
+    from nrp.formats.trace_reader import load_trace
+    from nrp.synth import neem
+    from nrp.synth.abstraction import abstract
+
+    kb = ctx.kb
+    ctx.progress(0, 2, "building the NEEM")
+    parsed = load_trace(trace, source="trace", known_class=neem.known_class_checker(kb))
+    try:
+        neem.ingest(kb, parsed)
+        ctx.progress(1, 2, "abstraction")
+        result = abstract(kb, parsed.id, max_candidates=max_candidates)
+        types = {t.type for c in result.candidates for t in c}
+        if result.failure is not None:
+            types |= {r.task_type for r in result.failure.reasons}
+        descriptions = {t: queries.value(kb, expand(t), NRP + "taskDescription") for t in sorted(types)}
+    finally:
+        _forget_demonstrations(kb)
+    ctx.progress(2, 2, f"{len(result.candidates)} candidate(s)")
+    return {**result.to_json(), "descriptions": {t: d for t, d in descriptions.items() if d}}
+
+
+# -------------------------------------------------------------------- execution
+#: The columns of an execution's trace in :func:`execute_program`'s answer (``t`` in s from the
+#: start, TCP position in m, gripper opening in m, tared wrench in N and N m).
+RUN_COLUMNS = ("t", "x", "y", "z", "gripper", "fx", "fy", "fz", "tx", "ty", "tz")
+
+
+def execute_program(ctx: TaskContext, *, program: dict[str, Any], scene: str, perturb_seed: int | None = None,
+                    render: bool = True, fps: float = 2.0) -> dict[str, Any]:
+    """Run an ``nrp-program/1`` document in ``scene``'s physics
+    (:func:`nrp.sim.skills.execute.run_program`, the goal inferred as ``nrp run`` does) and, with
+    ``render``, film it: ``fps`` pictures per simulated second (workcell | close-up on the product,
+    :mod:`nrp.sim.render`), rendered after the run.
+
+    Returns ``{"success", "task_success", "failed", "goal", "sim_time", "wall_time", "skills": [{"path",
+    "skill", "success", "reason", "start", "duration", "params", "info"}], "trace": {column: [...]}`` (the
+    :data:`RUN_COLUMNS` at the 50 Hz of the recording, and ``skill``: each row's skill index),
+    ``"frames": [(time, jpeg bytes), ...]}`` (empty without ``render``). Progress: the skills, then
+    the frames.
+    """
+    import numpy as np
+
+    from nrp.formats.program import Program
+    from nrp.formats.trajectories import COLUMNS
+    from nrp.sim.control import Controller
+    from nrp.sim.render import FilmedController, render_frames
+    from nrp.sim.skills.execute import run_program
+    from nrp.sim.skills.perturb import perturb, unperturb
+    from nrp.synth.evaluate import goal_for
+
+    source = Program.from_json(program, source="program")
+    loaded = _scene(ctx, scene)
+    if source.scene and source.scene != loaded.name:
+        raise InputError("program.scene", f"the program is for scene {source.scene!r}, not {loaded.name!r}")
+    planned = len(list(source.skills()))
+    steps = planned * (2 if render else 1)          # the skills, then the rendering (about as long)
+    unperturb(loaded)
+    loaded.reset()
+    applied = perturb(loaded, perturb_seed) if perturb_seed is not None else None
+    ctl = FilmedController(loaded, interval=1.0 / fps) if render else Controller(loaded)
+    goal = goal_for(source, loaded)
+    t0 = ctl.time
+    try:
+        report = run_program(source, loaded, reset=False, controller=ctl, goal=goal,
+                             progress=lambda i, n, path: ctx.progress(i, steps, f"skill {path}"))
+        frames = []
+        if render:
+            frames = render_frames(loaded, ctl.finish(), goal["object"] if goal else None,
+                                   progress=lambda k, n: ctx.progress(planned * (1 + k / n), steps,
+                                                                      f"rendering frame {k}/{n}"))
+    finally:
+        unperturb(loaded)
+        loaded.reset()
+    results, paths = report.skill_results, report.paths
+    keep = [COLUMNS.index(c) for c in RUN_COLUMNS[1:]]
+    columns: dict[str, list] = {c: [] for c in (*RUN_COLUMNS, "skill")}
+    for i, r in enumerate(results):
+        traj = np.asarray(r.trajectory, float).reshape(-1, len(COLUMNS))
+        if not len(traj):
+            continue
+        t = r.start_time - t0 + np.arange(len(traj)) / ctl.rate
+        columns["t"] += np.round(t, 4).tolist()
+        for name, k in zip(RUN_COLUMNS[1:], keep):
+            columns[name] += np.round(traj[:, k], 6).tolist()
+        columns["skill"] += [i] * len(traj)
+    short = lambda iri: iri.rsplit("#", 1)[-1]  # noqa: E731
+    return {
+        "scene": loaded.name, "perturb_seed": perturb_seed,
+        "perturbation": {k: np.round(v, 5).tolist() for k, v in applied.offsets.items()} if applied else None,
+        "success": report.success, "task_success": report.task_success, "failed": report.failed,
+        "goal": None if goal is None else {"relation": goal["relation"], "object": short(goal["object"]),
+                                           "target": short(goal["target"]), "holds": bool(report.goal),
+                                           "reason": report.goal.reason},
+        "sim_time": round(report.sim_time, 4), "wall_time": round(report.wall_time, 3),
+        "skills": [{"path": p, "skill": r.skill, "success": bool(r.success), "reason": r.reason,
+                    "start": round(r.start_time - t0, 4), "duration": round(r.duration, 4),
+                    "params": _plain(r.params), "info": _plain(r.info)} for p, r in zip(paths, results)],
+        "planned": planned, "trace": columns, "rate": ctl.rate,
+        "frames": frames, "views": ["workcell", f"close-up on {short(goal['object'])}" if goal else "close-up on the gripper"],
+    }
+
+
+def _plain(value: Any) -> Any:
+    """JSON-able: numpy numbers and arrays as Python numbers and lists, NaN/inf as None."""
+    import math
+
+    import numpy as np
+
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, (np.floating, float)):
+        return None if not math.isfinite(float(value)) else float(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
 
 
 # ---------------------------------------------------------------- optimisation

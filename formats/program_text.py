@@ -45,7 +45,7 @@ from nrp.formats.program import FORMAT, IRI, NAME, Program, Provenance, Skill, S
 from nrp.formats.skill_types import SKILL_TYPES
 from nrp.formats.values import UNITS, Param, ParamSpec, ProgramError, param_path
 
-__all__ = ["from_text", "to_text"]
+__all__ = ["from_text", "outline", "to_text"]
 
 _CURIE_LOCAL = r"[A-Za-z0-9_][A-Za-z0-9_.-]*"
 _INDENT = "    "
@@ -90,20 +90,50 @@ def _provenance_lines(provenance: Provenance, indent: str) -> list[str]:
 
 def to_text(program: Program) -> str:
     """The program as readable, editable text; :func:`from_text` reads it back to an equal program."""
+    return _layout(program)[0]
+
+
+def outline(program: Program) -> list[dict[str, Any]]:
+    """Where each part of :func:`to_text`'s text is, with its provenance: one entry per program,
+    subprogram and skill, in text order, ``{"kind", "path", "first", "head", "last", "provenance"}``
+    (1-based lines: ``first`` the first of its ``@provenance`` lines, ``head`` the statement's
+    first line, ``last`` the statement's last line; ``path`` ``""``, ``"sub"`` or ``"sub/skill"``).
+    What the workbench shows when the pointer rests on a line.
+
+    >>> from nrp.formats.program import Program
+    >>> [(p["kind"], p["path"], p["head"]) for p in outline(Program.load("tests/data/programs/hang.json"))][:2]
+    [('program', '', 3), ('subprogram', 'take_out', 12)]
+    """
+    return _layout(program)[1]
+
+
+def _layout(program: Program) -> tuple[str, list[dict[str, Any]]]:
+    """The text form and its :func:`outline`."""
+    spans: list[dict[str, Any]] = []
+
+    def element(kind: str, path: str, provenance: Provenance, head: list[str], indent: str) -> None:
+        first = len(lines) + 1
+        lines.extend(_provenance_lines(provenance, indent))
+        spans.append({"kind": kind, "path": path, "first": first, "head": len(lines) + 1,
+                      "last": len(lines) + len(head), "provenance": provenance.to_json()})
+        lines.extend(head)
+
     header = [f"{name}={_string(getattr(program, name))}" for name in ("scene", "robot") if getattr(program, name)]
-    lines = [f"# {FORMAT}", *_provenance_lines(program.provenance, "")]
-    lines.append(f"program {program.name}({', '.join(header)}):" if header else f"program {program.name}:")
+    lines = [f"# {FORMAT}"]
+    element("program", "", program.provenance,
+            [f"program {program.name}({', '.join(header)}):" if header else f"program {program.name}:"], "")
     if program.description:
         lines.append(_INDENT + _string(program.description))
     for sub in program.subprograms:
         task = f", task={_iri_text(sub.task)}" if sub.task else ""
-        lines += ["", *_provenance_lines(sub.provenance, _INDENT),
-                  f"{_INDENT}subprogram {sub.name}(task_type={_iri_text(sub.task_type)}{task}):"]
+        lines.append("")
+        element("subprogram", sub.name, sub.provenance,
+                [f"{_INDENT}subprogram {sub.name}(task_type={_iri_text(sub.task_type)}{task}):"], _INDENT)
         for skill in sub.skills:
-            lines += _provenance_lines(skill.provenance, 2 * _INDENT)
             args = [f"{name}={param.text()}" for name, param in skill.params.items()]
-            lines += _call(f"{skill.name} = {skill.type}", args, 2 * _INDENT)
-    return "\n".join(lines) + "\n"
+            element("skill", f"{sub.name}/{skill.name}", skill.provenance,
+                    _call(f"{skill.name} = {skill.type}", args, 2 * _INDENT), 2 * _INDENT)
+    return "\n".join(lines) + "\n", spans
 
 
 class _Token(NamedTuple):

@@ -348,8 +348,10 @@ def plot(rows: Iterable[DemoResult], path: str | Path, title: str = "") -> None:
     plt.close(fig)
 
 
-def render(scene, path: str | Path, width: int = 640, height: int = 480) -> None:
-    """Write a PNG of the scene's current state with MuJoCo's offscreen renderer.
+def render(scene, path: str | Path, focus: str | None = None, width: int = 480, height: int = 360) -> None:
+    """Write an image of the scene's current state: the workcell overview beside a close-up that
+    follows ``focus`` (the product: a body or an individual's local name or IRI; the gripper
+    if ``None``), with :func:`nrp.sim.render.save_view`.
 
     MuJoCo picks its GL backend when it is first imported: set ``MUJOCO_GL`` (``osmesa`` or
     ``egl``) before that (``nrp run --render`` does); the default here only helps if it was not
@@ -357,14 +359,6 @@ def render(scene, path: str | Path, width: int = 640, height: int = 480) -> None
     import os
 
     os.environ.setdefault("MUJOCO_GL", "osmesa")
-    import mujoco as mj
-    from PIL import Image
+    from nrp.sim.render import save_view
 
-    m = scene.model
-    width, height = min(width, m.vis.global_.offwidth), min(height, m.vis.global_.offheight)
-    renderer = mj.Renderer(m, height=height, width=width)
-    try:
-        renderer.update_scene(scene.data)
-        Image.fromarray(renderer.render()).save(str(path))
-    finally:
-        renderer.close()
+    save_view(scene, path, focus, width=width, height=height)

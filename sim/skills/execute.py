@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 from nrp.formats.trajectories import load_trajectories, save_trajectories
 from nrp.sim.control import Controller
@@ -72,7 +72,8 @@ class ExecutionReport:
 def run_program(program, scene, *, perturb_seed: int | None = None, record: bool = True,
                 goal: Mapping[str, Any] | Sequence[Mapping[str, Any]] | None = None, reset: bool = True,
                 settle: float = 0.5, perturbation: Mapping[str, float] | None = None,
-                controller: Controller | None = None) -> ExecutionReport:
+                controller: Controller | None = None,
+                progress: Callable[[int, int, str], None] | None = None) -> ExecutionReport:
     """Run ``program`` in ``scene``'s physics (module docs).
 
     Args:
@@ -85,6 +86,7 @@ def run_program(program, scene, *, perturb_seed: int | None = None, record: bool
         settle: seconds the physics runs on before the goal check.
         perturbation: keyword arguments of :func:`nrp.sim.perturb.perturb` (``bar_tip``, ``product``).
         controller: run on this controller instead of a new one (``reset`` must be False).
+        progress: called as ``progress(i, n, "subprogram/skill")`` before each of the ``n`` skills.
     """
     if program.scene and getattr(scene, "name", None) and program.scene != scene.name:
         raise ValueError(f"program {program.name!r} is for scene {program.scene!r}, not {scene.name!r}")
@@ -104,7 +106,10 @@ def run_program(program, scene, *, perturb_seed: int | None = None, record: bool
     results: list[SkillResult] = []
     paths: list[str] = []
     failed = None
-    for sub, skill in program.skills():
+    skills = list(program.skills())
+    for i, (sub, skill) in enumerate(skills):
+        if progress is not None:
+            progress(i, len(skills), f"{sub.name}/{skill.name}")
         result = execute_skill(ctl, skill)
         results.append(result)
         paths.append(f"{sub.name}/{skill.name}")
