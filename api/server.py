@@ -509,7 +509,10 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
                                  body: OptimizationRequest = Depends(_json_body(OptimizationRequest))) -> dict[str, Any]:
         """Optimise a stored program as a background job (kind ``optimize``); its result is the
         optimised program's id (stored with ``source: optimization`` and ``parent``) and the SPI
-        result."""
+        result: objective per iteration (``history``), ``initial``/``final``, each term's
+        ``parts`` before and after, the parameter ``changes`` and ``diff``, and the shadow's
+        ``predicted`` trajectories (prior, initial, optimised). The shadow program starts at the
+        robot's state in the program's scene."""
         from nrp.shadow.objectives import parse_objective
 
         state = request.app.state
@@ -527,6 +530,8 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
             return {"program": pid, "spi": output["spi"]}, None
 
         kwargs = {k: v for k, v in params.items() if k != "program"}
+        if parent["scene"] in state.scenes:           # the shadow program starts where the program does
+            kwargs["scene"] = parent["scene"]
         job = state.runner.start("optimize", params, tasks.optimize_program,
                                  dict(program=parent["program"], **kwargs), finish)
         return await run_in_threadpool(state.store.job, job)

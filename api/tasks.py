@@ -222,27 +222,80 @@ def _plain(value: Any) -> Any:
 # ---------------------------------------------------------------- optimisation
 def optimize_program(ctx: TaskContext, *, program: dict[str, Any], objective: str = "fail+cycle",
                      iterations: int = 200, starts: int = 16, freeze: list[str] | None = None,
-                     lr: float = 0.01, seed: int = 0) -> dict[str, Any]:
+                     lr: float = 0.01, seed: int = 0, scene: str | None = None) -> dict[str, Any]:
     """Shadow Program Inversion of an ``nrp-program/1`` document (``shadow.spi.optimize``).
 
     The shadow skills are the default models (``$NRP_SHADOW_MODELS`` or ``~/.cache/nrp/shadow``;
-    priors only without them). Progress is the iteration count; ``ctx.should_stop()`` ends the
-    optimisation early with what it has. Returns ``{"program": doc, "text": str, "spi":
-    SPIResult.to_json() without the program}``.
+    priors only without them). With ``scene`` (the program's scene), the shadow program starts
+    where the program does: the robot's state in the scene's initial state (home keyframe), so
+    a program whose skills have no trained model can be optimised too; without it, the start
+    is the first trained skill's. Progress is the iteration count; ``ctx.should_stop()`` ends
+    the optimisation early with what it has. Returns ``{"program": doc, "text": str, "spi":
+    SPIResult.to_json() without the program, plus "predicted": the shadow's trajectories}``
+    (:func:`_predicted`).
     """
     from nrp.formats.program import Program
     from nrp.formats.program_text import to_text
     from nrp.shadow.spi import optimize
 
     source = Program.from_json(program, source="program")
+    start = _start_row(_scene(ctx, scene)) if scene else None
 
     def progress(i: int, n: int, loss: float) -> None:
         ctx.progress(i, n, f"iteration {i}/{n}, loss {loss:.4g}")
 
     result = optimize(source, objective, iterations=iterations, starts=starts, freeze=tuple(freeze or ()),
-                      lr=lr, seed=seed, progress=progress, should_stop=ctx.should_stop)
+                      lr=lr, seed=seed, progress=progress, should_stop=ctx.should_stop, start_state=start)
     spi = {k: v for k, v in result.to_json().items() if k != "program"}
+    spi["predicted"] = _predicted(result)
+    spi["start"] = "scene" if start is not None else "models"
     return {"program": result.program.to_json(), "text": to_text(result.program), "spi": spi}
+
+
+def _start_row(scene) -> Any:
+    """(22,) the robot's state in ``scene``'s initial state, as a trajectory row
+    (:data:`nrp.formats.trajectories.COLUMNS`: no tokens, no wrench)."""
+    import numpy as np
+
+    from nrp.formats.trajectories import COLUMNS
+    from nrp.sim.control import Controller
+
+    ctl = Controller(scene, record=False)
+    row = np.zeros(len(COLUMNS))
+    row[2:9] = ctl.tcp_pose()
+    row[9:15] = scene.data.qpos[ctl.arm_qpos]
+    row[15] = ctl.gripper_opening()
+    return row
+
+
+def _predicted(result, max_rows: int = 400) -> dict[str, Any]:
+    """The shadow program's trajectories of an SPI result (``prior``, ``initial``, ``optimised``)
+    for plotting: per trajectory ``t`` (s, the predicted time: the steps' durations summed while
+    the skill runs, EOS padding dropped), TCP ``x y z`` (m), ``fx fy fz`` (N), ``success``
+    (the token), thinned to ``max_rows``."""
+    import numpy as np
+
+    from nrp.shadow.program import ShadowProgram
+
+    try:
+        dt = ShadowProgram.build(result.program).step_dt.numpy()
+    except Exception:            # no models folder that fits: a uniform step is still a picture
+        dt = None
+    out = {}
+    for key, trajectory in result.trajectories.items():
+        traj = np.asarray(trajectory, float)
+        steps = dt if dt is not None and len(dt) == len(traj) else np.full(len(traj), 0.1)
+        eos = traj[:, 0] > 0.5
+        first_eos = eos & ~np.concatenate([[False], eos[:-1]])
+        keep = ~eos | first_eos                      # a skill's last state, not its padding
+        t = np.concatenate([[0.0], np.cumsum(np.where(eos, 0.0, steps))[:-1]])
+        index = np.flatnonzero(keep)
+        if len(index) > max_rows:
+            index = index[np.unique(np.linspace(0, len(index) - 1, max_rows).round().astype(int))]
+        out[key] = {"t": np.round(t[index], 4).tolist(),
+                    **{c: np.round(traj[index, k], 6).tolist()
+                       for c, k in (("x", 2), ("y", 3), ("z", 4), ("fx", 16), ("fy", 17), ("fz", 18), ("success", 1))}}
+    return out
 
 
 # ---------------------------------------------------------------------- batch
