@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # One-command set-up of nrp on a fresh Debian/Ubuntu machine:
 #   system packages (SWI-Prolog with semweb/plunit, and swi-prolog-nox for library(editline):
-#   line editing and history in `nrp console`; OSMesa for offscreen rendering, Java for HermiT)
+#   line editing and history in `nrp console`; OSMesa for offscreen rendering, Java for HermiT,
+#   Chromium and a font for the workbench's browser test)
 #   then a virtualenv in .venv with the pinned Python packages and nrp itself (editable).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-APT_PACKAGES=(swi-prolog-core swi-prolog-core-packages swi-prolog-nox libosmesa6)
+APT_PACKAGES=(swi-prolog-core swi-prolog-core-packages swi-prolog-nox libosmesa6 chromium fonts-dejavu-core)
 command -v java >/dev/null 2>&1 || APT_PACKAGES+=(default-jre-headless)
 missing=()
 for p in "${APT_PACKAGES[@]}"; do

@@ -40,8 +40,8 @@ __all__ = ["VIEW_HEIGHT", "VIEW_WIDTH", "FilmedController", "Snapshot", "render_
 VIEW_WIDTH, VIEW_HEIGHT = 480, 360
 #: The overview camera: azimuth, elevation (degrees) and distance (m) around the table's centre.
 OVERVIEW = (150.0, -25.0, 1.7)
-#: The close-up camera around the focus: from the side and a little above, 0.45 m away.
-CLOSE_UP = (20.0, -12.0, 0.45)
+#: The close-up camera around the focus: from the side and above (into the basket, onto the bar), 0.45 m away.
+CLOSE_UP = (20.0, -30.0, 0.45)
 
 
 @dataclass(frozen=True)

@@ -178,14 +178,19 @@ function posesView() {
 
 function drawPoses(p) {
   const moving = p.tracks.filter((t) => t.moved);
-  const still = p.tracks.filter((t) => !t.moved);
+  // static frames near the motion (within 0.6 m of the moving frames' box): the floor's origin
+  // metres away would squeeze the paths into a corner
+  const lo = ["x", "y", "z"].map((k) => Math.min(...moving.flatMap((t) => t[k])) - 0.6);
+  const hi = ["x", "y", "z"].map((k) => Math.max(...moving.flatMap((t) => t[k])) + 0.6);
+  const near = (t) => ["x", "y", "z"].every((k, i) => t[k][0] >= lo[i] && t[k][0] <= hi[i]);
+  const still = p.tracks.filter((t) => !t.moved && (!moving.length || near(t)));
   const traces = moving.map((t, i) => ({
     type: "scatter3d", mode: "lines", name: t.of || t.frame, x: t.x, y: t.y, z: t.z,
     line: { width: 5, color: color(i) }, customdata: t.t,
     hovertemplate: `${t.of || t.frame}<br>t %{customdata:.2f} s<br>x %{x:.3f} m<br>y %{y:.3f} m<br>z %{z:.3f} m<extra></extra>`,
   }));
   traces.push({
-    type: "scatter3d", mode: "markers+text", name: "static frames", x: still.map((t) => t.x[0]),
+    type: "scatter3d", mode: "markers+text", name: "static frames (near the motion)", x: still.map((t) => t.x[0]),
     y: still.map((t) => t.y[0]), z: still.map((t) => t.z[0]), text: still.map((t) => t.of || t.frame),
     textfont: { size: 9, color: "#555" }, marker: { size: 3, color: "#555" },
     hovertemplate: "%{text}<br>x %{x:.3f} m<br>y %{y:.3f} m<br>z %{z:.3f} m<extra></extra>",

@@ -28,6 +28,7 @@ const OBJECTIVES = [
   { value: "cycle", label: "fast", why: "the predicted cycle time (s) only: without trained shadow skills nothing stops it from shortening motions until they fail" },
   { value: "fail+0.1*wrench", label: "reliable and gentle", why: "failure plus a tenth of the largest predicted force (N)" },
 ];
+const UNITS = { fail: "probability (0..1)", cycle: "s", path: "m", wrench: "N", contact: "N²", demo: "m" };
 const TERMS = [["fail", "failure (0..1)"], ["cycle", "cycle time (s)"], ["path", "path length (m)"], ["wrench", "peak force (N)"]];
 const GUIDED_TRAINING = { hidden: 128, layers: 4, epochs: 100, lr: 0.001, stride: 10, held_out: 0.2 };
 
@@ -303,7 +304,13 @@ function spiResult(view, job) {
   clear(view,
     el("p", {}, `Predicted objective ${spi.objective}: ${num(spi.initial, 4)} → ${num(spi.final, 4)} after `,
       `${spi.iterations} iterations from ${spi.starts} starts${spi.stopped ? " (stopped early)" : ""}.`),
-    el("div", { class: "two" }, el("div", { id: "spi-history" }), el("div", { id: "spi-parts" })),
+    el("div", { class: "two" }, el("div", { id: "spi-history" }), el("div", {}, table([
+      { head: "objective term", cell: ([k]) => k },
+      { head: "unit", cell: ([k]) => UNITS[k] || "" },
+      { head: "before", cell: ([, v]) => num(v[0], 4), class: "num" },
+      { head: "after", cell: ([, v]) => num(v[1], 4), class: "num" },
+    ], Object.entries(spi.parts), { caption: "Each term of the objective, predicted by the shadow program" }),
+    el("p", { class: "hint" }, spi.start === "scene" ? "The shadow program starts at the robot's state in the scene." : ""))),
     el("h4", {}, "Parameters: before and after"),
     changes.length ? table([
       { head: "parameter", cell: (c) => el("code", {}, c.path) },
@@ -321,12 +328,6 @@ function spiResult(view, job) {
     x: spi.history.map((_, i) => i), y: spi.history, line: { color: color(0) },
     hovertemplate: "iteration %{x}<br>objective %{y:.4f}<extra></extra>" }],
   { height: 280, xaxis: axis("iteration"), yaxis: axis(`objective ${spi.objective} (predicted)`) });
-  const parts = Object.entries(spi.parts);
-  plot(document.getElementById("spi-parts"), [
-    { type: "bar", name: "before", x: parts.map(([k]) => k), y: parts.map(([, v]) => v[0]), marker: { color: color(7) } },
-    { type: "bar", name: "after", x: parts.map(([k]) => k), y: parts.map(([, v]) => v[1]), marker: { color: color(0) } }],
-  { height: 280, barmode: "group", xaxis: axis("objective term (fail: 0..1, cycle: s, path: m, wrench: N)"),
-    yaxis: axis("predicted value") });
   const pred = spi.predicted || {};
   const curves = [["initial", "before", "dot"], ["optimised", "after", "solid"], ["prior", "prior of the optimised", "dash"]]
     .filter(([k]) => pred[k]);

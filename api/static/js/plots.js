@@ -51,7 +51,7 @@ export function gantt(node, rows, { xTitle = "time (s)", height } = {}) {
     return {
       type: "bar", orientation: "h", name: g, marker: { color: color(i), line: { color: "#333", width: 0.5 } },
       y: mine.map((r) => r.label), x: mine.map((r) => r.end - r.start), base: mine.map((r) => r.start),
-      text: mine.map((r) => r.hover), hovertemplate: "%{text}<extra></extra>",
+      hovertext: mine.map((r) => r.hover), hovertemplate: "%{hovertext}<extra></extra>", textposition: "none",
     };
   });
   return plot(node, traces, {

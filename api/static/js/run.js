@@ -137,7 +137,7 @@ async function loadFrames(jobId, frames) {
     } catch (_) {
       continue;
     }
-    if (i === 0) showFrame(0);
+    if (i === mine.index) showFrame(i);
     const every = Math.max(1, Math.round(frames.length / 16));
     if (i % every === 0) {
       mine.strip.append(el("button", { type: "button", class: "thumb", role: "listitem", onclick: () => showFrame(i),
@@ -148,9 +148,9 @@ async function loadFrames(jobId, frames) {
 }
 
 function showFrame(i) {
-  if (!player || !player.urls[i]) return;
+  if (!player) return;
   player.index = i;
-  player.img.src = player.urls[i];
+  if (player.urls[i]) player.img.src = player.urls[i];        // else shown when it has loaded
   player.img.alt = `frame ${i + 1} of ${player.frames.length} at ${num(player.frames[i].time, 1)} s`;
   player.slider.value = String(i);
   player.label.textContent = `t = ${num(player.frames[i].time, 1)} s`;
