@@ -610,7 +610,8 @@ def cmd_shadow_eval(args: argparse.Namespace) -> int:
                 plot_path = plot_path.with_name(f"{plot_path.stem}_{path.stem}{plot_path.suffix}")
             titles = [f"{'ok' if s else 'failed'}, predicted {float(p[:, 1].mean()):.2f}"
                       for s, p in zip(data.success[:k], predicted)]
-            plot_trajectories(plot_path, data.trajectories[:k].numpy(), predicted.numpy(), prior.numpy(), titles)
+            plot_trajectories(plot_path, data.trajectories[:k].numpy(), predicted.numpy(), prior.numpy(), titles,
+                              dt=data.dt)
             if not args.json:
                 print(f"wrote {plot_path}")
     if adapters:

@@ -81,6 +81,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import uuid
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any, Literal
@@ -291,6 +292,24 @@ class OptimizationRequest(BaseModel):
                               description="parameter paths subprogram/skill.param kept fixed")
     lr: float = Field(0.01, gt=0, le=10)
     seed: int = 0
+    models: str | None = Field(None, description="a finished training job (j-..., POST /v1/shadow-models) whose "
+                               "shadow skill to use; null: the default models")
+
+
+class TrainingRequest(BaseModel):
+    """The SPI wizard's dataset, training and evaluation of one skill of a stored program in its scene."""
+
+    program: str = Field(description="a program id (p-...)")
+    skill: str = Field(max_length=200, description="the skill to learn, subprogram/skill (its numeric parameters "
+                       "are drawn over their domains)")
+    executions: int = Field(24, ge=3, le=1000, description="executions in the scene (seeded perturbations)")
+    held_out: float = Field(0.25, gt=0, lt=1, description="share of the executions held out for evaluation")
+    seed: int = Field(0, ge=0, le=2**31 - 1, description="first perturbation seed and the sampling seed")
+    hidden: int = Field(128, ge=1, le=1024, description="GRU width of the adapter")
+    layers: int = Field(4, ge=1, le=8, description="GRU layers")
+    epochs: int = Field(100, ge=1, le=10_000)
+    lr: float = Field(1e-3, gt=0, le=1, description="AdamW learning rate (linear decay)")
+    stride: int = Field(10, ge=1, le=100, description="the adapter's temporal stride (steps)")
 
 
 class QueryRequest(BaseModel):
@@ -530,12 +549,57 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
                                           source="optimization", parent=parent["id"])
             return {"program": pid, "spi": output["spi"]}, None
 
-        kwargs = {k: v for k, v in params.items() if k != "program"}
+        kwargs = {k: v for k, v in params.items() if k not in ("program", "models")}
+        if body.models is not None:
+            kwargs["models"] = str(await _trained_models(state, body.models, parent))
         if parent["scene"] in state.scenes:           # the shadow program starts where the program does
             kwargs["scene"] = parent["scene"]
         job = state.runner.start("optimize", params, tasks.optimize_program,
                                  dict(program=parent["program"], **kwargs), finish)
         return await run_in_threadpool(state.store.job, job)
+
+    @routes.post("/shadow-models", status_code=202, tags=["jobs"], openapi_extra=_body_schema(TrainingRequest))
+    async def start_training(request: Request,
+                             body: TrainingRequest = Depends(_json_body(TrainingRequest))) -> dict[str, Any]:
+        """Dataset, training and evaluation of the shadow skill of one skill of a stored program
+        (job kind ``train``, :func:`nrp.api.tasks.train_shadow_skill`): the program executed in its
+        scene with seeded perturbations and the skill's parameters drawn over their domains, the
+        skill's shadow trained on all but the held-out share, then evaluated on those. Its result:
+        the executions (varied values, outcome, cycle time, peak force), the loss per epoch, the
+        held-out metrics and held-out executions against their prediction. Pass the job's id as
+        ``models`` to POST /v1/optimizations to optimise with the trained skill."""
+        state = request.app.state
+        row = await _program(state, body.program, place="body.program")
+        scene = _checked_scene(state, row["scene"])
+        skills = [f"{sub['name']}/{skill['name']}" for sub in row["program"]["subprograms"] for skill in sub["skills"]]
+        if body.skill not in skills:
+            raise ApiError(422, "invalid_request", f"body.skill: program {row['id']} has no skill {body.skill!r} "
+                           f"(skills: {', '.join(skills)})", place="body.skill")
+        params = body.model_dump()
+        folder = data / "shadow" / f"training-{uuid.uuid4().hex}"
+
+        def finish(output: dict[str, Any], job: str) -> tuple[Any, dict | None]:
+            os.replace(folder, data / "shadow" / job)      # where POST /v1/optimizations finds it
+            return {"program": row["id"], "scene": scene, **output}, None
+
+        job = state.runner.start("train", {**params, "scene": scene}, tasks.train_shadow_skill,
+                                 dict(program=row["program"], scene=scene, models=str(folder),
+                                      **{k: v for k, v in params.items() if k != "program"}),
+                                 finish, finish_with_key=True)
+        return await run_in_threadpool(state.store.job, job)
+
+    async def _trained_models(state: Any, job_id: str, parent: dict[str, Any]) -> Path:
+        """The shadow-models folder of a finished training job, for programs of its skill layout."""
+        key = _checked_id(job_id, "j", "body.models")
+        job = await run_in_threadpool(state.store.job, key)
+        if job is None or job["kind"] != "train":
+            raise ApiError(404, "not_found", f"no training job {key} (POST /v1/shadow-models)", place="body.models")
+        if job["state"] != "done":
+            raise ApiError(409, "conflict", f"training job {key} is {job['state']}, not done", place="body.models")
+        folder = data / "shadow" / key
+        if not folder.is_dir():
+            raise ApiError(404, "not_found", f"the models of training job {key} are gone", place="body.models")
+        return folder
 
     @routes.get("/jobs", tags=["jobs"])
     async def list_jobs(request: Request, state: Literal["queued", "running", "done", "failed", "cancelled",

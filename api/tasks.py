@@ -31,7 +31,7 @@ from nrp.formats.errors import InputError
 from nrp.kb import queries
 
 __all__ = ["RUN_COLUMNS", "abstract_trace", "convert_trace", "execute_program", "optimize_program",
-           "synthesize_trace", "warm_up"]
+           "synthesize_trace", "train_shadow_skill", "warm_up"]
 
 
 def _scene(ctx: TaskContext, name: str):
@@ -240,14 +240,149 @@ def _plain(value: Any) -> Any:
     return value
 
 
+# ------------------------------------------------------------- shadow training
+def train_shadow_skill(ctx: TaskContext, *, program: dict[str, Any], scene: str, skill: str, models: str,
+                       executions: int = 24, held_out: float = 0.25, seed: int = 0, hidden: int = 128,
+                       layers: int = 4, epochs: int = 100, lr: float = 1e-3, stride: int = 10,
+                       max_steps: int = 300, samples: int = 4) -> dict[str, Any]:
+    """The SPI wizard's dataset, training and evaluation for one skill of a program in its scene
+    (seed 5.1.2): execute ``program`` ``executions`` times in ``scene``'s physics, execution ``i``
+    with the scene perturbed by seed ``seed + i`` (bars and products shifted up to 1 cm) and the
+    numeric parameters of ``skill`` (``subprogram/skill``) drawn uniformly over their declared
+    domains (:func:`nrp.shadow.collect.sample_values`); train its shadow skill
+    (:func:`nrp.shadow.train.train_skill`, the adapter's ``hidden``/``layers``/``epochs``/``lr``/
+    ``stride``) on all but the ``held_out`` share, evaluate it on those
+    (:func:`nrp.shadow.train.evaluate`) and save it as ``<models>/<subprogram>.<skill>.pt`` with the
+    executions beside it (``executions.npz``, ``nrp-trajectories/1``), where
+    :func:`optimize_program` (``models=``) finds it.
+
+    Returns ``{"skill", "skill_type", "executions": [{"index", "perturb_seed", "values", "success",
+    "reached", "duration", "peak_force"}], "steps", "dt", "train": [indices], "held_out": [indices],
+    "losses": [per epoch], "metrics": evaluate(...), "samples": [{"index", "success", "executed":
+    {t, x, y, z, fx, fy, fz}, "predicted": {... and "success"}}]}``: ``samples`` held-out
+    executions, the skill's recorded steps against its shadow's prediction (t in s from the
+    skill's start, positions in m, forces in N). Progress: the executions, then the epochs.
+    """
+    import math
+    import shutil
+
+    import numpy as np
+    import torch
+
+    from nrp.formats.program import Program
+    from nrp.formats.trajectories import load_trajectories
+    from nrp.shadow.collect import Execution, sample_values, save_executions
+    from nrp.shadow.datasets import SkillDataset, data_hash, split_indices
+    from nrp.shadow.params import ParamLayout
+    from nrp.shadow.train import TrainConfig, evaluate, train_skill
+    from nrp.sim.control import Controller
+    from nrp.sim.skills.execute import run_program
+    from nrp.sim.skills.perturb import perturb, unperturb
+    from nrp.synth.evaluate import goal_for
+
+    source = Program.from_json(program, source="program")
+    paths = {f"{sub.name}/{s.name}": s for sub, s in source.skills()}
+    if skill not in paths:
+        raise InputError("skill", f"no skill {skill!r} in program {source.name!r} (skills: {', '.join(paths)})")
+    layout = ParamLayout.of(source)
+    vary = [p for p in layout.paths if p.startswith(skill + ".")
+            and np.all(np.isfinite(layout.lower[layout.slices[p]]) & np.isfinite(layout.upper[layout.slices[p]]))]
+    if not vary:
+        raise InputError("skill", f"{skill} has no numeric parameter with a declared domain to vary")
+    if executions < 3:
+        raise InputError("executions", f"need at least 3 executions (2 to train, 1 held out), got {executions}")
+    loaded = _scene(ctx, scene)
+    goal = goal_for(source, loaded)
+    rng = np.random.default_rng(seed)
+    total = executions + epochs
+    runs, rows = [], []
+    for i in range(executions):
+        values = sample_values(source, vary, rng)
+        ctx.progress(i, total, f"execution {i + 1}/{executions}")
+        unperturb(loaded)
+        loaded.reset()
+        perturb(loaded, seed + i)
+        try:
+            report = run_program(source.with_values(values), loaded, reset=False, controller=Controller(loaded),
+                                 goal=goal)
+        finally:
+            unperturb(loaded)
+            loaded.reset()
+        results = report.skill_results
+        runs.append(Execution(values, np.zeros(2), results, complete=len(results) == len(paths)))
+        mine = [r for p, r in zip(report.paths, results) if p == skill]
+        wrench = [np.abs(np.asarray(r.trajectory, float)[:, 16:19]).max() for r in results if len(r.trajectory)]
+        rows.append({"index": i, "perturb_seed": seed + i, "values": _plain(values),
+                     "success": bool(report.success and report.task_success is not False),
+                     "reached": bool(mine), "skill_success": bool(mine and mine[0].success),
+                     "failed": report.failed, "duration": round(report.sim_time, 4),
+                     "peak_force": round(float(max(wrench, default=0.0)), 3)})
+    name = paths[skill].name
+    reached = [r["index"] for r in rows if r["reached"]]
+    if len(reached) < 3:
+        raise InputError("executions", f"only {len(reached)} of {executions} executions reached {skill}: "
+                         "too few to train and hold out (more executions, or a program that gets there)")
+    folder = Path(models)
+    folder.mkdir(parents=True, exist_ok=True)
+    try:                           # a failed training leaves no folder behind
+        data_file = save_executions(folder / "executions.npz", [runs[i] for i in reached],
+                                    program=source.to_json(), scene=loaded.name, vary=vary,
+                                    perturb_seeds=[seed + i for i in reached])
+        batch = load_trajectories(data_file)
+        picked = [k for k in range(len(batch)) if batch.skill_names[k] == name]
+        data_stride = 5                                         # 50 Hz rows per step: 10 Hz
+        longest = max(len(batch.trajectory(k)) for k in picked)
+        steps = min(max_steps, math.ceil(longest / data_stride) + 1)
+        data = SkillDataset.from_batch(batch, name, steps, data_stride, data_hash(batch))
+        train, test = data.split(held_out, seed)
+        if len(train) < 2 or not len(test):
+            raise InputError("held_out", f"a held-out share of {held_out} of {len(data)} executions leaves "
+                             f"{len(train)} to train and {len(test)} to evaluate")
+        config = TrainConfig(hidden=hidden, layers=layers, epochs=epochs, lr=lr, stride=stride, seed=seed)
+        shadow, losses = train_skill(train, config, progress=lambda e, n, loss: ctx.progress(
+            executions + e, total, f"epoch {e}/{n}, loss {loss:.4g}"))
+        metrics = evaluate(shadow, test)
+        sub = skill.split("/", 1)[0]
+        shadow.save(folder / f"{sub}.{name}.pt", evaluation=metrics, scene=loaded.name, program=source.name)
+        train_ids, test_ids = split_indices(len(data), held_out, seed)
+        with torch.no_grad():
+            predicted = shadow(test.x[:samples], test.start[:samples]).numpy()
+        t = np.arange(steps) * data.dt
+        shown = []
+        for k in range(min(samples, len(test))):
+            executed = test.trajectories[k].numpy()
+            ended = np.flatnonzero(executed[:, 0] > 0.5)
+            stop = int(ended[0]) + 1 if len(ended) else steps
+            cut = lambda a, c: np.round(a[:stop, c], 6).tolist()  # noqa: E731
+            shown.append({"index": reached[int(test_ids[k])], "success": bool(test.success[k]),
+                          "executed": {"t": np.round(t[:stop], 4).tolist(), **{c: cut(executed, j) for c, j in _XYZF}},
+                          "predicted": {"t": np.round(t[:stop], 4).tolist(),
+                                        **{c: cut(predicted[k], j) for c, j in _XYZF},
+                                        "success": cut(predicted[k], 1)}})
+        ctx.progress(total, total, f"trained {skill}: held-out position RMSE {metrics['position_rmse_mm']:.1f} mm")
+        return {"skill": skill, "skill_type": data.skill_type, "vary": vary, "executions": rows,
+                "steps": steps, "dt": data.dt, "train": [reached[int(i)] for i in train_ids],
+                "held_out": [reached[int(i)] for i in test_ids], "losses": [round(v, 6) for v in losses],
+                "metrics": _plain(metrics), "samples": shown, "config": _plain(config.__dict__)}
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+
+
+#: Trajectory columns shown of a shadow skill's prediction (:data:`nrp.formats.trajectories.COLUMNS`).
+_XYZF = (("x", 2), ("y", 3), ("z", 4), ("fx", 16), ("fy", 17), ("fz", 18))
+
+
 # ---------------------------------------------------------------- optimisation
 def optimize_program(ctx: TaskContext, *, program: dict[str, Any], objective: str = "fail+cycle",
                      iterations: int = 200, starts: int = 16, freeze: list[str] | None = None,
-                     lr: float = 0.01, seed: int = 0, scene: str | None = None) -> dict[str, Any]:
+                     lr: float = 0.01, seed: int = 0, scene: str | None = None,
+                     models: str | None = None) -> dict[str, Any]:
     """Shadow Program Inversion of an ``nrp-program/1`` document (``shadow.spi.optimize``).
 
-    The shadow skills are the default models (``$NRP_SHADOW_MODELS`` or ``~/.cache/nrp/shadow``;
-    priors only without them). With ``scene`` (the program's scene), the shadow program starts
+    The shadow skills are those in the folder ``models`` (:func:`train_shadow_skill` writes one),
+    else the default models (``$NRP_SHADOW_MODELS`` or ``~/.cache/nrp/shadow``; priors only without
+    them). With ``scene`` (the program's scene), the shadow program starts
     where the program does: the robot's state in the scene's initial state (home keyframe), so
     a program whose skills have no trained model can be optimised too; without it, the start
     is the first trained skill's. Progress is the iteration count; ``ctx.should_stop()`` ends
@@ -266,9 +401,10 @@ def optimize_program(ctx: TaskContext, *, program: dict[str, Any], objective: st
         ctx.progress(i, n, f"iteration {i}/{n}, loss {loss:.4g}")
 
     result = optimize(source, objective, iterations=iterations, starts=starts, freeze=tuple(freeze or ()),
-                      lr=lr, seed=seed, progress=progress, should_stop=ctx.should_stop, start_state=start)
+                      lr=lr, seed=seed, progress=progress, should_stop=ctx.should_stop, start_state=start,
+                      models=models)
     spi = {k: v for k, v in result.to_json().items() if k != "program"}
-    spi["predicted"] = _predicted(result)
+    spi["predicted"] = _predicted(result, models)
     spi["start"] = "scene" if start is not None else "models"
     return {"program": result.program.to_json(), "text": to_text(result.program), "spi": spi}
 
@@ -289,7 +425,7 @@ def _start_row(scene) -> Any:
     return row
 
 
-def _predicted(result, max_rows: int = 400) -> dict[str, Any]:
+def _predicted(result, models: str | None = None, max_rows: int = 400) -> dict[str, Any]:
     """The shadow program's trajectories of an SPI result (``prior``, ``initial``, ``optimised``)
     for plotting: per trajectory ``t`` (s, the predicted time: the steps' durations summed while
     the skill runs, EOS padding dropped), TCP ``x y z`` (m), ``fx fy fz`` (N), ``success``
@@ -299,7 +435,7 @@ def _predicted(result, max_rows: int = 400) -> dict[str, Any]:
     from nrp.shadow.program import ShadowProgram
 
     try:
-        dt = ShadowProgram.build(result.program).step_dt.numpy()
+        dt = ShadowProgram.build(result.program, models).step_dt.numpy()
     except Exception:            # no models folder that fits: a uniform step is still a picture
         dt = None
     out = {}

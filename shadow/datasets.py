@@ -34,7 +34,7 @@ from nrp.shadow.tensors import EOS, SUCCESS, pad
 if TYPE_CHECKING:
     from nrp.shadow.program import ShadowProgram
 
-__all__ = ["ProgramDataset", "SkillDataset", "data_hash"]
+__all__ = ["ProgramDataset", "SkillDataset", "data_hash", "split_indices"]
 
 
 def data_hash(batch: TrajectoryBatch) -> str:
@@ -137,7 +137,7 @@ class SkillDataset(_Executions):
 
     def split(self, held_out: float = 0.2, seed: int = 0) -> tuple[SkillDataset, SkillDataset]:
         """``(train, held-out)``, a random split with ``held_out`` of the executions in the second."""
-        train, test = _split(len(self), held_out, seed)
+        train, test = split_indices(len(self), held_out, seed)
         return self.subset(train), self.subset(test)
 
 
@@ -154,8 +154,13 @@ def _base_values(batch: TrajectoryBatch, shadow: ShadowProgram) -> np.ndarray:
     return shadow.layout.values(shadow.program)
 
 
-def _split(n: int, held_out: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Sorted indices ``(train, held-out)`` of a random split of ``n`` with ``held_out`` in the second."""
+def split_indices(n: int, held_out: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted indices ``(train, held-out)`` of a random split of ``n`` with ``held_out`` in the second:
+    the split of :meth:`SkillDataset.split` and :meth:`ProgramDataset.split`.
+
+    >>> [i.tolist() for i in split_indices(5, 0.4, 0)]
+    [[0, 1, 3], [2, 4]]
+    """
     order = np.random.default_rng(seed).permutation(n)
     k = int(round(n * held_out))
     return np.sort(order[k:]), np.sort(order[:k])
@@ -275,5 +280,5 @@ class ProgramDataset(_Executions):
 
     def split(self, held_out: float = 0.2, seed: int = 0) -> tuple[ProgramDataset, ProgramDataset]:
         """``(train, held-out)``, a random split with ``held_out`` of the executions in the second."""
-        train, test = _split(len(self), held_out, seed)
+        train, test = split_indices(len(self), held_out, seed)
         return self.subset(train), self.subset(test)

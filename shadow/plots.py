@@ -64,23 +64,48 @@ def plot_optimization(result, path: str | Path) -> Path:
 
 
 def plot_trajectories(path: str | Path, executed: Sequence[np.ndarray], predicted: Sequence[np.ndarray],
-                      prior: Sequence[np.ndarray], titles: Sequence[str] = ()) -> Path:
-    """One panel per execution: the x-y TCP path executed (solid), predicted (dotted) and planned (dashed)."""
+                      prior: Sequence[np.ndarray], titles: Sequence[str] = (), dt: float | None = None) -> Path:
+    """One panel per execution: executed (solid), predicted (dotted) and planned (dashed). The x-y
+    TCP path (mm), or the TCP height z (mm) over time (``dt`` s per step; else over the steps)
+    for a skill that moves (almost) only vertically (a contact move: its x-y paths would be
+    dots); plain tick labels (no offset)."""
     plt = _pyplot()
     n = len(executed)
     cols = min(n, 4)
     rows = int(np.ceil(n / cols)) if n else 1
     fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 3.3 * rows), squeeze=False)
+    vertical = n > 0 and all(_vertical(t) for t in executed)
     for i, ax in enumerate(axes.flat):
         if i >= n:
             ax.axis("off")
             continue
-        ax.plot(*_xy(prior[i]), "--", color="tab:red", label="prior")
-        ax.plot(*_xy(predicted[i]), ":", color="tab:blue", lw=2, label="predicted")
-        ax.plot(*_xy(executed[i]), "-", color="k", lw=1, label="executed")
-        ax.set_aspect("equal", adjustable="datalim")
+        for curves, style, colour, width, label in ((prior, "--", "tab:red", 1, "prior"),
+                                                    (predicted, ":", "tab:blue", 2, "predicted"),
+                                                    (executed, "-", "k", 1, "executed")):
+            t = np.asarray(curves[i])
+            if vertical:
+                ax.plot(np.arange(len(t)) * (dt or 1.0), t[:, 4] * 1000, style, color=colour, lw=width, label=label)
+            else:
+                ax.plot(*_xy(t), style, color=colour, lw=width, label=label)
+        if vertical:
+            ax.set_xlabel("time (s)" if dt else "step", fontsize=7)
+            ax.set_ylabel("TCP z (mm)", fontsize=7)
+        else:
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_xlabel("TCP x (mm)", fontsize=7)
+            ax.set_ylabel("TCP y (mm)", fontsize=7)
+        ax.ticklabel_format(useOffset=False, style="plain")
         ax.set_title(titles[i] if i < len(titles) else f"execution {i}", fontsize=8)
         ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
         if i == 0:
             ax.legend(fontsize=7)
+    fig.tight_layout()
     return _save(plt, fig, path)
+
+
+def _vertical(trajectory: np.ndarray) -> bool:
+    """Whether the TCP moves (almost) only along z: x-y extent under a quarter of the z extent."""
+    t = np.asarray(trajectory)
+    xy = float(np.ptp(t[:, 2:4], axis=0).max()) if len(t) else 0.0
+    return float(np.ptp(t[:, 4])) > 4 * xy if len(t) else False

@@ -44,6 +44,7 @@ import mujoco
 from nrp.formats.namespaces import NRP, SOMA
 from nrp.sim import robot as R
 from nrp.sim.geometry import robot_bodies
+from nrp.sim.render import save_view
 from nrp.sim.skills.execute import run_program
 from nrp.sim.skills.perturb import unperturb
 from nrp.synth.abstraction import abstract
@@ -339,9 +340,10 @@ def plot(rows: Iterable[DemoResult], path: str | Path, title: str = "") -> None:
     ax.bar(x - 0.2, [s["plan_success"] * 100 for s in summary], 0.4, label="plan succ.")
     ax.bar(x + 0.2, [s["task_success"] * 100 for s in summary], 0.4, label="task succ. (simulation)")
     ax.set_xticks(x, [f"{s['variant']}\n({s['demos']} demos)" for s in summary])
-    ax.set_ylabel("%")
-    ax.set_ylim(0, 105)
-    ax.legend(loc="lower right")
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(0, 125)                                 # room above the bars for the legend
+    ax.set_yticks(range(0, 101, 20))
+    ax.legend(loc="upper center", ncol=2, frameon=False)
     ax.set_title(title or "synthesized programs per product variant")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -354,11 +356,5 @@ def render(scene, path: str | Path, focus: str | None = None, width: int = 480, 
     if ``None``), with :func:`nrp.sim.render.save_view`.
 
     MuJoCo picks its GL backend when it is first imported: set ``MUJOCO_GL`` (``osmesa`` or
-    ``egl``) before that (``nrp run --render`` does); the default here only helps if it was not
-    imported yet."""
-    import os
-
-    os.environ.setdefault("MUJOCO_GL", "osmesa")
-    from nrp.sim.render import save_view
-
+    ``egl``) before that (``nrp run --render`` does)."""
     save_view(scene, path, focus, width=width, height=height)

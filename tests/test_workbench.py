@@ -181,6 +181,44 @@ def test_a_run_job_films_the_program_and_reports_each_skill(api):
     assert api.get(f"/v1/jobs/{job['id']}/frames/{len(frames)}").status_code == 404
 
 
+def test_a_training_job_learns_a_shadow_skill_that_the_optimisation_uses(api):
+    tid = stored_hang(api)
+    program = api.post("/v1/programs", json={"trace": tid, "scene": "lab"}).json()
+    bad = api.post("/v1/shadow-models", json={"program": program["id"], "skill": "peg/nowhere"})
+    assert bad.status_code == 422 and bad.json()["error"]["place"] == "body.skill"
+    started = api.post("/v1/shadow-models", json={"program": program["id"], "skill": "insert_hole_onto_peg/search",
+                                                  "executions": 4, "held_out": 0.25, "epochs": 3, "hidden": 8,
+                                                  "layers": 1, "seed": 5})
+    assert started.status_code == 202 and started.json()["kind"] == "train"
+    job = wait_job(api, started.json()["id"])
+    assert job["state"] == "done", job
+    r = job["result"]
+    assert r["skill_type"] == "spiral_search_relative" and len(r["losses"]) == 3
+    assert [e["perturb_seed"] for e in r["executions"]] == [5, 6, 7, 8]
+    assert all(v.startswith("insert_hole_onto_peg/search.") for v in r["vary"])
+    varied = [e["values"]["insert_hole_onto_peg/search.extents_x"] for e in r["executions"]]
+    assert len(set(varied)) == 4                                           # drawn, not the program's value
+    assert len(r["held_out"]) == 1 and sorted(r["train"] + r["held_out"]) == [e["index"] for e in r["executions"]
+                                                                              if e["reached"]]
+    assert r["metrics"]["position_rmse_mm"] >= 0 and 0 <= r["metrics"]["success_accuracy"] <= 1
+    sample = r["samples"][0]
+    assert sample["index"] in r["held_out"]
+    assert sample["executed"]["t"] == sample["predicted"]["t"]
+    assert len(sample["predicted"]["z"]) == len(sample["predicted"]["t"])
+    assert abs(sample["executed"]["z"][0] - sample["predicted"]["z"][0]) < 0.05    # both start where the skill did (m)
+
+    unknown = api.post("/v1/optimizations", json={"program": program["id"], "models": "j-" + "0" * 32})
+    assert unknown.status_code == 404 and unknown.json()["error"]["place"] == "body.models"
+    skills = [f"{sub['name']}/{skill['name']}" for sub in program["program"]["subprograms"] for skill in sub["skills"]]
+    started = api.post("/v1/optimizations", json={
+        "program": program["id"], "models": job["id"], "iterations": 5, "starts": 2,
+        "freeze": [p for p in skills if p != "insert_hole_onto_peg/search"]})
+    assert started.status_code == 202, started.text
+    optimised = wait_job(api, started.json()["id"])
+    assert optimised["state"] == "done", optimised
+    assert len(optimised["result"]["spi"]["history"]) >= 1
+
+
 # ------------------------------------------------------------------------- the page
 def _browser():
     """Playwright's Chromium on Debian's chromium, or a skip saying what is missing."""
@@ -302,8 +340,31 @@ def test_the_workbench_page_walks_through_the_five_steps(server, api):
             page.click("#dataset-start")
             page.wait_for_selector("#dataset-position .main-svg")
             assert page.locator("#dataset-view table.grid tbody tr").count() == 2
+            page.check('input[name="spi-mode"][value="expert"]')      # every hyperparameter, editable
+            page.click("#tab-training")
+            for key, value in (("executions", "4"), ("held_out", "0.25"), ("epochs", "4"), ("hidden", "16"),
+                               ("layers", "1")):
+                page.fill(f"#train-{key}", value)
+            page.click("#train-start")
+            page.wait_for_selector("#training-loss .main-svg")
+            titles = page.locator("#training-loss .g-xtitle, #training-loss .g-ytitle").all_text_contents()
+            assert "epoch" in titles and any(t.startswith("loss") for t in titles), titles
+            assert page.locator("#training-view table.grid tbody tr").count() == 4
+            heads = page.locator("#training-view table.grid thead th").all_text_contents()
+            assert "extents_x (m)" in heads and "vel (m/s)" in heads, heads
+            page.screenshot(path=str(SHOTS / "5b-training.png"), full_page=True)
+            page.click("#tab-evaluation")
+            page.wait_for_selector("#eval-z .main-svg")
+            assert "TCP position RMSE" in page.locator("#evaluation-view").inner_text()
+            legend = page.locator("#eval-z .legendtext").all_text_contents()
+            assert any(t.endswith("executed") for t in legend) and any(t.endswith("predicted") for t in legend), legend
+            fits = ("(n => n.querySelector('.main-svg').getBoundingClientRect().width"
+                    " <= n.getBoundingClientRect().width + 1)(document.querySelector('#eval-z'))")
+            page.wait_for_function(fits, timeout=10_000)               # drawn while hidden, fitted when shown
+            page.screenshot(path=str(SHOTS / "5c-evaluation.png"), full_page=True)
             page.click("#tab-optimisation")
-            page.check('input[name="spi-mode"][value="expert"]')
+            trained = page.input_value("#spi-models")
+            assert trained.startswith("j-"), trained                   # SPI uses the skill just trained
             page.fill("#spi-iterations", "12")
             page.fill("#spi-starts", "2")
             page.focus("#spi-start")
@@ -311,6 +372,7 @@ def test_the_workbench_page_walks_through_the_five_steps(server, api):
             page.wait_for_selector("#spi-history .main-svg")
             status = page.locator("#spi-status").inner_text()
             optimised = re.search(r"Optimised program (p-[0-9a-f]{32})", status).group(1)
+            assert api.get(f"/v1/jobs/{status.split('job ')[-1].rstrip(').')}").json()["params"]["models"] == trained
             changed = page.locator("#spi-view table.grid").nth(1).locator("tbody tr").all_inner_texts()
             assert changed and all(r.startswith("insert_hole_onto_peg/search.") for r in changed), changed
             page.reload()                                     # the job and its result survive a reload
@@ -321,8 +383,20 @@ def test_the_workbench_page_walks_through_the_five_steps(server, api):
             page.keyboard.press("Enter")
             page.wait_for_selector("#cmp-force .main-svg")
             compared = page.locator("#reexec-view").inner_text()
+            left, right = (page.locator("#reexec-view table.grid").nth(i).bounding_box() for i in (0, 1))
+            assert left["x"] + left["width"] <= right["x"], (left, right)     # before and after side by side, apart
             assert "before" in compared and "after" in compared and "insert_hole_onto_peg/search" in compared
             page.screenshot(path=str(SHOTS / "5-optimise.png"), full_page=True)
+
+            # --- an uploaded demonstration that no task sequence explains: the failing condition per task type
+            page.click('#steps a[data-step="demo"]')
+            page.set_input_files("#trace-file", str(DEMOS / "special" / "hang_glitch_healingsalve_00.json"))
+            page.wait_for_selector("#step-demo .msg >> text=hang_glitch")
+            page.click('#steps a[data-step="why"]')
+            page.wait_for_selector("#abstraction-failure")
+            failure = page.locator("#abstraction-failure").inner_text()
+            assert "no task type fits action Action_3" in failure and "soma:Placing" in failure, failure
+            page.screenshot(path=str(SHOTS / "2-why-no-interpretation.png"))
             external = [u for u in requests if not u.startswith(server.url) and not u.startswith(("data:", "blob:"))]
             assert not external, external
             context.close()

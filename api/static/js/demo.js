@@ -81,7 +81,7 @@ async function uploadFile(file) {
 }
 
 function choose(traceId) {
-  if (traceId !== state.trace) set({ trace: traceId, program: null, run: null, optimization: null, runs: null });
+  if (traceId !== state.trace) set({ trace: traceId, program: null, run: null, optimization: null, runs: null, training: null, reexecution: null });
   show();
 }
 

@@ -1,26 +1,18 @@
 // Step 5, optimise: the seed's SPI wizard (5.1.2, Fig. 5.3) in four parts -- dataset, training,
 // evaluation, optimisation -- in a guided mode (sensible defaults, explanations) or an expert mode
-// (every setting). Each part uses the service's endpoints when they are there (GET /openapi.json
-// says which): today the optimisation (POST /v1/optimizations) and executions in the scene
-// (POST /v1/runs); dataset collection, training and evaluation of shadow skills plug into the
-// endpoints of issue #15 (see PLANNED below) once the server has them.
+// (every setting). Dataset: executions in the scene (POST /v1/runs); training and evaluation: a
+// shadow skill learnt from executions with its parameters varied (POST /v1/shadow-models);
+// optimisation: SPI (POST /v1/optimizations) with the trained skill or the default models, and
+// the before/after re-executed in the scene. Every job is followed again after a page reload.
 
-import { api, endpoints, followJob } from "./api.js";
-import { axis, color, plot } from "./plots.js";
+import { api, followJob } from "./api.js";
+import { axis, color, plot, resizePlots } from "./plots.js";
 import { drawTraces, outcomeLine, skillTable } from "./run.js";
 import { set, state } from "./state.js";
 import { clear, el, errorMessage, message, num, progressBar, table } from "./ui.js";
 
 export const id = "optimise";
 export const title = "Optimise";
-
-// The endpoints the dataset, training and evaluation parts expect (issue #15, branch closed-loop):
-export const PLANNED = {
-  collect: "/v1/datasets",                       // POST {program, executions, vary?, perturb_seed?, seed} -> job "collect"
-  dataset: "/v1/datasets/{dataset_id}",          // GET -> {executions: [...], summary, domains}
-  train: "/v1/shadow-models",                    // POST {dataset, mode, hidden, layers, epochs, lr, stride, held_out} -> job "train"
-  evaluation: "/v1/shadow-models/{model_id}/evaluation",   // GET -> {metrics, samples: [{executed, predicted}]}
-};
 
 const OBJECTIVES = [
   { value: "fail+cycle", label: "reliable and fast", why: "the predicted failure probability plus the cycle time in seconds" },
@@ -30,7 +22,7 @@ const OBJECTIVES = [
 ];
 const UNITS = { fail: "probability (0..1)", cycle: "s", path: "m", wrench: "N", contact: "N²", demo: "m" };
 const TERMS = [["fail", "failure (0..1)"], ["cycle", "cycle time (s)"], ["path", "path length (m)"], ["wrench", "peak force (N)"]];
-const GUIDED_TRAINING = { hidden: 128, layers: 4, epochs: 100, lr: 0.001, stride: 10, held_out: 0.2 };
+const GUIDED_TRAINING = { executions: 24, held_out: 0.25, hidden: 128, layers: 4, epochs: 100, lr: 0.001, stride: 10, seed: 0 };
 
 let section;
 let program = null;         // the program being optimised (GET /v1/programs/{id})
@@ -74,6 +66,7 @@ function selectTab(key) {
     t.tabIndex = on ? 0 : -1;
   });
   section.querySelectorAll('[role="tabpanel"]').forEach((p) => { p.hidden = p.id !== `panel-${key}`; });
+  resizePlots(section.querySelector(`#panel-${key}`));
 }
 
 export async function show() {
@@ -90,28 +83,20 @@ export async function show() {
     panels.forEach((p) => clear(p, errorMessage(e, "program")));
     return;
   }
-  const have = await endpoints();
-  datasetPanel(panels[0], have);
-  trainingPanel(panels[1], have);
-  evaluationPanel(panels[2], have);
+  datasetPanel(panels[0]);
+  evaluationPanel(panels[2]);
+  trainingPanel(panels[1]);
   optimisationPanel(panels[3]);
 }
 
-function needs(what, endpoint) {
-  return message("info", `${what} needs the endpoint ${endpoint} (issue #15, not on this server yet). `,
-    "Until then SPI uses the default shadow models: trained skills from $NRP_SHADOW_MODELS where there are some, ",
-    "the differentiable priors elsewhere.");
-}
-
 // ------------------------------------------------------------------ dataset
-function datasetPanel(panel, have) {
+function datasetPanel(panel) {
   const count = el("input", { type: "number", id: "dataset-count", min: "1", max: "32", value: "4", size: "4" });
   clear(panel,
     el("h3", {}, "Dataset: executions and their quality"),
     el("p", { class: "hint" }, "Shadow skills learn from executions of the program in varied conditions. Here: ",
       "executions in the scene, each with the bars and products shifted by a seed (up to 1 cm), with their outcome, ",
       "cycle time, peak force and the position and force trajectories."),
-    have.has(PLANNED.collect) ? null : needs("Collecting a training dataset with varied parameters", `POST ${PLANNED.collect}`),
     el("div", { class: "pickers" }, el("div", { class: "field" },
       el("label", { for: "dataset-count" }, "Executions (perturbation seeds 0, 1, ...)"), count,
       el("button", { type: "button", id: "dataset-start", onclick: () => collect(Number(count.value)) }, "Execute"))),
@@ -180,31 +165,141 @@ async function followRuns(jobs) {
 }
 
 // ----------------------------------------------------------------- training
-function trainingPanel(panel, have) {
+const TRAIN_FIELDS = [["executions", "executions in the scene", 1], ["held_out", "held-out share", 0.05],
+  ["hidden", "GRU width", 1], ["layers", "GRU layers", 1], ["epochs", "epochs", 1], ["lr", "learning rate", 0.0001],
+  ["stride", "adapter stride (steps)", 1], ["seed", "seed", 1]];
+
+function trainingPanel(panel) {
   const expert = mode() === "expert";
-  const fields = [["hidden", "GRU width", 1], ["layers", "GRU layers", 1], ["epochs", "epochs", 1],
-    ["lr", "learning rate", 0.0001], ["stride", "temporal stride (steps)", 1], ["held_out", "held-out fraction", 0.05]];
+  const skills = skillPaths();
+  const critical = criticalSkill(skills);
   clear(panel,
-    el("h3", {}, "Training: shadow skills"),
-    el("p", { class: "hint" }, expert ? "Every hyperparameter of the GRU adapters and their training."
-      : "Guided: the seed's adapter size (4 GRUs of 128) with a larger learning rate and linear decay over 100 epochs; " +
-        "a fifth of the executions is held out to evaluate the model."),
-    have.has(PLANNED.train) ? null : needs("Training shadow skills", `POST ${PLANNED.train}`),
-    el("form", { class: "settings", id: "training-form", onsubmit: (e) => e.preventDefault() }, fields.map(([key, label, step]) =>
+    el("h3", {}, "Training: a shadow skill"),
+    el("p", { class: "hint" }, "The shadow skill of the critical skill learns from executions of the whole program in the ",
+      "scene: each with the scene perturbed by its own seed (bars and products shifted up to 1 cm) and the skill's ",
+      "parameters drawn over their declared domains, so it sees what they do. ",
+      expert ? "Expert: every hyperparameter of the GRU adapter (Eq. 2.1, AdamW with linear decay)."
+        : "Guided: 24 executions (a quarter held out for the evaluation) and the seed's adapter, 4 GRUs of 128, " +
+          "with a larger learning rate and linear decay over 100 epochs; takes about 5 minutes on 2 cores."),
+    el("div", { class: "field" }, el("label", { for: "train-skill" }, "Skill to learn"),
+      el("select", { id: "train-skill" }, skills.map((s) => el("option", { value: s.path, selected: s === critical }, `${s.path} (${s.type})`)))),
+    el("form", { class: "settings", id: "training-form", onsubmit: (e) => e.preventDefault() }, TRAIN_FIELDS.map(([key, label, step]) =>
       el("div", { class: "field" }, el("label", { for: `train-${key}` }, label),
         el("input", { type: "number", id: `train-${key}`, value: GUIDED_TRAINING[key], step, readonly: !expert })))),
-    el("button", { type: "button", disabled: !have.has(PLANNED.train) }, "Train"),
+    el("button", { type: "button", id: "train-start", onclick: () => startTraining() }, "Collect and train"),
+    el("div", { id: "training-status", "aria-live": "polite" }),
     el("div", { id: "training-view" }));
+  if (state.training && state.training.program === state.program) followTraining(state.training.job);
+}
+
+async function startTraining() {
+  const value = (k) => Number(section.querySelector(`#train-${k}`).value);
+  const body = { program: state.program, skill: section.querySelector("#train-skill").value,
+    ...Object.fromEntries(TRAIN_FIELDS.map(([k]) => [k, value(k)])) };
+  try {
+    const job = await api("/v1/shadow-models", { body });
+    set({ training: { program: state.program, job: job.id } });
+    followTraining(job.id);
+  } catch (e) {
+    clear(section.querySelector("#training-status"), errorMessage(e, "training"));
+  }
+}
+
+async function followTraining(jobId) {
+  const status = section.querySelector("#training-status");
+  const bar = progressBar("training progress");
+  clear(status, el("p", { class: "hint" }, `job ${jobId}`), bar.node);
+  clear(section.querySelector("#training-view"));
+  const signal = { aborted: false };
+  following.push(signal);
+  try {
+    const job = await followJob(jobId, (j) => bar.update(j), signal);
+    if (!job) return;
+    if (job.state !== "done") {
+      clear(status, message("error", `The training ${job.state}: ${job.error ? job.error.message : job.message}`));
+      return;
+    }
+    clear(status, message("ok", `Shadow skill of ${job.result.skill} trained (job ${jobId}); the optimisation can use it.`));
+    if (state.training && state.training.job === jobId && !state.training.skill) set({ training: { ...state.training, skill: job.result.skill } });
+    trainingResult(job);
+    evaluationResult(job);
+    const models = section.querySelector("#spi-models");
+    if (models && ![...models.options].some((o) => o.value === jobId)) {
+      models.append(modelOption(jobId, job.result.skill));
+      models.value = jobId;
+    }
+  } catch (e) {
+    clear(status, errorMessage(e, "training"));
+  }
+}
+
+function trainingResult(job) {
+  const r = job.result;
+  const view = section.querySelector("#training-view");
+  const held = new Set(r.held_out);
+  const varied = r.vary.map((p) => p.split(".").pop());
+  const units = unitsOf(r.skill);
+  clear(view,
+    el("p", {}, `${r.executions.length} executions, ${r.train.length} to train and ${r.held_out.length} held out; `,
+      `${r.skill} (${r.skill_type}) over ${r.steps} steps of ${num(r.dt, 2)} s; adapter ${r.config.layers} × GRU ${r.config.hidden}, `,
+      `${r.config.epochs} epochs at learning rate ${r.config.lr}.`),
+    el("div", { id: "training-loss", class: "narrow" }),
+    el("div", { class: "scroll" }, table([
+      { head: "#", cell: (x) => x.index, class: "num" },
+      { head: "use", cell: (x) => (held.has(x.index) ? "held out" : x.reached ? "train" : "–") },
+      { head: "outcome", cell: (x) => el("span", { class: x.success ? "good" : "bad" }, x.success ? "achieved" : `failed${x.failed ? ` at ${x.failed}` : ""}`) },
+      { head: "cycle (s)", cell: (x) => num(x.duration, 2), class: "num" },
+      { head: "peak force (N)", cell: (x) => num(x.peak_force, 1), class: "num" },
+      ...varied.map((v, i) => ({ head: units[v] ? `${v} (${units[v]})` : v, cell: (x) => fmt(x.values[r.vary[i]]), class: "num" })),
+    ], r.executions, { caption: "The executions (each with perturbation seed = its number + the seed): use, quality and the parameters drawn" })));
+  plot(document.getElementById("training-loss"), [{ type: "scatter", mode: "lines+markers", name: "training loss",
+    x: r.losses.map((_, i) => i + 1), y: r.losses, line: { color: color(0) }, marker: { size: 4 },
+    hovertemplate: "epoch %{x}<br>loss %{y:.4g}<extra></extra>" }],
+  { height: 300, xaxis: axis("epoch"), yaxis: axis("loss (Eq. 2.1, normalised states)", { type: "log" }) });
+}
+
+// The units of a skill's parameters in the program (name -> "m/s"), as its text form writes them.
+function unitsOf(path) {
+  const [subName, skillName] = path.split("/");
+  const sub = program.program.subprograms.find((s) => s.name === subName);
+  const skill = sub && sub.skills.find((s) => s.name === skillName);
+  return Object.fromEntries(Object.entries((skill && skill.params) || {}).map(([k, p]) => [k, (p && p.unit) || ""]));
+}
+
+function fmt(v) {
+  return Array.isArray(v) ? v.map((x) => num(x, 4)).join(", ") : num(v, 4);
 }
 
 // --------------------------------------------------------------- evaluation
-function evaluationPanel(panel, have) {
-  const path = PLANNED.evaluation.replace("{model_id}", "…");
+function evaluationPanel(panel) {
   clear(panel,
     el("h3", {}, "Evaluation: held-out ground truth against prediction"),
-    el("p", { class: "hint" }, "The trained shadow skills predict held-out executions; the plots put the executed and ",
-      "predicted TCP paths and forces side by side, with the trajectory error (mm) and the success accuracy."),
-    have.has(PLANNED.evaluation) ? null : needs("Evaluating shadow skills", `GET ${path}`));
+    el("p", { class: "hint" }, "The trained shadow skill predicts the held-out executions it never saw: their recorded ",
+      "TCP path and wrist force beside the prediction, with the trajectory error and the success accuracy."),
+    el("div", { id: "evaluation-view" }, message("info", "Train a shadow skill first (b. Training).")));
+}
+
+function evaluationResult(job) {
+  const r = job.result;
+  const m = r.metrics;
+  const view = section.querySelector("#evaluation-view");
+  if (!view) return;
+  const rows = [["TCP position RMSE", num(m.position_rmse_mm, 2), "mm"], ["success accuracy", num(m.success_accuracy, 2), "0..1"],
+    ["success rate of the held-out executions", num(m.success_rate, 2), "0..1"], ["end-of-skill (EOS) accuracy", num(m.eos_accuracy, 3), "0..1"],
+    ["duration error (mean absolute)", num(m.duration_mae_s, 3), "s"], ["state MSE (normalised)", num(m.trajectory_mse, 5), ""]];
+  clear(view,
+    table([{ head: "held-out metric", cell: (x) => x[0] }, { head: "value", cell: (x) => x[1], class: "num" }, { head: "unit", cell: (x) => x[2] }],
+      rows, { caption: `${r.held_out.length} held-out executions of ${r.skill}` }),
+    el("div", { class: "two" }, el("div", { id: "eval-z" }), el("div", { id: "eval-f" })));
+  const traces = (key, scale) => r.samples.flatMap((s, i) => [
+    { type: "scatter", mode: "lines", name: `#${s.index} executed`, x: s.executed.t, y: s.executed[key].map((v) => v * scale),
+      line: { color: color(i) }, legendgroup: `s${i}`, hovertemplate: `#${s.index} executed: %{y:.2f}<br>t %{x:.2f} s<extra></extra>` },
+    { type: "scatter", mode: "lines", name: `#${s.index} predicted`, x: s.predicted.t, y: s.predicted[key].map((v) => v * scale),
+      line: { color: color(i), dash: "dot" }, legendgroup: `s${i}`, hovertemplate: `#${s.index} predicted: %{y:.2f}<br>t %{x:.2f} s<extra></extra>` }]);
+  plot(document.getElementById("eval-z"), traces("z", 1000),
+    { height: 320, xaxis: axis(`time from the skill's start (s)`), yaxis: axis("TCP height z (mm, world frame)") });
+  plot(document.getElementById("eval-f"), traces("fz", 1),
+    { height: 320, xaxis: axis(`time from the skill's start (s)`), yaxis: axis("wrist force Fz (N, tared)") });
 }
 
 // ------------------------------------------------------------- optimisation
@@ -212,10 +307,23 @@ function skillPaths() {
   return program.program.subprograms.flatMap((sub) => sub.skills.map((s) => ({ path: `${sub.name}/${s.name}`, type: s.type })));
 }
 
+function criticalSkill(skills) {
+  return skills.find((s) => s.type === "spiral_search_relative") || skills.find((s) => s.type === "insert") || skills[0];
+}
+
+function modelOption(jobId, skill) {
+  return el("option", { value: jobId }, `the shadow skill of ${skill} trained in job ${jobId}`);
+}
+
 function optimisationPanel(panel) {
   const expert = mode() === "expert";
   const skills = skillPaths();
-  const critical = skills.find((s) => s.type === "spiral_search_relative") || skills.find((s) => s.type === "insert") || skills[0];
+  const critical = criticalSkill(skills);
+  const trained = state.training && state.training.program === state.program && state.training.skill ? state.training : null;
+  const models = el("select", { id: "spi-models" },
+    el("option", { value: "" }, "the default models (trained skills from $NRP_SHADOW_MODELS, else the priors)"),
+    trained ? modelOption(trained.job, trained.skill) : null);
+  if (trained) models.value = trained.job;
   const objective = el("select", { id: "objective" }, OBJECTIVES.map((o) => el("option", { value: o.value }, `${o.label}: ${o.value}`)));
   const why = el("p", { class: "hint", id: "objective-why" }, OBJECTIVES[0].why);
   objective.addEventListener("change", () => { why.textContent = OBJECTIVES.find((o) => o.value === objective.value).why; });
@@ -237,6 +345,7 @@ function optimisationPanel(panel) {
     el("h3", {}, "Optimisation"),
     el("p", { class: "hint" }, expert ? "Adam over the chosen skills' parameters, inside their domains, from several starts."
       : "Guided: 100 iterations of Adam from 8 starting points (the program's values and random points of the domain), update rate 0.01."),
+    el("div", { class: "field" }, el("label", { for: "spi-models" }, "Shadow skills"), models),
     expert ? expertForm : guided,
     el("button", { type: "button", id: "spi-start", onclick: () => startOptimisation() }, "Optimise"),
     el("div", { id: "spi-status", "aria-live": "polite" }),
@@ -246,17 +355,18 @@ function optimisationPanel(panel) {
 
 function request() {
   const all = skillPaths().map((s) => s.path);
+  const models = section.querySelector("#spi-models").value || null;
   if (mode() === "expert") {
     const chosen = [...section.querySelectorAll(".opt-skill:checked")].map((c) => c.value);
     const weights = TERMS.map(([k]) => [k, Number(section.querySelector(`#w-${k}`).value)]).filter(([, w]) => w > 0);
     const value = (k) => Number(section.querySelector(`#spi-${k}`).value);
     return { program: state.program, freeze: all.filter((p) => !chosen.includes(p)),
       objective: weights.map(([k, w]) => (w === 1 ? k : `${w}*${k}`)).join("+") || "fail",
-      iterations: value("iterations"), starts: value("starts"), lr: value("lr"), seed: value("seed") };
+      iterations: value("iterations"), starts: value("starts"), lr: value("lr"), seed: value("seed"), models };
   }
   const critical = section.querySelector("#critical-skill").value;
   return { program: state.program, freeze: all.filter((p) => p !== critical), objective: section.querySelector("#objective").value,
-    iterations: 100, starts: 8, lr: 0.01, seed: 0 };
+    iterations: 100, starts: 8, lr: 0.01, seed: 0, models };
 }
 
 async function startOptimisation() {

@@ -37,6 +37,12 @@ export function plot(node, traces, layout = {}) {
   return window.Plotly.react(node, traces, merged, CONFIG);
 }
 
+// Fit the plots inside node to their containers again: a plot drawn while its panel was hidden
+// has plotly's default width until then.
+export function resizePlots(node) {
+  node.querySelectorAll(".plot").forEach((p) => window.Plotly.Plots.resize(p));
+}
+
 // Vertical lines (shapes) at the given x values, e.g. skill boundaries.
 export function vlines(xs, { color: c = "#999", dash = "dot" } = {}) {
   return xs.map((x) => ({ type: "line", xref: "x", yref: "paper", x0: x, x1: x, y0: 0, y1: 1,

@@ -65,8 +65,8 @@ function candidateList(result, states) {
 
 function failureView(f, descriptions) {
   return el("section", { id: "abstraction-failure" },
-    message("error", `No consistent interpretation: action ${f.action} (${num(f.start, 2)}–${num(f.end, 2)} s) `,
-      "changes what the hand holds, but no task type fits it."),
+    message("error", `No consistent interpretation: no task type fits action ${f.action} (${num(f.start, 2)}–${num(f.end, 2)} s). `,
+      "Below, per task type, the condition that failed."),
     table([
       { head: "task type", cell: (r) => el("span", { title: descriptions[r.task_type] || "" }, r.task_type) },
       { head: "failing condition", cell: (r) => el("code", {}, r.condition) },
