@@ -5,8 +5,9 @@ Run: .venv/bin/python bench/workbench_load.py [--rounds 5]      (about 1 min)
 
 Each round opens a new browser context (empty cache) with the API token in the tab's
 sessionStorage and loads ``/``: printed are the Navigation Timing figures of that cold load
-(first byte, DOMContentLoaded, load event) and the time until the page is usable (step 1's list
-of bundled demonstrations filled from the API), then the same for a reload in that context
+(first byte, DOMContentLoaded, load event), the time until the page is usable (step 1's list
+of bundled demonstrations filled from the API) and until its plotting library is ready (plotly,
+loaded after the first step is on screen), then the same for a reload in that context
 (cached assets), and the time from choosing a bundled demonstration to its drawn timeline. Medians
 over the rounds, with the cold/warm ratio measured in the same run; the bytes the cold load moved.
 """
@@ -46,8 +47,10 @@ def load(page, url: str, reload: bool = False) -> dict[str, float]:
         page.goto(url, wait_until="load")
     page.wait_for_function(READY, timeout=60_000)
     usable = (time.perf_counter() - t0) * 1000
+    page.wait_for_function("window.Plotly !== undefined", timeout=60_000)
+    plots = (time.perf_counter() - t0) * 1000
     figures = page.evaluate(TIMING)
-    return {**figures, "usable": usable}
+    return {**figures, "usable": usable, "plots": plots}
 
 
 def main() -> int:
@@ -86,10 +89,10 @@ def main() -> int:
 
     print(f"workbench page load, median of {args.rounds} rounds (ms; headless chromium, loopback, "
           f"{os.cpu_count()} cores)")
-    print(f"{'':<26}{'first byte':>11}{'DOM ready':>11}{'load':>9}{'usable':>9}")
+    print(f"{'':<26}{'first byte':>11}{'DOM ready':>11}{'load':>9}{'usable':>9}{'plots ready':>13}")
     for name, rows in (("cold (empty cache)", cold), ("warm (reload, cached)", warm)):
         print(f"{name:<26}{med(rows, 'first_byte'):>11.0f}{med(rows, 'dom'):>11.0f}{med(rows, 'load'):>9.0f}"
-              f"{med(rows, 'usable'):>9.0f}")
+              f"{med(rows, 'usable'):>9.0f}{med(rows, 'plots'):>13.0f}")
     print(f"cold/warm ratio of 'usable': {med(cold, 'usable') / med(warm, 'usable'):.2f}")
     print(f"bytes moved by a cold load: {med(cold, 'bytes') / 1e6:.2f} MB; "
           f"by a warm one: {med(warm, 'bytes') / 1e6:.2f} MB")

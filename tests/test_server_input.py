@@ -123,7 +123,8 @@ def test_hostile_object_ids_are_accepted_and_synthesize(api):
     assert set(hostile.values()) <= set(assignment)  # the report names the demonstrated objects unchanged
 
 
-@pytest.mark.parametrize("path", ["/v1/programs", "/v1/syntheses", "/v1/query", "/v1/optimizations"])
+@pytest.mark.parametrize("path", ["/v1/programs", "/v1/syntheses", "/v1/query", "/v1/optimizations",
+                                  "/v1/shadow-models", "/v1/runs"])
 def test_request_bodies_are_read_as_strictly_as_traces(api, path):
     """Every JSON body, not only uploaded traces: deep nesting, over-long integers and repeated
     keys are 422 with the place, never a 400 without one or a silent last-key-wins."""

@@ -391,7 +391,7 @@ def test_the_workbench_page_walks_through_the_five_steps(server, api):
             # --- an uploaded demonstration that no task sequence explains: the failing condition per task type
             page.click('#steps a[data-step="demo"]')
             page.set_input_files("#trace-file", str(DEMOS / "special" / "hang_glitch_healingsalve_00.json"))
-            page.wait_for_selector("#step-demo .msg >> text=hang_glitch")
+            page.wait_for_selector("#demo-status .msg.ok >> text=hang_glitch")       # stored, not still checking
             page.click('#steps a[data-step="why"]')
             page.wait_for_selector("#abstraction-failure")
             failure = page.locator("#abstraction-failure").inner_text()

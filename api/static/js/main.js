@@ -7,6 +7,7 @@ import * as demo from "./demo.js";
 import * as optimise from "./optimise.js";
 import * as program from "./program.js";
 import * as run from "./run.js";
+import { loadPlotly } from "./plots.js";
 import { state, subscribe } from "./state.js";
 import { clear, el } from "./ui.js";
 import * as why from "./why.js";
@@ -31,8 +32,9 @@ function showStep(step, { focus = false } = {}) {
     mounted.add(step.id);
   }
   document.title = `${step.title} · nrp workbench`;
-  step.show();
+  const shown = step.show();
   if (focus) section.querySelector("h2").focus();
+  return shown;
 }
 
 function context() {
@@ -77,7 +79,13 @@ function setUp() {
   subscribe(context);
   context();
   // 401 here opens the token dialog before any step asks for data
-  api("/v1/scenes").catch(() => {}).finally(() => showStep(stepFromHash()));
+  api("/v1/scenes").catch(() => {}).finally(async () => {
+    try {
+      await showStep(stepFromHash());
+    } finally {
+      setTimeout(loadPlotly, 0);        // the plotting library once the first step is usable
+    }
+  });
 }
 
 window.addEventListener("error", (e) => {

@@ -180,7 +180,8 @@ function trainingPanel(panel) {
       "parameters drawn over their declared domains, so it sees what they do. ",
       expert ? "Expert: every hyperparameter of the GRU adapter (Eq. 2.1, AdamW with linear decay)."
         : "Guided: 24 executions (a quarter held out for the evaluation) and the seed's adapter, 4 GRUs of 128, " +
-          "with a larger learning rate and linear decay over 100 epochs; takes about 5 minutes on 2 cores."),
+          "with a larger learning rate and linear decay over 100 epochs. Each execution takes about 10 s here, so the " +
+          "collection takes a few minutes."),
     el("div", { class: "field" }, el("label", { for: "train-skill" }, "Skill to learn"),
       el("select", { id: "train-skill" }, skills.map((s) => el("option", { value: s.path, selected: s === critical }, `${s.path} (${s.type})`)))),
     el("form", { class: "settings", id: "training-form", onsubmit: (e) => e.preventDefault() }, TRAIN_FIELDS.map(([key, label, step]) =>

@@ -24,6 +24,19 @@ const BASE = {
   plot_bgcolor: "#fff",
 };
 
+// plotly.min.js (4.8 MB, about 3 s to compile on a busy core) is loaded once the first step is
+// on screen (main.js) or by the first plot, whichever comes first; plots wait for it.
+let plotly = null;
+export function loadPlotly() {
+  plotly = plotly || new Promise((resolve, reject) => {
+    const script = Object.assign(document.createElement("script"), { src: "/static/vendor/plotly/plotly.min.js", async: true });
+    script.addEventListener("load", () => resolve(window.Plotly));
+    script.addEventListener("error", () => reject(new Error("plotly.min.js did not load")));
+    document.head.append(script);
+  });
+  return plotly;
+}
+
 const CONFIG = { displaylogo: false, responsive: true, modeBarButtonsToRemove: ["lasso2d", "select2d"] };
 
 // Draw traces into node (its previous plot replaced); layout merged over BASE. Legends sit above
@@ -34,13 +47,13 @@ export function plot(node, traces, layout = {}) {
   const merged = { ...BASE, ...layout, margin: { ...BASE.margin, t: top, ...(layout.margin || {}) },
     legend: { ...BASE.legend, ...(layout.legend || {}) } };
   node.classList.add("plot");
-  return window.Plotly.react(node, traces, merged, CONFIG);
+  return loadPlotly().then((Plotly) => Plotly.react(node, traces, merged, CONFIG));
 }
 
 // Fit the plots inside node to their containers again: a plot drawn while its panel was hidden
 // has plotly's default width until then.
 export function resizePlots(node) {
-  node.querySelectorAll(".plot").forEach((p) => window.Plotly.Plots.resize(p));
+  if (window.Plotly) node.querySelectorAll(".plot").forEach((p) => window.Plotly.Plots.resize(p));
 }
 
 // Vertical lines (shapes) at the given x values, e.g. skill boundaries.
