@@ -320,8 +320,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"goal: {short(goal['object'])} {goal['relation']} {short(goal['target'])}")
     print(report.summary())
     if args.render:
-        render(scene, args.render)
-        print(f"wrote {args.render}")
+        render(scene, args.render, focus=goal["object"] if goal else None)   # the product in the close-up
+        print(f"wrote {args.render} (workcell | close-up)")
     return 0 if report.success and report.task_success is not False else 1
 
 
@@ -627,7 +627,8 @@ def cmd_shadow_eval(args: argparse.Namespace) -> int:
                 plot_path = plot_path.with_name(f"{plot_path.stem}_{path.stem}{plot_path.suffix}")
             titles = [f"{'ok' if s else 'failed'}, predicted {float(p[:, 1].mean()):.2f}"
                       for s, p in zip(data.success[:k], predicted)]
-            plot_trajectories(plot_path, data.trajectories[:k].numpy(), predicted.numpy(), prior.numpy(), titles)
+            plot_trajectories(plot_path, data.trajectories[:k].numpy(), predicted.numpy(), prior.numpy(), titles,
+                              dt=data.dt)
             if not args.json:
                 print(f"wrote {plot_path}")
     if adapters:

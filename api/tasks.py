@@ -1,5 +1,6 @@
-"""The work that runs in worker processes (:mod:`nrp.api.workers`): synthesis, optimisation and
-the conversion of one trace file for ``nrp batch``.
+"""The work that runs in worker processes (:mod:`nrp.api.workers`): synthesis, optimisation, the
+abstraction of a trace and the execution of a program in its scene (for the workbench), and the
+conversion of one trace file for ``nrp batch``.
 
 Each function takes the worker's :class:`~nrp.api.workers.TaskContext` first and returns plain
 JSON-able data, so results cross the process boundary and go into SQLite unchanged::
@@ -31,7 +32,8 @@ from nrp.api.workers import TaskContext
 from nrp.formats.errors import InputError
 from nrp.kb import queries
 
-__all__ = ["assist_answer", "assist_start", "convert_trace", "optimize_program", "synthesize_trace", "warm_up"]
+__all__ = ["RUN_COLUMNS", "abstract_trace", "assist_answer", "assist_start", "convert_trace", "evaluate_trace",
+           "execute_program", "optimize_program", "synthesize_trace", "train_shadow_skill", "warm_up"]
 
 
 def _scene(ctx: TaskContext, name: str):
@@ -111,30 +113,348 @@ def synthesize_trace(ctx: TaskContext, *, trace: dict[str, Any], scene: str, sou
     return {"programs": _programs_json(outcome.programs), "report": outcome.report.to_json(), "reason": outcome.reason}
 
 
+# ----------------------------------------------------------------- abstraction
+def abstract_trace(ctx: TaskContext, *, trace: dict[str, Any], max_candidates: int = 20) -> dict[str, Any]:
+    """The candidate task sequences of a trace document with their proofs
+    (:func:`nrp.synth.abstraction.abstract`, as ``nrp abstract --json``), or its failure; plus
+    ``descriptions``: each task type named (CURIE) -> its one-line ``nrp:taskDescription``."""
+    from nrp.formats.namespaces import NRP, expand
+    from nrp.formats.trace_reader import load_trace
+    from nrp.synth import neem
+    from nrp.synth.abstraction import abstract
+
+    kb = ctx.kb
+    ctx.progress(0, 2, "building the NEEM")
+    parsed = load_trace(trace, source="trace", known_class=neem.known_class_checker(kb))
+    try:
+        neem.ingest(kb, parsed)
+        ctx.progress(1, 2, "abstraction")
+        result = abstract(kb, parsed.id, max_candidates=max_candidates)
+        types = {t.type for c in result.candidates for t in c}
+        if result.failure is not None:
+            types |= {r.task_type for r in result.failure.reasons}
+        descriptions = {t: queries.value(kb, expand(t), NRP + "taskDescription") for t in sorted(types)}
+    finally:
+        _forget_demonstrations(kb)
+    ctx.progress(2, 2, f"{len(result.candidates)} candidate(s)")
+    return {**result.to_json(), "descriptions": {t: d for t, d in descriptions.items() if d}}
+
+
+# -------------------------------------------------------------------- execution
+#: The columns of an execution's trace in :func:`execute_program`'s answer (``t`` in s from the
+#: start, TCP position in m, gripper opening in m, tared wrench in N and N m).
+RUN_COLUMNS = ("t", "x", "y", "z", "gripper", "fx", "fy", "fz", "tx", "ty", "tz")
+
+
+def execute_program(ctx: TaskContext, *, program: dict[str, Any], scene: str, perturb_seed: int | None = None,
+                    render: bool = True, fps: float = 2.0) -> dict[str, Any]:
+    """Run an ``nrp-program/1`` document in ``scene``'s physics
+    (:func:`nrp.sim.skills.execute.run_program`, the goal inferred as ``nrp run`` does) and, with
+    ``render``, film it: ``fps`` pictures per simulated second (workcell | close-up on the product,
+    :mod:`nrp.sim.render`), rendered after the run.
+
+    Returns ``{"success", "task_success", "failed", "goal", "sim_time", "wall_time", "skills": [{"path",
+    "skill", "success", "reason", "start", "duration", "params", "info"}], "trace": {column: [...]}`` (the
+    :data:`RUN_COLUMNS` at the 50 Hz of the recording, and ``skill``: each row's skill index),
+    ``"frames": [(time, jpeg bytes), ...]}`` (empty without ``render``). Progress: the skills, then
+    the frames.
+    """
+    import numpy as np
+
+    from nrp.formats.program import Program
+    from nrp.formats.trajectories import COLUMNS
+    from nrp.sim.control import Controller
+    from nrp.sim.render import FilmedController, render_frames
+    from nrp.sim.skills.execute import run_program
+    from nrp.sim.skills.perturb import perturb, unperturb
+    from nrp.synth.evaluate import goal_for
+
+    source = Program.from_json(program, source="program")
+    loaded = _scene(ctx, scene)
+    if source.scene and source.scene != loaded.name:
+        raise InputError("program.scene", f"the program is for scene {source.scene!r}, not {loaded.name!r}")
+    planned = len(list(source.skills()))
+    steps = planned * (2 if render else 1)          # the skills, then the rendering (about as long)
+    unperturb(loaded)
+    loaded.reset()
+    applied = perturb(loaded, perturb_seed) if perturb_seed is not None else None
+    ctl = FilmedController(loaded, interval=1.0 / fps) if render else Controller(loaded)
+    goal = goal_for(source, loaded)
+    t0 = ctl.time
+    try:
+        report = run_program(source, loaded, reset=False, controller=ctl, goal=goal,
+                             progress=lambda i, n, path: ctx.progress(i, steps, f"skill {path}"))
+        frames = []
+        if render:
+            frames = render_frames(loaded, ctl.finish(), goal["object"] if goal else None,
+                                   progress=lambda k, n: ctx.progress(planned * (1 + k / n), steps,
+                                                                      f"rendering frame {k}/{n}"))
+    finally:
+        unperturb(loaded)
+        loaded.reset()
+    results, paths = report.skill_results, report.paths
+    keep = [COLUMNS.index(c) for c in RUN_COLUMNS[1:]]
+    columns: dict[str, list] = {c: [] for c in (*RUN_COLUMNS, "skill")}
+    for i, r in enumerate(results):
+        traj = np.asarray(r.trajectory, float).reshape(-1, len(COLUMNS))
+        if not len(traj):
+            continue
+        t = r.start_time - t0 + np.arange(len(traj)) / ctl.rate
+        columns["t"] += np.round(t, 4).tolist()
+        for name, k in zip(RUN_COLUMNS[1:], keep):
+            columns[name] += np.round(traj[:, k], 6).tolist()
+        columns["skill"] += [i] * len(traj)
+    short = lambda iri: iri.rsplit("#", 1)[-1]  # noqa: E731
+    return {
+        "scene": loaded.name, "perturb_seed": perturb_seed,
+        "perturbation": {k: np.round(v, 5).tolist() for k, v in applied.offsets.items()} if applied else None,
+        "success": report.success, "task_success": report.task_success, "failed": report.failed,
+        "goal": None if goal is None else {"relation": goal["relation"], "object": short(goal["object"]),
+                                           "target": short(goal["target"]), "holds": bool(report.goal),
+                                           "reason": report.goal.reason},
+        "sim_time": round(report.sim_time, 4), "wall_time": round(report.wall_time, 3),
+        "skills": [{"path": p, "skill": r.skill, "success": bool(r.success), "reason": r.reason,
+                    "start": round(r.start_time - t0, 4), "duration": round(r.duration, 4),
+                    "params": _plain(r.params), "info": _plain(r.info)} for p, r in zip(paths, results)],
+        "planned": planned, "trace": columns, "rate": ctl.rate,
+        "frames": frames, "views": ["workcell", f"close-up on {short(goal['object'])}" if goal else "close-up on the gripper"],
+    }
+
+
+def _plain(value: Any) -> Any:
+    """JSON-able: numpy numbers and arrays as Python numbers and lists, NaN/inf as None."""
+    import math
+
+    import numpy as np
+
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, (np.floating, float)):
+        return None if not math.isfinite(float(value)) else float(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+# ------------------------------------------------------------- shadow training
+def train_shadow_skill(ctx: TaskContext, *, program: dict[str, Any], scene: str, skill: str, models: str,
+                       executions: int = 24, held_out: float = 0.25, seed: int = 0, hidden: int = 128,
+                       layers: int = 4, epochs: int = 100, lr: float = 1e-3, stride: int = 10,
+                       max_steps: int = 300, samples: int = 4) -> dict[str, Any]:
+    """The SPI wizard's dataset, training and evaluation for one skill of a program in its scene
+    (seed 5.1.2): execute ``program`` ``executions`` times in ``scene``'s physics, execution ``i``
+    with the scene perturbed by seed ``seed + i`` (bars and products shifted up to 1 cm) and the
+    numeric parameters of ``skill`` (``subprogram/skill``) drawn uniformly over their declared
+    domains (:func:`nrp.shadow.collect.sample_values`); train its shadow skill
+    (:func:`nrp.shadow.train.train_skill`, the adapter's ``hidden``/``layers``/``epochs``/``lr``/
+    ``stride``) on all but the ``held_out`` share, evaluate it on those
+    (:func:`nrp.shadow.train.evaluate`) and save it as ``<models>/<subprogram>.<skill>.pt`` with the
+    executions beside it (``executions.npz``, ``nrp-trajectories/1``), where
+    :func:`optimize_program` (``models=``) finds it.
+
+    Returns ``{"skill", "skill_type", "executions": [{"index", "perturb_seed", "values", "success",
+    "reached", "duration", "peak_force"}], "steps", "dt", "train": [indices], "held_out": [indices],
+    "losses": [per epoch], "metrics": evaluate(...), "samples": [{"index", "success", "executed":
+    {t, x, y, z, fx, fy, fz}, "predicted": {... and "success"}}]}``: ``samples`` held-out
+    executions, the skill's recorded steps against its shadow's prediction (t in s from the
+    skill's start, positions in m, forces in N). Progress: the executions, then the epochs.
+    """
+    import math
+    import shutil
+
+    import numpy as np
+    import torch
+
+    from nrp.formats.program import Program
+    from nrp.formats.trajectories import load_trajectories
+    from nrp.shadow.collect import Execution, sample_values, save_executions
+    from nrp.shadow.datasets import SkillDataset, data_hash, split_indices
+    from nrp.shadow.params import ParamLayout
+    from nrp.shadow.train import TrainConfig, evaluate, train_skill
+    from nrp.sim.control import Controller
+    from nrp.sim.skills.execute import run_program
+    from nrp.sim.skills.perturb import perturb, unperturb
+    from nrp.synth.evaluate import goal_for
+
+    source = Program.from_json(program, source="program")
+    paths = {f"{sub.name}/{s.name}": s for sub, s in source.skills()}
+    if skill not in paths:
+        raise InputError("skill", f"no skill {skill!r} in program {source.name!r} (skills: {', '.join(paths)})")
+    layout = ParamLayout.of(source)
+    vary = [p for p in layout.paths if p.startswith(skill + ".")
+            and np.all(np.isfinite(layout.lower[layout.slices[p]]) & np.isfinite(layout.upper[layout.slices[p]]))]
+    if not vary:
+        raise InputError("skill", f"{skill} has no numeric parameter with a declared domain to vary")
+    if executions < 3:
+        raise InputError("executions", f"need at least 3 executions (2 to train, 1 held out), got {executions}")
+    loaded = _scene(ctx, scene)
+    goal = goal_for(source, loaded)
+    rng = np.random.default_rng(seed)
+    total = executions + epochs
+    runs, rows = [], []
+    for i in range(executions):
+        values = sample_values(source, vary, rng)
+        ctx.progress(i, total, f"execution {i + 1}/{executions}")
+        unperturb(loaded)
+        loaded.reset()
+        perturb(loaded, seed + i)
+        try:
+            report = run_program(source.with_values(values), loaded, reset=False, controller=Controller(loaded),
+                                 goal=goal)
+        finally:
+            unperturb(loaded)
+            loaded.reset()
+        results = report.skill_results
+        runs.append(Execution(values, np.zeros(2), results, complete=len(results) == len(paths)))
+        mine = [r for p, r in zip(report.paths, results) if p == skill]
+        wrench = [np.abs(np.asarray(r.trajectory, float)[:, 16:19]).max() for r in results if len(r.trajectory)]
+        rows.append({"index": i, "perturb_seed": seed + i, "values": _plain(values),
+                     "success": bool(report.success and report.task_success is not False),
+                     "reached": bool(mine), "skill_success": bool(mine and mine[0].success),
+                     "failed": report.failed, "duration": round(report.sim_time, 4),
+                     "peak_force": round(float(max(wrench, default=0.0)), 3)})
+    name = paths[skill].name
+    reached = [r["index"] for r in rows if r["reached"]]
+    if len(reached) < 3:
+        raise InputError("executions", f"only {len(reached)} of {executions} executions reached {skill}: "
+                         "too few to train and hold out (more executions, or a program that gets there)")
+    folder = Path(models)
+    folder.mkdir(parents=True, exist_ok=True)
+    try:                           # a failed training leaves no folder behind
+        data_file = save_executions(folder / "executions.npz", [runs[i] for i in reached],
+                                    program=source.to_json(), scene=loaded.name, vary=vary,
+                                    perturb_seeds=[seed + i for i in reached])
+        batch = load_trajectories(data_file)
+        picked = [k for k in range(len(batch)) if batch.skill_names[k] == name]
+        data_stride = 5                                         # 50 Hz rows per step: 10 Hz
+        longest = max(len(batch.trajectory(k)) for k in picked)
+        steps = min(max_steps, math.ceil(longest / data_stride) + 1)
+        data = SkillDataset.from_batch(batch, name, steps, data_stride, data_hash(batch))
+        train, test = data.split(held_out, seed)
+        if len(train) < 2 or not len(test):
+            raise InputError("held_out", f"a held-out share of {held_out} of {len(data)} executions leaves "
+                             f"{len(train)} to train and {len(test)} to evaluate")
+        config = TrainConfig(hidden=hidden, layers=layers, epochs=epochs, lr=lr, stride=stride, seed=seed)
+        shadow, losses = train_skill(train, config, progress=lambda e, n, loss: ctx.progress(
+            executions + e, total, f"epoch {e}/{n}, loss {loss:.4g}"))
+        metrics = evaluate(shadow, test)
+        sub = skill.split("/", 1)[0]
+        shadow.save(folder / f"{sub}.{name}.pt", evaluation=metrics, scene=loaded.name, program=source.name)
+        train_ids, test_ids = split_indices(len(data), held_out, seed)
+        with torch.no_grad():
+            predicted = shadow(test.x[:samples], test.start[:samples]).numpy()
+        t = np.arange(steps) * data.dt
+        shown = []
+        for k in range(min(samples, len(test))):
+            executed = test.trajectories[k].numpy()
+            ended = np.flatnonzero(executed[:, 0] > 0.5)
+            stop = int(ended[0]) + 1 if len(ended) else steps
+            cut = lambda a, c: np.round(a[:stop, c], 6).tolist()  # noqa: E731
+            shown.append({"index": reached[int(test_ids[k])], "success": bool(test.success[k]),
+                          "executed": {"t": np.round(t[:stop], 4).tolist(), **{c: cut(executed, j) for c, j in _XYZF}},
+                          "predicted": {"t": np.round(t[:stop], 4).tolist(),
+                                        **{c: cut(predicted[k], j) for c, j in _XYZF},
+                                        "success": cut(predicted[k], 1)}})
+        ctx.progress(total, total, f"trained {skill}: held-out position RMSE {metrics['position_rmse_mm']:.1f} mm")
+        return {"skill": skill, "skill_type": data.skill_type, "vary": vary, "executions": rows,
+                "steps": steps, "dt": data.dt, "train": [reached[int(i)] for i in train_ids],
+                "held_out": [reached[int(i)] for i in test_ids], "losses": [round(v, 6) for v in losses],
+                "metrics": _plain(metrics), "samples": shown, "config": _plain(config.__dict__)}
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+
+
+#: Trajectory columns shown of a shadow skill's prediction (:data:`nrp.formats.trajectories.COLUMNS`).
+_XYZF = (("x", 2), ("y", 3), ("z", 4), ("fx", 16), ("fy", 17), ("fz", 18))
+
+
 # ---------------------------------------------------------------- optimisation
 def optimize_program(ctx: TaskContext, *, program: dict[str, Any], objective: str = "fail+cycle",
                      iterations: int = 200, starts: int = 16, freeze: list[str] | None = None,
-                     lr: float = 0.01, seed: int = 0) -> dict[str, Any]:
+                     lr: float = 0.01, seed: int = 0, scene: str | None = None,
+                     models: str | None = None) -> dict[str, Any]:
     """Shadow Program Inversion of an ``nrp-program/1`` document (``shadow.spi.optimize``).
 
-    The shadow skills are the default models (``$NRP_SHADOW_MODELS`` or ``~/.cache/nrp/shadow``;
-    priors only without them). Progress is the iteration count; ``ctx.should_stop()`` ends the
-    optimisation early with what it has. Returns ``{"program": doc, "text": str, "spi":
-    SPIResult.to_json() without the program}``.
+    The shadow skills are those in the folder ``models`` (:func:`train_shadow_skill` writes one),
+    else the default models (``$NRP_SHADOW_MODELS`` or ``~/.cache/nrp/shadow``; priors only without
+    them). With ``scene`` (the program's scene), the shadow program starts
+    where the program does: the robot's state in the scene's initial state (home keyframe), so
+    a program whose skills have no trained model can be optimised too; without it, the start
+    is the first trained skill's. Progress is the iteration count; ``ctx.should_stop()`` ends
+    the optimisation early with what it has. Returns ``{"program": doc, "text": str, "spi":
+    SPIResult.to_json() without the program, plus "predicted": the shadow's trajectories}``
+    (:func:`_predicted`).
     """
     from nrp.formats.program import Program
     from nrp.formats.program_text import to_text
     from nrp.shadow.spi import optimize
 
     source = Program.from_json(program, source="program")
+    start = _start_row(_scene(ctx, scene)) if scene else None
 
     def progress(i: int, n: int, loss: float) -> None:
         ctx.progress(i, n, f"iteration {i}/{n}, loss {loss:.4g}")
 
     result = optimize(source, objective, iterations=iterations, starts=starts, freeze=tuple(freeze or ()),
-                      lr=lr, seed=seed, progress=progress, should_stop=ctx.should_stop)
+                      lr=lr, seed=seed, progress=progress, should_stop=ctx.should_stop, start_state=start,
+                      models=models)
     spi = {k: v for k, v in result.to_json().items() if k != "program"}
+    spi["predicted"] = _predicted(result, models)
+    spi["start"] = "scene" if start is not None else "models"
     return {"program": result.program.to_json(), "text": to_text(result.program), "spi": spi}
+
+
+def _start_row(scene) -> Any:
+    """(22,) the robot's state in ``scene``'s initial state, as a trajectory row
+    (:data:`nrp.formats.trajectories.COLUMNS`: no tokens, no wrench)."""
+    import numpy as np
+
+    from nrp.formats.trajectories import COLUMNS
+    from nrp.sim.control import Controller
+
+    ctl = Controller(scene, record=False)
+    row = np.zeros(len(COLUMNS))
+    row[2:9] = ctl.tcp_pose()
+    row[9:15] = scene.data.qpos[ctl.arm_qpos]
+    row[15] = ctl.gripper_opening()
+    return row
+
+
+def _predicted(result, models: str | None = None, max_rows: int = 400) -> dict[str, Any]:
+    """The shadow program's trajectories of an SPI result (``prior``, ``initial``, ``optimised``)
+    for plotting: per trajectory ``t`` (s, the predicted time: the steps' durations summed while
+    the skill runs, EOS padding dropped), TCP ``x y z`` (m), ``fx fy fz`` (N), ``success``
+    (the token), thinned to ``max_rows``."""
+    import numpy as np
+
+    from nrp.shadow.program import ShadowProgram
+
+    try:
+        dt = ShadowProgram.build(result.program, models).step_dt.numpy()
+    except Exception:            # no models folder that fits: a uniform step is still a picture
+        dt = None
+    out = {}
+    for key, trajectory in result.trajectories.items():
+        traj = np.asarray(trajectory, float)
+        steps = dt if dt is not None and len(dt) == len(traj) else np.full(len(traj), 0.1)
+        eos = traj[:, 0] > 0.5
+        first_eos = eos & ~np.concatenate([[False], eos[:-1]])
+        keep = ~eos | first_eos                      # a skill's last state, not its padding
+        t = np.concatenate([[0.0], np.cumsum(np.where(eos, 0.0, steps))[:-1]])
+        index = np.flatnonzero(keep)
+        if len(index) > max_rows:
+            index = index[np.unique(np.linspace(0, len(index) - 1, max_rows).round().astype(int))]
+        out[key] = {"t": np.round(t[index], 4).tolist(),
+                    **{c: np.round(traj[index, k], 6).tolist()
+                       for c, k in (("x", 2), ("y", 3), ("z", 4), ("fx", 16), ("fy", 17), ("fz", 18), ("success", 1))}}
+    return out
 
 
 # ------------------------------------------------------------------ evaluation

@@ -44,6 +44,7 @@ import mujoco
 from nrp.formats.namespaces import NRP, SOMA
 from nrp.sim import robot as R
 from nrp.sim.geometry import robot_bodies
+from nrp.sim.render import save_view
 from nrp.sim.skills.execute import run_program
 from nrp.sim.skills.perturb import unperturb
 from nrp.synth.abstraction import abstract
@@ -339,32 +340,21 @@ def plot(rows: Iterable[DemoResult], path: str | Path, title: str = "") -> None:
     ax.bar(x - 0.2, [s["plan_success"] * 100 for s in summary], 0.4, label="plan succ.")
     ax.bar(x + 0.2, [s["task_success"] * 100 for s in summary], 0.4, label="task succ. (simulation)")
     ax.set_xticks(x, [f"{s['variant']}\n({s['demos']} demos)" for s in summary])
-    ax.set_ylabel("%")
-    ax.set_ylim(0, 105)
-    ax.legend(loc="lower right")
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(0, 125)                                 # room above the bars for the legend
+    ax.set_yticks(range(0, 101, 20))
+    ax.legend(loc="upper center", ncol=2, frameon=False)
     ax.set_title(title or "synthesized programs per product variant")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
-def render(scene, path: str | Path, width: int = 640, height: int = 480) -> None:
-    """Write a PNG of the scene's current state with MuJoCo's offscreen renderer.
+def render(scene, path: str | Path, focus: str | None = None, width: int = 480, height: int = 360) -> None:
+    """Write an image of the scene's current state: the workcell overview beside a close-up that
+    follows ``focus`` (the product: a body or an individual's local name or IRI; the gripper
+    if ``None``), with :func:`nrp.sim.render.save_view`.
 
     MuJoCo picks its GL backend when it is first imported: set ``MUJOCO_GL`` (``osmesa`` or
-    ``egl``) before that (``nrp run --render`` does); the default here only helps if it was not
-    imported yet."""
-    import os
-
-    os.environ.setdefault("MUJOCO_GL", "osmesa")
-    import mujoco as mj
-    from PIL import Image
-
-    m = scene.model
-    width, height = min(width, m.vis.global_.offwidth), min(height, m.vis.global_.offheight)
-    renderer = mj.Renderer(m, height=height, width=width)
-    try:
-        renderer.update_scene(scene.data)
-        Image.fromarray(renderer.render()).save(str(path))
-    finally:
-        renderer.close()
+    ``egl``) before that (``nrp run --render`` does)."""
+    save_view(scene, path, focus, width=width, height=height)
