@@ -50,15 +50,16 @@ def ray_available() -> bool:
 
 def open_pool(ray: str | None, workers: int, warmup: Callable[..., Any] | None = None) -> WorkerPool | RayPool:
     """The pool a command with ``--ray [ADDRESS]`` runs its tasks in: ``ray=None`` a local
-    :class:`~nrp.api.workers.WorkerPool` of ``workers`` processes; ``"local"`` a Ray instance
+    :class:`~nrp.api.workers.WorkerPool` of ``workers`` processes (at normal priority, unlike the
+    service's); ``"local"`` a Ray instance
     started on this machine with ``workers`` CPUs; an address (``host:port``, ``"auto"``) the
     running cluster there, one warm worker per CPU. Both are context managers::
 
         with open_pool(args.ray, args.workers) as pool:
             future = pool.submit(tasks.convert_trace, name=..., data=..., scene="lab").future
     """
-    if ray is None:
-        return WorkerPool(workers, warmup=warmup)
+    if ray is None:                 # the command waits for its workers: they need not yield to others
+        return WorkerPool(workers, warmup=warmup, nice=0)
     if not ray_available():
         raise InputError("--ray", "needs Ray, the optional extra: pip install -e '.[ray]'")
     return RayPool(workers if ray == "local" else None, address=None if ray == "local" else ray, warmup=warmup)
