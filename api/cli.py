@@ -424,10 +424,20 @@ def _boxes(items: Sequence[str]) -> dict[str, tuple[float, float]]:
 
 def cmd_shadow_collect(args: argparse.Namespace) -> int:
     """``nrp shadow collect``: executions are saved as they finish in ``OUTPUT.partial/``
-    (:class:`nrp.shadow.collect.Checkpoint`); after Ctrl-C the same command resumes from there."""
+    (:class:`nrp.shadow.collect.Checkpoint`); after Ctrl-C the same command resumes from there.
+    With ``--scene`` the program runs in that scene (:func:`_collect_in_scene`), else in the peg cell."""
     from nrp.shadow.collect import (SEARCH_PARAMS, Checkpoint, HoleDistribution, collect, peg_search_program,
                                     save_executions)
 
+    if args.program_file and args.program:
+        raise UsageError("give the program once: as PROGRAM or as --program")
+    args.program = args.program_file or args.program
+    if args.scene:
+        return _collect_in_scene(args)
+    scene_only = [flag for flag, value in (("--perturb", args.perturb), ("--held-out", args.held_out),
+                                           ("--freeze", args.freeze)) if value]
+    if scene_only:
+        raise UsageError(f"{', '.join(scene_only)} need --scene: the peg cell's variation is --hole-mean/--hole-sigma")
     try:
         program = Program.load(args.program) if args.program else peg_search_program()
     except (OSError, ProgramError) as exc:
@@ -465,6 +475,72 @@ def cmd_shadow_collect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _collect_in_scene(args: argparse.Namespace) -> int:
+    """``nrp shadow collect PROGRAM --scene SCENE``: executions of a (synthesized) program in its
+    scene under ``--perturb``, saved as they finish; ``--held-out N`` makes N more, on worlds of
+    their own, in ``<output>.held_out.npz``."""
+    from nrp.shadow.collect import Checkpoint
+    from nrp.shadow.scene_runs import (SceneRunner, collect_in_scene, default_vary, load_scene_executions,
+                                       save_scene_executions, vary_paths)
+    from nrp.sim.skills.perturb import Variation
+
+    if not args.program:
+        raise UsageError("--scene runs a program in that scene: give it (nrp shadow collect out/program.json "
+                         "--scene lab)")
+    try:
+        program = Program.load(args.program)
+    except (OSError, ProgramError) as exc:
+        raise UsageError(f"{args.program}: {exc}") from None
+    if program.scene and program.scene != Path(args.scene).stem:
+        raise UsageError(f"{args.program} is a program for scene {program.scene!r}, not {args.scene!r}")
+    if args.n < 1 or args.held_out < 0 or args.workers < 1:
+        raise UsageError("-n and --workers must be at least 1, --held-out at least 0")
+    variation = Variation.parse(args.perturb) if args.perturb else Variation()
+    vary = vary_paths(program, args.vary) if args.vary else default_vary(program, args.freeze)
+    if args.vary and args.freeze:
+        raise UsageError("--freeze narrows the default of --vary: give one of them")
+    if not vary:
+        raise UsageError(f"{args.program}: no numeric parameter to vary")
+    box = _boxes(args.box)
+    out = Path(args.output)
+    held = out.with_name(out.stem + ".held_out.npz")
+    sets = [(out, args.n, 0)] + ([(held, args.held_out, 1)] if args.held_out else [])
+    meta = dict(vary=vary, seed=args.seed, box={k: list(v) for k, v in box.items()})
+    with KnowledgeBase() as kb:
+        with SceneRunner(args.scene, workers=args.workers, kb=kb) as runner:
+            try:
+                runner.scene()
+            except InputError as exc:
+                raise UsageError(str(exc)) from None
+            for path, n, stream in sets:
+                checkpoint = Checkpoint(path.with_name(path.name + ".partial"), {
+                    "program": program.to_json(), "scene": args.scene, "n": n, "seed": args.seed, "stream": stream,
+                    "vary": vary, "box": box, "variation": variation.to_json()}, program,
+                    save=lambda p, runs: save_scene_executions(p, runs, program), load=load_scene_executions)
+                try:
+                    done = checkpoint.load()
+                except ValueError as exc:
+                    raise UsageError(str(exc)) from None
+                if done:
+                    print(f"resuming: {len(done)} of {n} executions done in {checkpoint.folder}")
+                bar, advance = _progress_bar("executions" if stream == 0 else "held-out executions", n)
+                try:
+                    with bar:
+                        runs = collect_in_scene(runner, program, n, vary=vary, variation=variation, seed=args.seed,
+                                                box=box, stream=stream, done=done, finished=checkpoint.add,
+                                                progress=lambda d, total: advance(d))
+                except KeyboardInterrupt:
+                    kept = checkpoint.count()
+                    raise Interrupted(f"interrupted: kept {kept} of {n} executions in {checkpoint.folder}; resume "
+                                      f"with: {resume_command(args)}") from None
+                save_scene_executions(path, runs, program, args.scene, variation, **meta)
+                checkpoint.clear()
+                ok = sum(r.success for r in runs)
+                print(f"wrote {path}: {n} executions of {program.name} in {args.scene} ({ok} reached the goal), "
+                      f"{len(vary)} parameters varied, worlds {variation.to_json()}")
+    return 0
+
+
 def cmd_shadow_train(args: argparse.Namespace) -> int:
 
     import numpy as np
@@ -478,10 +554,16 @@ def cmd_shadow_train(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.data}: {exc}") from None
     names = args.skill or list(dict.fromkeys(batch.skill_names))
     out = Path(args.output)
-    if args.adapter_stride < 1:
-        raise UsageError(f"--adapter-stride must be >= 1, got {args.adapter_stride}")
-    config = TrainConfig(hidden=args.hidden, layers=args.layers, stride=args.adapter_stride, epochs=args.epochs,
-                         lr=args.lr, seed=args.seed)
+    in_scene = "perturb_seed" in batch.meta
+    stride = args.adapter_stride if args.adapter_stride is not None else (5 if in_scene else 10)
+    if stride < 1:
+        raise UsageError(f"--adapter-stride must be >= 1, got {stride}")
+    defaults = (32, 2, 60) if in_scene else (128, 4, 100)
+    hidden, layers, epochs = (given if given is not None else default
+                              for given, default in zip((args.hidden, args.layers, args.epochs), defaults))
+    config = TrainConfig(hidden=hidden, layers=layers, stride=stride, epochs=epochs, lr=args.lr, seed=args.seed)
+    if in_scene and args.adapter is None:
+        return _train_in_scene(args, batch, config)
     if args.adapter is not None:
         return _train_adapter(args, batch, config)
     if args.program:
@@ -497,7 +579,7 @@ def cmd_shadow_train(args: argparse.Namespace) -> int:
             data = SkillDataset.from_batch(batch, name, steps, args.stride, data_hash(batch))
         except ValueError as exc:
             raise UsageError(f"{args.data}: {exc}") from None
-        train, test = data.split(args.held_out, seed=args.seed)
+        train, test = data.split(0.2 if args.held_out is None else args.held_out, seed=args.seed)
         bar, advance = _progress_bar(f"{name} ({data.skill_type})", config.epochs)
         with bar:
             skill, losses = train_skill(train, config, lambda e, n, loss: advance(e, f"loss {loss:.4f}"))
@@ -506,6 +588,30 @@ def cmd_shadow_train(args: argparse.Namespace) -> int:
         shown = ", ".join(f"{k} {v:.4g}" for k, v in report.items() if k != "executions")
         print(f"wrote {path}: {len(train)} executions, {steps} steps of {data.dt:g} s; "
               f"held out {len(test)}: {shown or '-'}")
+    return 0
+
+
+def _train_in_scene(args: argparse.Namespace, batch, config) -> int:
+    """``nrp shadow train RUNS.npz`` of executions in a scene: the shadow of the program they
+    executed (:func:`nrp.shadow.close_loop.train_models`): its program adapter, and shadow skills
+    of the ``--skill`` keys (``varied``: the skills the data varied)."""
+    from nrp.shadow.close_loop import train_models
+
+    if args.program or args.steps or args.stride or args.max_steps:
+        raise UsageError("executions in a scene train the shadow of the program they executed: --program, --steps, "
+                         "--stride and --max-steps are for peg-cell data")
+    t0 = time.perf_counter()
+    try:
+        report = train_models(args.data, None, args.output, skills=args.skill, config=config,
+                              held_out=args.held_out or 0.0,
+                              seed=args.seed, log=print)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    shown = lambda ev: ", ".join(f"{k} {v:.4g}" for k, v in ev.items() if k != "executions") or "-"  # noqa: E731
+    for key, ev in report.skills.items():
+        print(f"  {key}: held out: {shown(ev)}")
+    print(f"wrote {', '.join(report.files)} into {args.output} ({report.executions} executions, "
+          f"{time.perf_counter() - t0:.0f} s); program adapter held out: {shown(report.adapter)}")
     return 0
 
 
@@ -548,7 +654,7 @@ def _train_adapter(args: argparse.Namespace, batch, config) -> int:
         data = ProgramDataset.from_batch(batch, shadow, data_hash(batch))
     except ValueError as exc:
         raise UsageError(f"{args.data}: {exc}") from None
-    train, test = data.split(args.held_out, seed=args.seed)
+    train, test = data.split(0.2 if args.held_out is None else args.held_out, seed=args.seed)
     if len(train) < 2:
         raise UsageError(f"{args.data}: {len(train)} executions to train the {args.adapter} adapter on, need 2")
     bar, advance = _progress_bar(f"{args.adapter} adapter of {program.name}", config.epochs)
@@ -654,6 +760,11 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         raise UsageError(f"--models {args.models}: not a folder of shadow-skill checkpoints")
     if args.trajectories:
         return _optimize_trajectories(program, args)
+    if args.scene or program.scene:
+        return _optimize_in_scene(program, args)
+    scene_only = [f for f, v in (("--refine", args.refine), ("--data", args.data), ("--perturb", args.perturb)) if v]
+    if scene_only:
+        raise UsageError(f"{', '.join(scene_only)}: for a program of a scene (--scene)")
     try:
         parse_objective(args.objective)
     except ValueError as exc:
@@ -682,6 +793,74 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_verification(checked) -> None:
+    b, a = checked.before, checked.after
+    print(f"executed in the scene on the same {len(checked.seeds)} seeded worlds (before -> after):")
+    print(f"  task success {b['task_success']:.0%} -> {a['task_success']:.0%}, cycle time {b['cycle_time']:.2f} -> "
+          f"{a['cycle_time']:.2f} s, path {b['path_length']:.3f} -> {a['path_length']:.3f} m, "
+          f"{checked.objective} {b['objective']:.4g} -> {a['objective']:.4g}")
+
+
+def _optimize_in_scene(program, args: argparse.Namespace) -> int:
+    """``nrp optimize`` of a program of a scene: SPI over its shadow (``--models``), refined in
+    ``--refine`` rounds of executions, verified by ``--verify`` seeded executions in the scene
+    before it is written (refused, exit 1, if it does worse than the input)."""
+    from nrp.shadow.close_loop import optimize_in_scene
+    from nrp.shadow.objectives import parse_objective
+    from nrp.shadow.program import default_models_dir
+    from nrp.shadow.scene_runs import SceneRunner
+    from nrp.sim.skills.perturb import Variation
+
+    scene = args.scene or program.scene
+    if args.scene and program.scene and Path(args.scene).stem != program.scene:
+        raise UsageError(f"{args.program} is a program for scene {program.scene!r}, not {args.scene!r}")
+    try:
+        parse_objective(args.objective)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if args.refine < 0 or args.verify < 0 or args.per_round < 1 or args.workers < 1:
+        raise UsageError("--refine and --verify must be at least 0, --per-round and --workers at least 1")
+    models = Path(args.models) if args.models else default_models_dir()
+    variation = Variation.parse(args.perturb) if args.perturb else None
+    log = lambda msg: print(msg, flush=True)  # noqa: E731
+    with KnowledgeBase() as kb:
+        with SceneRunner(scene, workers=args.workers, kb=kb) as runner:
+            try:
+                runner.scene()
+            except InputError as exc:
+                raise UsageError(str(exc)) from None
+            try:
+                outcome = optimize_in_scene(program, runner, models, objective=args.objective, data=args.data,
+                                            rounds=args.refine, per_round=args.per_round, verify_runs=args.verify,
+                                            seed=args.seed, variation=variation, freeze=args.freeze,
+                                            spi=dict(iterations=args.iterations, starts=args.starts, lr=args.lr),
+                                            log=log)
+            except InputError as exc:
+                raise UsageError(str(exc)) from None
+    result = outcome.spi
+    print(result.diff or "no parameter changed")
+    print(f"objective {args.objective} predicted by the shadow: {result.initial:.5g} -> {result.final:.5g}"
+          + (f" after {len(outcome.rounds)} refinement rounds ({outcome.executions} executions)" if outcome.rounds
+             else ""))
+    if outcome.verification is not None:
+        _print_verification(outcome.verification)
+        if not outcome.accepted:
+            raise NrpError("optimize", f"{outcome.reason}; nothing written")
+    else:
+        print("not verified (--verify 0)")
+    out = Path(args.output)
+    result.program.save(out)
+    _write(out.with_suffix(".txt"), to_text(result.program))
+    if args.plot:
+        from nrp.shadow.plots import plot_optimization
+
+        plot_optimization(result, args.plot)
+    if args.json:
+        print(json.dumps({**outcome.to_json(), "program": result.program.to_json()}, indent=2))
+    print(f"{outcome.reason}; wrote {out} and {out.with_suffix('.txt')}" + (f" and {args.plot}" if args.plot else ""))
+    return 0
+
+
 def _optimize_trajectories(program, args: argparse.Namespace) -> int:
     """``nrp optimize --trajectories``: SPI-DP over the program's planned motions in a scene."""
     from nrp.shadow.spi_dp import optimize_trajectories
@@ -695,15 +874,29 @@ def _optimize_trajectories(program, args: argparse.Namespace) -> int:
         except SceneError as exc:
             raise UsageError(str(exc)) from None
         optimised, results, plans = optimize_trajectories(program, scene, iterations=args.dp_iterations)
+        print("\n".join(diff(program, optimised)) or "no parameter changed")
+        for plan in plans:
+            state = "planned" if plan.feasible else "NOT planned"
+            print(f"  {plan.path}: {state}, {plan.iterations} iterations, clearance {plan.clearance * 1000:.1f} mm; "
+                  f"executed: {plan.reason}")
+        checked = None
+        if args.verify:
+            from nrp.shadow.close_loop import verify
+            from nrp.shadow.scene_runs import SceneRunner
+            from nrp.sim.skills.perturb import Variation
+
+            variation = Variation.parse(args.perturb) if args.perturb else Variation()
+            with SceneRunner(scene.name, loaded=scene) as runner:
+                checked = verify(runner, program, optimised, runs=args.verify, seed=args.seed, variation=variation,
+                                 objective=args.objective)
+    if checked is not None:
+        _print_verification(checked)
+        if not checked.accepted:
+            raise NrpError("optimize", f"{checked.reason}; nothing written")
     out = Path(args.output)
     out.parent.mkdir(parents=True, exist_ok=True)
     optimised.save(out)
     _write(out.with_suffix(".txt"), to_text(optimised))
-    print("\n".join(diff(program, optimised)) or "no parameter changed")
-    for plan in plans:
-        state = "planned" if plan.feasible else "NOT planned"
-        print(f"  {plan.path}: {state}, {plan.iterations} iterations, clearance {plan.clearance * 1000:.1f} mm; "
-              f"executed: {plan.reason}")
     print(f"SPI-DP over {len(results)} planned motions; wrote {out} and {out.with_suffix('.txt')}")
     return 0
 
@@ -873,11 +1066,25 @@ def build_parser() -> argparse.ArgumentParser:
 
     shadow = sub.add_parser("shadow", help="shadow skills: collect executions, train, evaluate").add_subparsers(
         dest="shadow_command", required=True, metavar="ACTION")
-    p = shadow.add_parser("collect", help="execute a program in the MuJoCo peg cell with sampled parameters")
+    p = shadow.add_parser("collect", help="execute a program in its scene (--scene) or in the MuJoCo peg cell, "
+                                          "with sampled parameters")
+    p.add_argument("program_file", nargs="?", metavar="PROGRAM",
+                   help="an nrp-program/1 file, e.g. what nrp synth wrote (default: the peg cell's touch-and-spiral-"
+                        "search program)")
     p.add_argument("-n", type=int, default=200, help="executions (default 200)")
-    p.add_argument("--program", help="an nrp-program/1 file (default: the touch-and-spiral-search program)")
+    p.add_argument("--program", help=argparse.SUPPRESS)
+    p.add_argument("--scene", help="run the program in this scene (lab, supermarket) instead of the peg cell")
+    p.add_argument("--perturb", metavar="SPEC",
+                   help="with --scene: the worlds' variation, a JSON file or KEY=VALUE,... of bar_tip (disc radius, "
+                        "m), product (m), bar_shift (X:Y:Z, m) (default bar_tip=0.01,product=0.01)")
+    p.add_argument("--held-out", type=int, default=0, metavar="N",
+                   help="with --scene: N more executions on worlds of their own, in OUTPUT.held_out.npz")
+    p.add_argument("--freeze", nargs="+", default=[], metavar="PATH",
+                   help="with --scene: parameters, skills or subprograms not varied (by default all are)")
     p.add_argument("--vary", nargs="+", metavar="PATH",
-                   help="parameters sampled uniformly over their domains (default: the spiral's shape and speed)")
+                   help="parameters (or skills sub/skill, subprograms) sampled uniformly over their domains "
+                        "(default: in a scene every numeric parameter not frozen; in the peg cell the spiral's "
+                        "shape and speed)")
     p.add_argument("--box", nargs="+", default=[], metavar="PATH=LO:HI", help="sample PATH in [LO, HI] instead")
     p.add_argument("--hole-mean", default="0.004,0.003", help="mean hole offset X,Y in m (default 0.004,0.003)")
     p.add_argument("--hole-sigma", default="0.00025,0.00025",
@@ -898,17 +1105,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--program", metavar="PROGRAM.json",
                    help="with --adapter: the program the data executed (default: the one nrp shadow collect "
                         "recorded in the data)")
-    p.add_argument("--skill", nargs="+", help="skill names or types to train (default: every skill in the data)")
+    p.add_argument("--skill", nargs="+", help="skill names or types to train (default: every skill in the data; for "
+                                              "executions in a scene, subprogram/skill keys or 'varied', default none: "
+                                              "the program adapter alone)")
     p.add_argument("--steps", type=int, help="trajectory length L (default: the 99th percentile of the data)")
     p.add_argument("--max-steps", type=int, help="upper limit of the default L (default 300)")
     p.add_argument("--stride", type=int, help="recorded 50 Hz rows per step (default 5: 10 Hz)")
-    p.add_argument("--hidden", type=int, default=128, help="GRU hidden size (default 128)")
-    p.add_argument("--layers", type=int, default=4, help="stacked GRUs (default 4)")
-    p.add_argument("--adapter-stride", type=int, default=10,
-                   help="steps per GRU step: the GRUs run on means of this many steps (default 10; 1: every step)")
-    p.add_argument("--epochs", type=int, default=100)
+    p.add_argument("--hidden", type=int, help="GRU hidden size (default 128; for executions in a scene 32)")
+    p.add_argument("--layers", type=int, help="stacked GRUs (default 4; in a scene 2)")
+    p.add_argument("--adapter-stride", type=int,
+                   help="steps per GRU step: the GRUs run on means of this many steps (default 10, in a scene 5; "
+                        "1: every step)")
+    p.add_argument("--epochs", type=int, help="training epochs (default 100, in a scene 60)")
     p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--held-out", type=float, default=0.2, help="share of executions kept for evaluation (default 0.2)")
+    p.add_argument("--held-out", type=float, default=None,
+                   help="share of executions kept for evaluation (default 0.2; for executions in a scene 0: "
+                        "nrp shadow collect --held-out makes a held-out file)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_shadow_train)
     p = shadow.add_parser("eval", help="accuracy of shadow skills and program-level adapters on executions "
@@ -937,7 +1149,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trajectories", action="store_true",
                    help="SPI-DP: optimise the goals of the planned motions (move_to_point) together with their "
                         "collision-free paths (DGPMP2-ND) in --scene, instead of shadow-skill SPI")
-    p.add_argument("--scene", help="with --trajectories: the workcell (lab, supermarket)")
+    p.add_argument("--scene", help="the workcell the program runs in (default: the program's own scene); with "
+                                   "--trajectories the motions are planned there")
+    p.add_argument("--refine", type=int, default=0, metavar="ROUNDS",
+                   help="SPI, refined: ROUNDS times execute around the optimum, retrain, optimise again (default 0)")
+    p.add_argument("--per-round", type=int, default=30, help="executions per refinement round (default 30)")
+    p.add_argument("--data", help="the executions the models were trained on, for --refine (default: as the models "
+                                  "folder's shadow.json records)")
+    p.add_argument("--verify", type=int, default=10, metavar="RUNS",
+                   help="seeded executions in the scene of the input and of the optimised program before it is "
+                        "written; it is refused if it does worse (default 10; 0: write unverified)")
+    p.add_argument("--perturb", metavar="SPEC", help="the worlds of the verification and refinement (default: those "
+                                                     "the models were trained on; see nrp shadow collect)")
+    p.add_argument("--workers", type=int, default=1, help="processes executing in parallel (default 1)")
     p.add_argument("--dp-iterations", type=int, default=10, help="with --trajectories: outer Adam iterations (default 10)")
     p.set_defaults(func=cmd_optimize)
 

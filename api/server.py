@@ -264,10 +264,39 @@ class SynthesisRequest(BaseModel):
                 "demo_weight": self.demo_weight}
 
 
-class OptimizationRequest(BaseModel):
-    """Optimise a stored program with Shadow Program Inversion (``shadow.spi.optimize``)."""
+class PerturbationSpec(BaseModel):
+    """The worlds' variation (``nrp.sim.skills.perturb.Variation``), in metres."""
 
-    program: str = Field(description="a program id (p-...)")
+    bar_tip: float = Field(0.01, ge=0, le=0.1, description="radius of the bars' random offset")
+    product: float = Field(0.01, ge=0, le=0.1, description="radius of the products' random offset")
+    bar_shift: list[float] = Field(default_factory=lambda: [0.0, 0.0, 0.0], min_length=3, max_length=3,
+                                   description="offset every bar shares (x, y, z), e.g. [0, 0, -0.008]: 8 mm low")
+
+    @field_validator("bar_shift")
+    @classmethod
+    def _small(cls, shift: list[float]) -> list[float]:
+        if any(not -0.1 <= v <= 0.1 for v in shift):
+            raise ValueError("each component between -0.1 and 0.1 m")
+        return shift
+
+
+class OptimizationRequest(BaseModel):
+    """Optimise a stored program with Shadow Program Inversion (``shadow.spi.optimize``). With
+    ``scene``, the closed loop for a synthesized program (``api.tasks.close_loop_program``):
+    ``executions`` executions in that scene under ``perturb``, its shadow trained on them, SPI
+    refined in ``rounds``, and the result executed on ``verify`` seeded worlds next to its input;
+    a program that does worse than its input is refused (the job fails with the reason)."""
+
+    program: str | dict[str, Any] = Field(description="a program id (p-...) or an nrp-program/1 document")
+    scene: str | None = Field(None, max_length=100, description="run the closed loop in this scene (lab, supermarket)")
+    executions: int = Field(60, ge=4, le=5000, description="with scene: executions to train the shadow on")
+    vary: list[str] = Field(default_factory=list, max_length=1000,
+                            description="with scene: parameters, skills or subprograms varied (default: all not frozen)")
+    perturb: PerturbationSpec = Field(default_factory=PerturbationSpec)
+    rounds: int = Field(1, ge=0, le=10, description="with scene: refinement rounds")
+    per_round: int = Field(20, ge=1, le=1000, description="with scene: executions per refinement round")
+    verify: int = Field(10, ge=1, le=1000, description="with scene: seeded executions of input and result each")
+    epochs: int = Field(60, ge=1, le=1000, description="with scene: training epochs")
     objective: str = Field("fail+cycle", max_length=100)
     iterations: int = Field(200, ge=1, le=100_000)
     starts: int = Field(16, ge=1, le=1024)
@@ -469,12 +498,14 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
         from nrp.shadow.objectives import parse_objective
 
         state = request.app.state
-        parent = await _program(state, body.program, place="body.program")
         try:
             parse_objective(body.objective)
         except ValueError as exc:
             raise ApiError(422, "invalid_request", f"body.objective: {exc}", place="body.objective") from None
-        params = body.model_dump()
+        if body.scene is not None or isinstance(body.program, dict):
+            return await _close_loop(state, body)
+        parent = await _program(state, body.program, place="body.program")
+        params = body.model_dump(include={"program", "objective", "iterations", "starts", "freeze", "lr", "seed"})
 
         def finish(output: dict[str, Any]) -> tuple[Any, dict | None]:
             pid = state.store.add_program(trace=parent["trace"], scene=parent["scene"], options=params,
@@ -485,6 +516,47 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
         kwargs = {k: v for k, v in params.items() if k != "program"}
         job = state.runner.start("optimize", params, tasks.optimize_program,
                                  dict(program=parent["program"], **kwargs), finish)
+        return await run_in_threadpool(state.store.job, job)
+
+    async def _close_loop(state: Any, body: OptimizationRequest) -> dict[str, Any]:
+        """``POST /v1/optimizations`` with a scene: the closed-loop job (kind ``close_loop``)."""
+        from nrp.formats.program import Program
+        from nrp.formats.values import ProgramError
+        from nrp.sim.scene import list_scenes
+
+        if isinstance(body.program, dict):
+            try:
+                document = Program.from_json(body.program, source="body.program").to_json()
+            except ProgramError as exc:
+                raise ApiError(422, "invalid_program", str(exc), place="body.program") from None
+            parent = {"id": None, "trace": None, "scene": document.get("scene") or body.scene}
+        else:
+            parent = await _program(state, body.program, place="body.program")
+            document = parent["program"]
+        scene = body.scene or parent["scene"]
+        if scene not in list_scenes():
+            raise ApiError(422, "invalid_request", f"unknown scene {scene!r} (scenes: {', '.join(list_scenes())})",
+                           place="body.scene")
+        if document.get("scene") and document["scene"] != scene:
+            raise ApiError(422, "invalid_request", f"the program is for scene {document['scene']!r}, not {scene!r}",
+                           place="body.scene")
+        params = body.model_dump()
+        params["scene"] = scene
+        kwargs = {k: v for k, v in params.items() if k in ("executions", "vary", "freeze", "perturb", "objective",
+                                                             "rounds", "per_round", "verify", "iterations", "starts",
+                                                             "lr", "seed", "epochs")}
+
+        def finish(output: dict[str, Any]) -> tuple[Any, dict | None]:
+            summary = {k: output[k] for k in ("accepted", "reason", "verification", "spi", "rounds", "executions")}
+            if not output["accepted"]:
+                return summary, {"type": "refused", "message": output["reason"]}
+            pid = state.store.add_program(trace=parent["trace"], scene=scene, options=params,
+                                          program=output["program"], text=output["text"], report=summary,
+                                          source="optimization", parent=parent["id"])
+            return {"program": pid, **summary}, None
+
+        job = state.runner.start("close_loop", params, tasks.close_loop_program,
+                                 dict(program=document, scene=scene, **kwargs), finish)
         return await run_in_threadpool(state.store.job, job)
 
     @routes.get("/jobs", tags=["jobs"])

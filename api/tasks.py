@@ -29,7 +29,7 @@ from nrp.api.workers import TaskContext
 from nrp.formats.errors import InputError
 from nrp.kb import queries
 
-__all__ = ["convert_trace", "optimize_program", "synthesize_trace"]
+__all__ = ["close_loop_program", "convert_trace", "optimize_program", "synthesize_trace"]
 
 
 def _scene(ctx: TaskContext, name: str):
@@ -112,6 +112,79 @@ def optimize_program(ctx: TaskContext, *, program: dict[str, Any], objective: st
                       lr=lr, seed=seed, progress=progress, should_stop=ctx.should_stop)
     spi = {k: v for k, v in result.to_json().items() if k != "program"}
     return {"program": result.program.to_json(), "text": to_text(result.program), "spi": spi}
+
+
+def close_loop_program(ctx: TaskContext, *, program: dict[str, Any], scene: str, executions: int = 60,
+                       vary: list[str] | None = None, freeze: list[str] | None = None,
+                       perturb: dict[str, Any] | None = None, objective: str = "fail+0.02*cycle",
+                       rounds: int = 1, per_round: int = 20, verify: int = 10, iterations: int = 200,
+                       starts: int = 16, lr: float = 0.01, seed: int = 0, epochs: int = 60) -> dict[str, Any]:
+    """The closed loop for a synthesized program in its scene, in this worker: ``executions``
+    executions under the variation ``perturb`` (:class:`nrp.sim.skills.perturb.Variation` fields)
+    with ``vary`` sampled (default: every numeric parameter not in ``freeze``), the shadow trained
+    on them, SPI refined in ``rounds`` of ``per_round`` executions, then verified on ``verify``
+    seeded worlds (``shadow.close_loop``). Progress names the stage; ``ctx.should_stop()`` ends
+    it between executions and SPI iterations. Returns ``{"program", "text", "accepted", "reason",
+    "verification", "spi", "rounds", "executions"}`` (``program`` is ``None`` when refused)."""
+    import tempfile
+
+    from nrp.formats.program import Program
+    from nrp.formats.program_text import to_text
+    from nrp.shadow.close_loop import optimize_in_scene, train_models
+    from nrp.shadow.scene_runs import SceneRunner, collect_in_scene, default_vary, save_scene_executions, vary_paths
+    from nrp.shadow.train import TrainConfig
+    from nrp.sim.skills.perturb import Variation
+
+    source = Program.from_json(program, source="program")
+    if source.scene and source.scene != scene:
+        raise InputError("scene", f"{scene!r}: the program is for scene {source.scene!r}")
+    variation = Variation.from_json(perturb or {}, "perturb")
+    paths = vary_paths(source, vary) if vary else default_vary(source, freeze or ())
+    if not paths:
+        raise InputError("vary", "no numeric parameter to vary")
+    loaded = _scene(ctx, scene)
+    total = executions + rounds * per_round + 2 * verify
+    done = [0]
+
+    def stage(message: str) -> None:
+        ctx.progress(min(done[0], total), total, message)
+
+    with tempfile.TemporaryDirectory(prefix="nrp-close-loop-") as tmp, \
+            SceneRunner(scene, loaded=loaded) as runner:
+        def collected(d: int, n: int) -> None:
+            done[0] = d
+            stage(f"collecting executions in {scene}: {d}/{n}")
+            if ctx.should_stop():
+                raise InterruptedError("stopped")
+
+        try:
+            runs = collect_in_scene(runner, source, executions, vary=paths, variation=variation, seed=seed,
+                                    progress=collected)
+        except InterruptedError:
+            return {"program": None, "text": "", "accepted": False, "reason": "stopped while collecting",
+                    "verification": None, "spi": None, "rounds": [], "executions": runner.executions}
+        data = save_scene_executions(Path(tmp) / "runs.npz", runs, source, scene, variation, vary=paths, seed=seed)
+        stage("training the shadow program")
+        train_models(data, source, Path(tmp) / "models", config=TrainConfig(hidden=32, layers=2, stride=5,
+                                                                              epochs=epochs, seed=seed))
+
+        def log(message: str) -> None:
+            done[0] = runner.executions
+            stage(message)
+
+        stage("SPI" + (f", refined in {rounds} rounds" if rounds else ""))
+        outcome = optimize_in_scene(source, runner, Path(tmp) / "models", objective=objective, data=data, rounds=rounds,
+                                    per_round=per_round, verify_runs=verify, seed=seed, variation=variation,
+                                    freeze=tuple(freeze or ()), spi=dict(iterations=iterations, starts=starts, lr=lr),
+                                    log=log, should_stop=ctx.should_stop)
+        done[0] = total
+        stage(outcome.reason)
+    summary = outcome.to_json()
+    accepted = outcome.accepted and outcome.verification is not None
+    return {"program": outcome.program.to_json() if accepted else None,
+            "text": to_text(outcome.program) if accepted else "", "accepted": accepted, "reason": outcome.reason,
+            "verification": summary["verification"], "spi": summary["spi"], "rounds": summary["rounds"],
+            "executions": summary["executions"]}
 
 
 # ---------------------------------------------------------------------- batch

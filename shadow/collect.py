@@ -303,9 +303,15 @@ class Checkpoint:
         checkpoint.clear()
     """
 
-    def __init__(self, folder: str | Path, settings: Mapping[str, Any], program: Program) -> None:
+    def __init__(self, folder: str | Path, settings: Mapping[str, Any], program: Program,
+                 save: Callable[[Path, Sequence[Any]], Path] | None = None,
+                 load: Callable[[Path], list[Any]] | None = None) -> None:
         self.folder, self.program = Path(folder), program
         self.settings = json.loads(json.dumps(dict(settings)))
+        # how one execution is written and read (default: peg-cell executions; the scene's are
+        # nrp.shadow.scene_runs.save_scene_executions / load_scene_executions)
+        self._save = save or (lambda path, runs: save_executions(path, runs))
+        self._load = load or (lambda path: load_executions(path, program))
 
     def load(self) -> dict[int, Execution]:
         """The executions finished so far, by index (creates the folder on first use)."""
@@ -319,12 +325,11 @@ class Checkpoint:
         else:
             self.folder.mkdir(parents=True, exist_ok=True)
             manifest.write_text(json.dumps(self.settings, indent=1) + "\n", encoding="utf-8")
-        return {int(p.stem): load_executions(p, self.program)[0]
-                for p in sorted(self.folder.glob("*.npz")) if p.stem.isdigit()}
+        return {int(p.stem): self._load(p)[0] for p in sorted(self.folder.glob("*.npz")) if p.stem.isdigit()}
 
     def add(self, index: int, run: Execution) -> None:
         """Save execution ``index`` (atomically: an interrupted write leaves no half file)."""
-        tmp = save_executions(self.folder / f"{index:06d}.part.npz", [run])
+        tmp = self._save(self.folder / f"{index:06d}.part.npz", [run])
         tmp.replace(self.folder / f"{index:06d}.npz")
 
     def count(self) -> int:

@@ -93,9 +93,14 @@ class SkillDataset(_Executions):
     @classmethod
     def from_batch(cls, batch: TrajectoryBatch, skill: str, steps: int, stride: int = 5,
                    source: str = "") -> SkillDataset:
-        """The results of ``skill`` (a skill type, or a skill name) in ``batch``, padded or cut to
-        ``steps`` steps of ``stride`` recorded rows."""
-        picked = [i for i in range(len(batch)) if skill in (batch.skill_types[i], batch.skill_names[i])]
+        """The results of ``skill`` (a skill type, a skill name, or -- in data with per-row
+        ``paths``, as executions in a scene have -- a ``subprogram/skill``) in ``batch``, padded or
+        cut to ``steps`` steps of ``stride`` recorded rows."""
+        paths = batch.meta.get("paths")
+        if "/" in skill and paths is not None and len(paths) == len(batch):
+            picked = [i for i in range(len(batch)) if paths[i] == skill]        # "subprogram/skill"
+        else:
+            picked = [i for i in range(len(batch)) if skill in (batch.skill_types[i], batch.skill_names[i])]
         if not picked:
             raise ValueError(f"no executions of {skill!r} in the data (skills: "
                              f"{', '.join(sorted(set(batch.skill_types) | set(batch.skill_names)))})")
@@ -172,7 +177,8 @@ class ProgramDataset(_Executions):
     skill's steps (its rows subsampled to the skill's ``dt``, as :class:`SkillDataset` does), a
     skill that never ran (the program stops after a failing one) the last state before it
     repeated with EOS 1, and the success token of every step the execution's success (program-level
-    semantics, seed 2.4.4.4); ``success`` (N,) bool, every skill ran and succeeded; ``ran`` (N, K)
+    semantics, seed 2.4.4.4); ``success`` (N,) bool, every skill ran and succeeded (and, for
+    executions in a scene, meta ``task_success``, the goal held); ``ran`` (N, K)
     bool, which of the K skills ran; ``durations`` (N,) s of the executed skills; ``step_dt`` (L,) s;
     ``segments`` the shadow's ``("subprogram/skill", slice of L)``; ``source`` the data hash of the file.
     """
@@ -214,6 +220,7 @@ class ProgramDataset(_Executions):
         for row, e in enumerate(batch.meta["execution"]):
             runs.setdefault(int(e), []).append(row)
         varied = batch.meta.get("values")
+        task_success = batch.meta.get("task_success")
         base = _base_values(batch, shadow)
         xs, starts, trajectories, success, ran, durations, indices = [], [], [], [], [], [], []
         for e, rows in runs.items():
@@ -232,6 +239,8 @@ class ProgramDataset(_Executions):
                                      f"{skill.type} {key!r} (data of another program?)")
                 x[shadow.columns(key)] = _vector(skill.type, batch.params[row])
             ok = len(rows) == len(keys) and bool(np.all(np.asarray(batch.success)[rows]))
+            if task_success is not None:        # executions in a scene: the goal must hold too
+                ok = ok and bool(task_success[e])
             parts = []
             for k, key in enumerate(keys):
                 steps = shadow.skill(key).steps

@@ -62,6 +62,20 @@ def default_models_dir() -> Path:
     return Path(env).expanduser() if env else Path.home() / ".cache" / "nrp" / "shadow"
 
 
+def _adapter_fit(models: Path, program: str) -> dict[str, tuple[int, float]]:
+    """``{"subprogram/skill": (steps, dt)}`` the program adapter in ``models`` was trained over
+    (empty without a readable one): a skill without a checkpoint gets these steps, so the
+    shadow matches its adapter."""
+    path = models / f"{program}.{PROGRAM}.adapter.pt"
+    if not path.is_file():
+        return {}
+    try:
+        ck = read_checkpoint(path, ADAPTER_FORMAT, "shadow-adapter")
+        return {str(k): (int(steps), float(dt)) for k, _, steps, dt in ck["skills"]}
+    except (ValueError, KeyError, TypeError):
+        return {}
+
+
 def _checkpoint(models: Path | None, sub: str, skill: str, skill_type: str) -> Path | None:
     if models is None:
         return None
@@ -101,6 +115,7 @@ class ShadowProgram(nn.Module):
         if unknown:
             raise ValueError(f"adapters for unknown subprograms: {', '.join(unknown)}")
         self.adapters = nn.ModuleDict({(k or PROGRAM): a for k, a in (adapters or {}).items()})
+        self.start: np.ndarray | None = None     # the program's start state, if an adapter knows it
         self._columns = {k: self._skill_columns(k) for k in keys}
         segments, dts, at = [], [], 0
         for k in keys:
@@ -123,7 +138,8 @@ class ShadowProgram(nn.Module):
 
         The adapters ``<program>.<scope>.adapter.pt`` in ``models`` are loaded (:meth:`load_adapter`: a
         ValueError if one does not fit), but those of the scopes ``skip_adapters`` (e.g. the
-        one about to be trained again)."""
+        one about to be trained again). A skill without a checkpoint gets the steps and ``dt``
+        the program adapter there was trained over (so ``steps`` and ``dt`` matter only without one)."""
         planned = None
         if planner is not None:
 
@@ -131,13 +147,15 @@ class ShadowProgram(nn.Module):
         folder = None if models is None else Path(models).expanduser()
         if folder is not None and not folder.is_dir():
             raise ValueError(f"shadow models: {folder} is not a folder")
+        fitted = {} if folder is None or PROGRAM in skip_adapters else _adapter_fit(folder, program.name)
         skills = {}
         for sub, skill in program.skills():
             path = _checkpoint(folder, sub.name, skill.name, skill.type)
-            shadow = ShadowSkill.load(path) if path else ShadowSkill(skill.type, steps, dt)
+            key = f"{sub.name}/{skill.name}"
+            shadow = ShadowSkill.load(path) if path else ShadowSkill(skill.type, *fitted.get(key, (steps, dt)))
             if planned is not None and skill.type == "move_to_point":
                 shadow.prior_fn = planned
-            skills[f"{sub.name}/{skill.name}"] = shadow
+            skills[key] = shadow
         built = cls(program, skills)
         for scope in built.scopes():
             path = None if folder is None else built.adapter_path(folder, scope)
@@ -278,6 +296,9 @@ class ShadowProgram(nn.Module):
         except (KeyError, RuntimeError, TypeError) as exc:
             raise ValueError(f"{path}: a broken adapter ({exc})") from None
         self.set_adapter(scope, adaptation)
+        start = ck.get("meta", {}).get("start")
+        if scope == PROGRAM and start is not None and len(start) == WIDTH:
+            self.start = np.asarray(start, float)
         return scope
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -292,12 +313,17 @@ class ShadowProgram(nn.Module):
         return lo, np.maximum(hi, lo)
 
     def start_state(self) -> Tensor:
-        """(22,) the start state of the first skill with a trained one (its data's mean)."""
+        """(22,) the program's start state: the one its program adapter was trained from (meta
+        ``start`` of :meth:`save_adapter`), else that of the first skill with a trained one (its
+        data's mean)."""
+        if self.start is not None:
+            return torch.as_tensor(self.start, dtype=torch.float32)
         for key in self.keys:
             if self.skill(key).start is not None:
                 return torch.as_tensor(self.skill(key).start, dtype=torch.float32)
-        raise ValueError("no shadow skill of this program knows a start state: pass one "
-                         "(a (22,) row, see shadow.tensors)")
+        raise ValueError(f"no shadow model of program {self.program.name!r} knows its start state: it has no "
+                         f"trained shadow skills or adapter (collect executions and train: nrp shadow collect "
+                         f"PROGRAM --scene SCENE, nrp shadow train)")
 
     def forward(self, x: Tensor, start: Tensor) -> Tensor:
         """Program inputs (B, P) and start states (B, 22) -> the posterior trajectory (B, L, 22)."""

@@ -17,9 +17,21 @@ order (subprograms, then their skills) on one :class:`nrp.sim.control.Controller
 at the first failing skill. With a ``goal`` (see :func:`nrp.sim.goals.check_goal`) the physics runs
 on for ``settle`` s after the last skill and the goal is checked (``task_success``); without one
 ``task_success`` is ``None``. The physics state is left as the execution ended.
+
+**Shared beginnings.** Runs of one program in one perturbed world that differ only in the
+parameters of later skills begin with the same physics: :func:`run_prefix` runs the first
+``count`` skills once and keeps the exact state after them (MuJoCo data, the model's bars and
+gripper settings, the controller), and ``run_program(..., resume=prefix)`` runs the rest from
+there. The outcome is the one a whole run gives, to the bit (MuJoCo is deterministic;
+``tests/test_close_loop.py`` checks it), in less time::
+
+    prefix = run_prefix(program, scene, 6, perturb_seed=3)      # the skills before the search
+    for values in candidates:                                    # parameters of later skills only
+        report = run_program(program.with_values(values), scene, goal=goal, resume=prefix)
 """
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
@@ -31,7 +43,9 @@ from nrp.sim.skills.goals import GoalCheck, check_goal
 from nrp.sim.skills.outcome import SkillResult
 from nrp.sim.skills.perturb import Perturbation, perturb, unperturb
 
-__all__ = ["ExecutionReport", "load_trajectories", "run_program", "save_trajectories"]
+import mujoco
+
+__all__ = ["ExecutionReport", "Prefix", "load_trajectories", "run_prefix", "run_program", "save_trajectories"]
 
 
 @dataclass
@@ -69,10 +83,75 @@ class ExecutionReport:
         return "\n".join(lines)
 
 
+_MODEL_STATE = ("body_pos", "actuator_gainprm", "actuator_biasprm", "actuator_forcerange")
+_OWN = ("scene", "model", "data", "scratch")      # controller attributes that are not its state
+
+
+@dataclass
+class Prefix:
+    """The state after the first ``count`` skills of a run (:func:`run_prefix`): their results,
+    the MuJoCo data, the model arrays skills and perturbations change, the controller's state
+    (with its scratch data, whose warm start the kinematic checks use).
+    ``skills`` holds those skills' JSON (a resumed program must begin with them)."""
+
+    count: int
+    skills: list[dict]
+    results: list[SkillResult]
+    paths: list[str]
+    failed: str | None
+    data: Any
+    model_state: dict[str, Any]
+    controller: dict[str, Any]
+    scratch: Any
+    perturbation: Perturbation | None
+    start_time: float
+    wall_time: float
+
+    def restore(self, scene, record: bool) -> Controller:
+        """Put ``scene`` in this state; returns a controller continuing the run."""
+        m = scene.model
+        for name, value in self.model_state.items():
+            getattr(m, name)[:] = value
+        mujoco.mj_copyData(scene.data, m, self.data)
+        ctl = Controller.__new__(Controller)
+        ctl.__dict__.update(copy.deepcopy(self.controller))
+        ctl.scene, ctl.model, ctl.data, ctl.scratch = scene, m, scene.data, copy.copy(self.scratch)
+        ctl.recording_enabled = record
+        return ctl
+
+
+def run_prefix(program, scene, count: int, *, perturb_seed: int | None = None, record: bool = True,
+               perturbation: Mapping[str, Any] | None = None) -> Prefix:
+    """Run the first ``count`` skills of ``program`` (from the reset, perturbed world, as
+    :func:`run_program` does) and keep the state after them (module docs). Stops early at a
+    failing skill (a resumed run then fails there too)."""
+    skills = list(program.skills())
+    if not 0 <= count <= len(skills):
+        raise ValueError(f"prefix of {count} skills: program {program.name!r} has {len(skills)}")
+    wall = time.perf_counter()
+    unperturb(scene)
+    scene.reset()
+    applied = perturb(scene, perturb_seed, **dict(perturbation or {})) if perturb_seed is not None else None
+    ctl = Controller(scene, record=record)
+    t0 = ctl.time
+    results, paths, failed = [], [], None
+    for sub, skill in skills[:count]:
+        results.append(execute_skill(ctl, skill))
+        paths.append(f"{sub.name}/{skill.name}")
+        if not results[-1].success:
+            failed = paths[-1]
+            break
+    state = {k: copy.deepcopy(v) for k, v in ctl.__dict__.items() if k not in _OWN}
+    return Prefix(count, [skill.to_json() for _, skill in skills[:count]], results, paths, failed,
+                  copy.copy(scene.data), {k: getattr(scene.model, k).copy() for k in _MODEL_STATE}, state,
+                  copy.copy(ctl.scratch), applied,
+                  t0, time.perf_counter() - wall)
+
+
 def run_program(program, scene, *, perturb_seed: int | None = None, record: bool = True,
                 goal: Mapping[str, Any] | Sequence[Mapping[str, Any]] | None = None, reset: bool = True,
-                settle: float = 0.5, perturbation: Mapping[str, float] | None = None,
-                controller: Controller | None = None) -> ExecutionReport:
+                settle: float = 0.5, perturbation: Mapping[str, Any] | None = None,
+                controller: Controller | None = None, resume: Prefix | None = None) -> ExecutionReport:
     """Run ``program`` in ``scene``'s physics (module docs).
 
     Args:
@@ -83,9 +162,14 @@ def run_program(program, scene, *, perturb_seed: int | None = None, record: bool
         goal: the task's goal, checked after the execution.
         reset: start from the scene's initial state (and nominal bar positions).
         settle: seconds the physics runs on before the goal check.
-        perturbation: keyword arguments of :func:`nrp.sim.perturb.perturb` (``bar_tip``, ``product``).
+        perturbation: keyword arguments of :func:`nrp.sim.perturb.perturb` (``bar_tip``, ``product``,
+            ``bar_shift``; :meth:`nrp.sim.skills.perturb.Variation.kwargs`).
         controller: run on this controller instead of a new one (``reset`` must be False).
+        resume: continue the run a :func:`run_prefix` of this program began (module docs); the
+            program must begin with that prefix's skills (``perturb_seed`` is the prefix's).
     """
+    if resume is not None:
+        return _resume(program, scene, resume, record, goal, settle)
     if program.scene and getattr(scene, "name", None) and program.scene != scene.name:
         raise ValueError(f"program {program.name!r} is for scene {program.scene!r}, not {scene.name!r}")
     wall = time.perf_counter()
@@ -119,3 +203,28 @@ def run_program(program, scene, *, perturb_seed: int | None = None, record: bool
                            task_success=None if checked is None else bool(checked), sim_time=ctl.time - t0,
                            wall_time=time.perf_counter() - wall, failed=failed, goal=checked,
                            perturbation=applied, paths=paths)
+
+
+def _resume(program, scene, prefix: Prefix, record: bool, goal, settle: float) -> ExecutionReport:
+    skills = list(program.skills())
+    if [skill.to_json() for _, skill in skills[:prefix.count]] != prefix.skills:
+        raise ValueError(f"program {program.name!r} does not begin with the {prefix.count} skills of the prefix")
+    wall = time.perf_counter()
+    ctl = prefix.restore(scene, record)
+    results, paths, failed = list(prefix.results), list(prefix.paths), prefix.failed
+    if failed is None:
+        for sub, skill in skills[prefix.count:]:
+            result = execute_skill(ctl, skill)
+            results.append(result)
+            paths.append(f"{sub.name}/{skill.name}")
+            if not result.success:
+                failed = paths[-1]
+                break
+    checked = None
+    if goal is not None:
+        ctl.hold(settle)
+        checked = check_goal(scene, goal)
+    return ExecutionReport(success=failed is None, skill_results=results,
+                           task_success=None if checked is None else bool(checked), sim_time=ctl.time - prefix.start_time,
+                           wall_time=prefix.wall_time + time.perf_counter() - wall, failed=failed, goal=checked,
+                           perturbation=prefix.perturbation, paths=paths)

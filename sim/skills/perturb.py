@@ -10,10 +10,19 @@ where the bar tip's position varied by up to 1 cm after each reset (seed, 4.1.7.
     unperturb(scene)                    # the bars back at their nominal places (then scene.reset())
 
 * every mounting bar (``shop:ShelfMountingBar``; its MJCF body, so the tip moves along) is
-  shifted uniformly within a disc of radius ``bar_tip`` perpendicular to its axis;
+  shifted by ``bar_shift`` (a world offset every seed shares: a fixture that sits 8 mm low is
+  ``(0, 0, -0.008)``) plus a shift uniform within a disc of radius ``bar_tip`` perpendicular to
+  its axis;
 * every free product lying somewhere is put at its initial pose (keyframe ``home``) shifted
   uniformly within a horizontal disc of radius ``product``; a product that initially hangs
   on a bar (the bar passes through its hole) moves with that bar.
+
+:class:`Variation` is such a distribution as data (a JSON file or ``key=value`` options, written
+into the metadata of the executions collected under it)::
+
+    v = Variation.parse("bar_tip=0.01,product=0.005,bar_shift=0:0:-0.008")
+    perturb(scene, seed=3, **v.kwargs())
+    v.to_json()        # {'bar_tip': 0.01, 'product': 0.005, 'bar_shift': [0.0, 0.0, -0.008]}
 
 Offsets depend only on the seed and the names of the things (sorted), not on the state.
 Bars are shifted in the *model* (``body_pos``) relative to their nominal positions, which are
@@ -22,15 +31,19 @@ data, so call :func:`perturb` after ``scene.reset()`` (``sim.execute.run_program
 """
 from __future__ import annotations
 
+import json
 import weakref
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
 
 import mujoco
 import numpy as np
 
+from nrp.formats.errors import InputError
 from nrp.sim.skills.goals import bar_through_hole
 
-__all__ = ["Perturbation", "perturb", "unperturb"]
+__all__ = ["Perturbation", "Variation", "perturb", "unperturb"]
 
 SHOP = "http://w3id.org/nrp/shop#"
 _NOMINAL: "weakref.WeakKeyDictionary[mujoco.MjModel, dict[int, np.ndarray]]" = weakref.WeakKeyDictionary()
@@ -46,6 +59,76 @@ class Perturbation:
     def magnitude(self, body: str) -> float:
         """Length of a body's shift (m)."""
         return float(np.linalg.norm(self.offsets.get(body, np.zeros(3))))
+
+
+@dataclass(frozen=True)
+class Variation:
+    """A seeded distribution of scene variation for :func:`perturb` (module docs): the radius of
+    the bars' disc ``bar_tip`` (m), of the products' disc ``product`` (m), and the bars' common
+    world offset ``bar_shift`` (3,) (m). Seed ``s`` of it is ``perturb(scene, s, **kwargs())``."""
+
+    bar_tip: float = 0.01
+    product: float = 0.01
+    bar_shift: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        shift = tuple(float(v) for v in self.bar_shift)
+        if len(shift) != 3 or not all(np.isfinite(shift)):
+            raise InputError("bar_shift", f"expected 3 finite numbers (x, y, z in m), got {self.bar_shift!r}")
+        object.__setattr__(self, "bar_shift", shift)
+        for name in ("bar_tip", "product"):
+            value = float(getattr(self, name))
+            if not 0.0 <= value <= 0.1:
+                raise InputError(name, f"{value} m: a radius between 0 and 0.1 m")
+            object.__setattr__(self, name, value)
+        if max(abs(v) for v in shift) > 0.1:
+            raise InputError("bar_shift", f"{shift}: at most 0.1 m along each axis")
+
+    def kwargs(self) -> dict[str, Any]:
+        """The keyword arguments of :func:`perturb` (and of ``run_program``'s ``perturbation``)."""
+        return {"bar_tip": self.bar_tip, "product": self.product, "bar_shift": self.bar_shift}
+
+    def to_json(self) -> dict[str, Any]:
+        return {"bar_tip": self.bar_tip, "product": self.product, "bar_shift": list(self.bar_shift)}
+
+    @classmethod
+    def from_json(cls, doc: Mapping[str, Any], source: str = "variation") -> Variation:
+        """The variation of a :meth:`to_json` document; an :class:`InputError` naming ``source``
+        and the key for anything else."""
+        if not isinstance(doc, Mapping):
+            raise InputError(source, f"expected an object with bar_tip, product, bar_shift, got {type(doc).__name__}")
+        unknown = sorted(set(doc) - {"bar_tip", "product", "bar_shift"})
+        if unknown:
+            raise InputError(f"{source}.{unknown[0]}", "unknown key (expected bar_tip, product, bar_shift)")
+        try:
+            return cls(**{k: tuple(v) if k == "bar_shift" else v for k, v in doc.items()})
+        except InputError as exc:
+            raise InputError(f"{source}.{exc.place}", exc.message) from None
+        except (TypeError, ValueError) as exc:
+            raise InputError(source, str(exc)) from None
+
+    @classmethod
+    def parse(cls, text: str) -> Variation:
+        """A JSON file's variation (a path ending in ``.json``), or ``key=value`` pairs joined by
+        commas, vectors with colons: ``bar_tip=0.01,bar_shift=0:0:-0.008`` (the rest defaults)."""
+        if text.endswith(".json"):
+            try:
+                return cls.from_json(json.loads(Path(text).read_text(encoding="utf-8")), text)
+            except OSError as exc:
+                raise InputError(text, f"cannot read the variation file ({exc.strerror})") from None
+            except json.JSONDecodeError as exc:
+                raise InputError(text, f"not JSON ({exc})") from None
+        doc: dict[str, Any] = {}
+        for item in filter(None, (t.strip() for t in text.split(","))):
+            key, sep, value = item.partition("=")
+            try:
+                if not sep:
+                    raise ValueError
+                doc[key.strip()] = [float(v) for v in value.split(":")] if key.strip() == "bar_shift" else float(value)
+            except ValueError:
+                raise InputError("perturb", f"{item!r}: expected KEY=VALUE, e.g. bar_tip=0.01 or bar_shift=0:0:-0.008"
+                                 ) from None
+        return cls.from_json(doc, "perturb")
 
 
 def _disc(rng: np.random.Generator, radius: float, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -99,9 +182,10 @@ def unperturb(scene) -> None:
     mujoco.mj_forward(m, scene.data)
 
 
-def perturb(scene, seed: int, bar_tip: float = 0.01, product: float = 0.01) -> Perturbation:
-    """Shift the scene's bars (up to ``bar_tip`` m) and free products (up to ``product`` m),
-    deterministically from ``seed`` (module docs); returns the shifts."""
+def perturb(scene, seed: int, bar_tip: float = 0.01, product: float = 0.01,
+            bar_shift=(0.0, 0.0, 0.0)) -> Perturbation:
+    """Shift the scene's bars (by ``bar_shift`` (3,) and up to ``bar_tip`` m more) and free
+    products (up to ``product`` m), deterministically from ``seed`` (module docs); returns the shifts."""
     m, d = scene.model, scene.data
     rng = np.random.default_rng(int(seed))
     nominal = _NOMINAL.setdefault(m, {})
@@ -126,7 +210,7 @@ def perturb(scene, seed: int, bar_tip: float = 0.01, product: float = 0.01) -> P
         u = np.cross(axis, [0.0, 0.0, 1.0])
         u = u / np.linalg.norm(u) if np.linalg.norm(u) > 1e-6 else np.array([1.0, 0.0, 0.0])
         v = np.cross(axis, u)
-        shift = _disc(rng, bar_tip, u, v)
+        shift = _disc(rng, bar_tip, u, v) + np.asarray(bar_shift, float)
         parent = m.body_parentid[b]
         local = probe.xmat[parent].reshape(3, 3).T @ shift if parent > 0 else shift
         m.body_pos[b] = nominal[b] + local

@@ -1,0 +1,384 @@
+"""The closed loop for a synthesized program: executions in its scene -> shadow program -> SPI
+(refined in rounds on its own executions) -> verification by re-execution.
+
+:func:`train_models` builds and trains the shadow of any synthesized program from executions in
+its scene (:mod:`nrp.shadow.scene_runs`): every skill gets its differentiable prior
+(:data:`nrp.shadow.priors.PRIORS`: joint-space motion through FK for ``move_to_point``, lines
+for ``move_linear``, the contact line, the spiral, the insertion line, the gripper profiles),
+over as many steps of ``dt`` as the skill ran at most in the data; the skills named in
+``skills`` get a GRU adapter of their own (``<subprogram>.<skill>.pt``); the program-level
+adapter (``<program>._program.adapter.pt``, seed 2.4.4.4) learns what the skills' priors cannot
+know, the world's variation: when the task succeeds (the goal holds) and when it ends::
+
+    from nrp.shadow.close_loop import optimize_in_scene, train_models
+    report = train_models("out/runs.npz", program, "out/models")
+    with SceneRunner("lab") as runner:
+        outcome = optimize_in_scene(program, runner, "out/models", data="out/runs.npz", rounds=2)
+    outcome.accepted, outcome.reason, outcome.verification.before, outcome.verification.after
+    outcome.program.save("out/optimized.json")          # only if accepted
+
+**Refinement rounds** ("SPI, refined" of ``bench/spi_spiral.py``, the seed's finetuning on the
+program's own executions, 3.2): SPI on the current models, ``per_round`` executions at parameters
+scattered around SPI's optimum (``scatter`` of each varied parameter's box), the models trained
+again on all executions so far (``round_<k>/`` beside the models), SPI again.
+
+**Verification** (:func:`verify`): the optimised program and its input run on the same
+``verify_runs`` seeded worlds of the variation (seeds apart from training and held-out ones);
+the optimised program is *refused* if its measured task success is lower than the input's, or
+its measured objective (the objective's ``fail``, ``cycle`` and ``path`` terms, measured; others
+are not measurable and left out) is higher. Before/after come from those runs, not the model.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from nrp.formats.errors import InputError, NrpError
+from nrp.formats.program import Program
+from nrp.formats.trajectories import load_trajectories
+from nrp.shadow.objectives import parse_objective
+from nrp.shadow.params import ParamLayout
+from nrp.shadow.scene_runs import (SceneRunner, collect_in_scene, load_scene_executions, measure,
+                                   save_scene_executions, seeds_of)
+from nrp.sim.skills.perturb import Variation
+
+__all__ = ["ModelsReport", "Outcome", "Verification", "measured_objective", "optimize_in_scene", "refine", "train_models",
+           "verify", "PRIOR_DT"]
+
+PRIOR_DT = 0.2          # seconds per step of a skill without an adapter of its own (10 rows at 50 Hz)
+MANIFEST = "shadow.json"
+Log = Callable[[str], None]
+
+
+@dataclass
+class ModelsReport:
+    """What :func:`train_models` wrote: the checkpoints, the executions, the held-out metrics."""
+
+    models: str
+    program: str
+    executions: int
+    skills: dict[str, dict[str, float]] = field(default_factory=dict)
+    adapter: dict[str, float] = field(default_factory=dict)
+    files: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def _config(config):
+    from nrp.shadow.train import TrainConfig
+
+    return config or TrainConfig(hidden=32, layers=2, stride=5, epochs=60)
+
+
+def _read(data) -> tuple[Any, Program, dict]:
+    """A trajectories batch (path or batch), its program and metadata; InputError if it is not
+    executions of a program in a scene."""
+    batch = load_trajectories(data) if isinstance(data, (str, Path)) else data
+    meta = batch.meta
+    if "perturb_seed" not in meta or "program" not in meta:
+        raise InputError(str(data), "not executions of a program in a scene (make them with "
+                                    "nrp shadow collect PROGRAM --scene SCENE)")
+    return batch, Program.from_json(meta["program"], source=f"{data} (meta 'program')"), meta
+
+
+def train_models(data, program: Program | None, models: str | Path, *, skills: Sequence[str] | None = None,
+                 config=None, held_out: float = 0.0, seed: int = 0, log: Log | None = None) -> ModelsReport:
+    """Train the shadow of ``program`` (default: the one the data recorded) on executions in its
+    scene (module docs) into the folder ``models``; ``skills`` (``subprogram/skill`` keys) get
+    shadow skills of their own (default: none; ``["varied"]``: the skills whose parameters the
+    data varied). ``held_out`` keeps that share of executions aside and reports the metrics on it."""
+    from nrp.shadow.datasets import ProgramDataset, SkillDataset, data_hash
+    from nrp.shadow.program import PROGRAM, ShadowProgram
+    from nrp.shadow.skills import ShadowSkill
+    from nrp.shadow.train import evaluate, evaluate_adapter, train_adapter, train_skill
+
+    t0 = time.perf_counter()
+    say = log or (lambda _msg: None)
+    batch, recorded, meta = _read(data)
+    program = program or recorded
+    if ParamLayout.of(program).paths != ParamLayout.of(recorded).paths:
+        raise InputError(str(data), f"holds executions of {recorded.name!r}, whose parameters are not those of "
+                                    f"{program.name!r}")
+    config = _config(config)
+    folder = Path(models)
+    folder.mkdir(parents=True, exist_ok=True)
+    keys = [f"{sub.name}/{skill.name}" for sub, skill in program.skills()]
+    varied = sorted({p.split(".", 1)[0] for p in meta.get("vary", [])}, key=keys.index)
+    wanted = varied if skills is not None and list(skills) == ["varied"] else list(skills or [])
+    unknown = [k for k in wanted if k not in keys]
+    if unknown:
+        raise InputError(f"skills {unknown[0]}", f"no such skill of {program.name!r} (skills: {', '.join(keys)})")
+    paths = batch.meta.get("paths", [])
+    rate = batch.rate
+    report = ModelsReport(str(folder), program.name, len(meta["perturb_seed"]))
+    for stale in folder.glob("*.pt"):            # a folder holds the models of one training
+        stale.unlink()
+    rows_per_step = int(round(PRIOR_DT * rate))
+    shadows = {}
+    for key, (sub, skill) in zip(keys, program.skills()):
+        rows = [i for i, p in enumerate(paths) if p == key]
+        longest = max((int(batch.lengths[i]) for i in rows), default=rows_per_step)
+        if key in wanted:
+            stride = 5
+            steps = min(300, math.ceil(float(np.percentile(batch.lengths[rows], 99)) / stride) + 2)
+            sdata = SkillDataset.from_batch(batch, key, steps, stride, data_hash(batch))
+            train, test = sdata.split(held_out, seed=seed) if held_out else (sdata, None)
+            say(f"training the shadow skill of {key} ({skill.type}): {len(train)} executions, {steps} steps")
+            trained, _ = train_skill(train, config)
+            ev = evaluate(trained, test) if test is not None and len(test) else {}
+            file = trained.save(folder / f"{sub.name}.{skill.name}.pt", skill_name=key, evaluation=ev, source=str(data))
+            report.skills[key] = ev
+            report.files.append(file.name)
+            shadows[key] = trained
+        else:
+            shadows[key] = ShadowSkill(skill.type, max(1, math.ceil(longest / rows_per_step) + 1), PRIOR_DT)
+    shadow = ShadowProgram(program, shadows)
+    pdata = ProgramDataset.from_batch(batch, shadow, data_hash(batch))
+    train, test = pdata.split(held_out, seed=seed) if held_out else (pdata, None)
+    if len(train) < 2:
+        raise InputError(str(data), f"{len(train)} executions to train on: collect at least 2")
+    say(f"training the program adapter of {program.name}: {len(train)} executions, {pdata.steps} steps "
+        f"over {len(keys)} shadow skills ({len(wanted)} with adapters of their own)")
+    adaptation, losses = train_adapter(shadow, train, PROGRAM, config)
+    shadow.set_adapter(PROGRAM, adaptation)
+    ev = evaluate_adapter(shadow, test, PROGRAM) if test is not None and len(test) else {}
+    file = shadow.save_adapter(folder, PROGRAM, data_hash=pdata.source, executions=len(train), train=asdict(config),
+                               final_loss=losses[-1] if losses else None, evaluation=ev, source=str(data),
+                               start=pdata.start.mean(dim=0).tolist())
+    report.adapter, report.seconds = ev, time.perf_counter() - t0
+    report.files.append(file.name)
+    (folder / MANIFEST).write_text(json.dumps({"program": program.name, "data": str(data), "scene": meta.get("scene"),
+                                               "variation": meta.get("variation"), "vary": meta.get("vary", []),
+                                               "skills": wanted, "train": asdict(config), "files": report.files},
+                                              indent=1) + "\n", encoding="utf-8")
+    return report
+
+
+def manifest(models: str | Path) -> dict[str, Any]:
+    """The ``shadow.json`` :func:`train_models` wrote into ``models`` (``{}`` without one)."""
+    path = Path(models) / MANIFEST
+    return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
+
+
+def shadow_for(program: Program, models: str | Path):
+    """The shadow of ``program`` from ``models``, or an :class:`InputError` that says what is
+    missing or does not fit (no folder, no models of this program, a program the models were
+    not trained for)."""
+    from nrp.shadow.program import PROGRAM, ShadowProgram
+
+    folder = Path(models).expanduser()
+    if not folder.is_dir():
+        raise InputError(str(folder), "no shadow models here: train them with nrp shadow train RUNS.npz -o "
+                                      f"{folder} (after nrp shadow collect PROGRAM --scene SCENE)")
+    try:
+        shadow = ShadowProgram.build(program, folder)
+    except ValueError as exc:
+        raise InputError(str(folder), f"the shadow models do not fit program {program.name!r}: {exc}") from None
+    trained = [k for k in shadow.keys if shadow.skill(k).adaptation is not None]
+    if PROGRAM not in shadow.adapters and not trained:
+        names = sorted({p.name.split(".")[0] for p in folder.glob("*.adapter.pt")})
+        raise InputError(str(folder), f"no shadow models of program {program.name!r}"
+                         + (f" (the folder has those of {', '.join(names)})" if names else "")
+                         + ": collect executions of it and train (nrp shadow collect, nrp shadow train)")
+    return shadow
+
+
+# --------------------------------------------------------------------------- verification
+
+def measured_objective(objective: str, row: Mapping[str, float]) -> float:
+    """The objective's ``fail``, ``cycle`` and ``path`` terms on a :func:`nrp.shadow.scene_runs.measure` row."""
+    terms = parse_objective(objective).terms
+    value = {"fail": 1 - row["task_success"], "cycle": row["cycle_time"], "path": row["path_length"]}
+    return float(sum(w * value[name] for w, name in terms if name in value))
+
+
+@dataclass
+class Verification:
+    """The input and the optimised program measured on the same seeded worlds."""
+
+    seeds: list[int]
+    before: dict[str, float]
+    after: dict[str, float]
+    objective: str
+    accepted: bool
+    reason: str
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def summary(self) -> str:
+        b, a = self.before, self.after
+        return (f"measured on {len(self.seeds)} seeded worlds: task success {b['task_success']:.0%} -> "
+                f"{a['task_success']:.0%}, cycle time {b['cycle_time']:.2f} -> {a['cycle_time']:.2f} s, "
+                f"{self.objective} {b['objective']:.4g} -> {a['objective']:.4g}")
+
+
+def verify(runner: SceneRunner, program: Program, optimised: Program, *, runs: int = 10, seed: int = 0,
+           variation: Variation = Variation(), objective: str = "fail+0.02*cycle",
+           seeds: Sequence[int] | None = None) -> Verification:
+    """Execute ``program`` and ``optimised`` on the same ``runs`` seeded worlds (module docs)."""
+    if runs < 1:
+        raise InputError("verify", f"{runs} runs: at least 1")
+    seeds = list(seeds) if seeds is not None else seeds_of(seed, runs, stream=2)
+    layout = ParamLayout.of(program)
+    if ParamLayout.of(optimised).paths != layout.paths:
+        raise InputError("optimised", "is not the input program with other parameter values")
+    before, after = program.parameters(), optimised.parameters()
+    changes = {p: after[p].value for p in layout.paths if after[p] != before[p]}
+    base, new = runner.evaluate(program, [{}, changes], seeds, variation)
+    rows = []
+    for runs_ in (base, new):
+        row = measure(runs_)
+        row["objective"] = measured_objective(objective, row)
+        rows.append(row)
+    b, a = rows
+    if a["task_success"] < b["task_success"]:
+        accepted, reason = False, (f"refused: task success {a['task_success']:.0%} is below the input's "
+                                   f"{b['task_success']:.0%} on the same {len(seeds)} worlds")
+    elif a["objective"] > b["objective"] + 1e-9:
+        accepted, reason = False, (f"refused: the measured objective {a['objective']:.4g} is worse than the "
+                                   f"input's {b['objective']:.4g} on the same {len(seeds)} worlds")
+    else:
+        accepted, reason = True, "accepted: no worse than the input on the same worlds"
+    return Verification(seeds, b, a, objective, accepted, reason)
+
+
+# --------------------------------------------------------------------------- SPI, refined, verified
+
+@dataclass
+class Outcome:
+    """What :func:`optimize_in_scene` did: the SPI result (its ``program`` the optimised one),
+    the refinement rounds, the verification and whether the program was accepted."""
+
+    spi: Any
+    rounds: list[dict[str, Any]]
+    verification: Verification | None
+    executions: int
+
+    @property
+    def program(self) -> Program:
+        return self.spi.program
+
+    @property
+    def accepted(self) -> bool:
+        return self.verification is None or self.verification.accepted
+
+    @property
+    def reason(self) -> str:
+        return self.verification.reason if self.verification is not None else "not verified"
+
+    def to_json(self) -> dict[str, Any]:
+        return {"spi": {k: v for k, v in self.spi.to_json().items() if k != "program"}, "rounds": self.rounds,
+                "verification": None if self.verification is None else self.verification.to_json(),
+                "accepted": self.accepted, "reason": self.reason, "executions": self.executions}
+
+
+def _free_paths(shadow, freeze: Sequence[str]) -> list[str]:
+    lo, hi = shadow.bounds()
+    layout = shadow.layout
+    frozen = layout.mask(list(freeze)) if freeze else np.zeros(layout.size, bool)
+    return [p for p in layout.paths if layout.optimisable[layout.slices[p]].all()
+            and (hi > lo)[layout.slices[p]].any() and not frozen[layout.slices[p]].any()]
+
+
+def refine(program: Program, runner: SceneRunner, models: str | Path, *, data: str | Path, rounds: int = 2,
+           per_round: int = 30, scatter: float = 0.05, objective: str = "fail+0.02*cycle", seed: int = 0,
+           variation: Variation | None = None, freeze: Sequence[str] = (), spi: Mapping[str, Any] | None = None,
+           config=None, skills: Sequence[str] | None = None, log: Log | None = None,
+           should_stop: Callable[[], bool] | None = None):
+    """SPI refined in ``rounds`` on the program's own executions (module docs); returns the last
+    SPI result and one dict per round (centre, measured success of the round's executions). The
+    rounds' executions and models are written beside ``models`` (``<models>.round_<k>/``)."""
+    from nrp.shadow.spi import optimize
+
+    say = log or (lambda _msg: None)
+    spi = dict(spi or {})
+    meta = _read(data)[2]
+    variation = variation or Variation.from_json(meta.get("variation") or {})
+    models = Path(models)
+    shadow = shadow_for(program, models)
+    result = optimize(program, objective, shadow=shadow, freeze=freeze, seed=seed, should_stop=should_stop, **spi)
+    history: list[dict[str, Any]] = []
+    runs = load_scene_executions(data) if rounds else []
+    lo_all, hi_all = shadow.bounds()
+    for k in range(1, rounds + 1):
+        if should_stop is not None and should_stop():
+            break
+        layout = shadow.layout
+        paths = _free_paths(shadow, freeze)
+        centre = layout.values(result.program)
+        rng = np.random.default_rng([int(seed), 40_000 + k])
+        value_sets = []
+        declared_lo, declared_hi = layout.lower, layout.upper
+        for _ in range(per_round):
+            x = centre.copy()
+            for p in paths:
+                cols = layout.slices[p]
+                span = (hi_all - lo_all)[cols]
+                x[cols] = np.clip(centre[cols] + rng.normal(0, scatter, span.shape) * span,
+                                  declared_lo[cols], declared_hi[cols])
+            x = layout.project(x)
+            values = layout.to_values(x)
+            value_sets.append({p: values[p] for p in paths})
+        new = collect_in_scene(runner, program, per_round, vary=[], values=value_sets, variation=variation,
+                               seed=seed, stream=100 + k)
+        runs = runs + new
+        folder = models.with_name(f"{models.name}.round_{k}")
+        folder.mkdir(parents=True, exist_ok=True)
+        merged = save_scene_executions(folder / "runs.npz", runs, program, meta.get("scene"), variation,
+                                       vary=meta.get("vary", []), seed=meta.get("seed"))
+        ok = float(np.mean([r.success for r in new]))
+        say(f"round {k}: {per_round} executions around SPI's optimum (task success {ok:.0%}); "
+            f"training on {len(runs)}")
+        train_models(merged, program, folder, skills=skills, config=config, seed=seed)
+        shadow = shadow_for(program, folder)
+        result = optimize(program, objective, shadow=shadow, freeze=freeze, seed=seed, should_stop=should_stop, **spi)
+        history.append({"round": k, "executions": per_round, "task_success": ok, "models": str(folder),
+                        "centre": {p: layout.to_values(centre)[p] for p in paths},
+                        "predicted": result.final})
+    return result, history
+
+
+def optimize_in_scene(program: Program, runner: SceneRunner, models: str | Path, *, objective: str = "fail+0.02*cycle",
+                      data: str | Path | None = None, rounds: int = 0, per_round: int = 30, verify_runs: int = 10,
+                      seed: int = 0, variation: Variation | None = None, freeze: Sequence[str] = (),
+                      spi: Mapping[str, Any] | None = None, config=None, skills: Sequence[str] | None = None,
+                      log: Log | None = None, should_stop: Callable[[], bool] | None = None) -> Outcome:
+    """SPI of a synthesized program over its shadow in ``models`` (refined in ``rounds`` on
+    executions in ``runner``'s scene, which need the ``data`` the models were trained on),
+    then verified on ``verify_runs`` seeded worlds (module docs; 0: not verified)."""
+    from nrp.shadow.spi import optimize
+
+    parse_objective(objective)
+    if rounds and data is None:
+        data = manifest(models).get("data")
+        if not data or not Path(data).is_file():
+            raise InputError("data", "refinement rounds retrain on the executions the models were trained on: "
+                                     "give them (--data RUNS.npz)")
+    if variation is None:
+        source = manifest(models).get("variation") or (load_trajectories(data).meta.get("variation") if data else None)
+        variation = Variation.from_json(source or {})
+    start = runner.executions
+    if rounds:
+        result, history = refine(program, runner, models, data=data, rounds=rounds, per_round=per_round,
+                                 objective=objective, seed=seed, variation=variation, freeze=freeze, spi=spi,
+                                 config=config, skills=skills, log=log, should_stop=should_stop)
+    else:
+        result = optimize(program, objective, shadow=shadow_for(program, models), freeze=freeze, seed=seed,
+                          should_stop=should_stop, **dict(spi or {}))
+        history = []
+    if not all(np.isfinite(v) for v in (result.initial, result.final)):
+        raise NrpError("optimize", f"the shadow models of {program.name!r} predict no finite objective "
+                                   f"({result.initial} -> {result.final}): they do not fit this program")
+    checked = None
+    if verify_runs:
+        checked = verify(runner, program, result.program, runs=verify_runs, seed=seed, variation=variation,
+                         objective=objective)
+        if log:
+            log(checked.summary() + "; " + checked.reason)
+    return Outcome(result, history, checked, runner.executions - start)
