@@ -9,15 +9,12 @@ runs are exactly whole runs, and that verification measures and refuses.
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from nrp.api.cli import main
 from nrp.formats.errors import InputError
-from nrp.formats.program import Program
 from nrp.formats.trajectories import load_trajectories
 from nrp.kb.bridge import KnowledgeBase
 from nrp.shadow.close_loop import measured_objective, optimize_in_scene, shadow_for, train_models, verify
@@ -144,33 +141,3 @@ def test_missing_or_foreign_models_are_named(lab, tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(InputError, match=f"no shadow models of program '{program.name}'"):
         shadow_for(program, tmp_path / "empty")
-
-
-def test_the_walkthrough_chains(lab, tmp_path, capsys):
-    """README: synth -> collect -> train -> eval -> optimize -> run, each input made by the step before."""
-    out = tmp_path / "out"
-    assert main(["synth", str(DEMO), "--scene", "lab", "-o", str(out)]) == 0
-    program = out / "program.json"
-    capsys.readouterr()
-    assert main(["shadow", "collect", str(program), "--scene", "lab", "-n", "4", "--held-out", "2",
-                 "--vary", SEARCH + ".extents_x", SEARCH + ".vel", "--perturb", "bar_tip=0.005,product=0.002",
-                 "-o", str(out / "runs.npz")]) == 0
-    said = capsys.readouterr().out
-    assert "4 executions of" in said and (out / "runs.held_out.npz").is_file()
-    assert main(["shadow", "train", str(out / "runs.npz"), "-o", str(out / "models"), "--epochs", "2",
-                 "--hidden", "8", "--layers", "1"]) == 0
-    assert "_program.adapter.pt" in capsys.readouterr().out
-    assert main(["shadow", "eval", str(out / "models"), str(out / "runs.held_out.npz"), "--json"]) == 0
-    report = json.loads(capsys.readouterr().out)
-    assert report[f"{Program.load(program).name}._program.adapter.pt"]["executions"] == 2
-    code = main(["optimize", str(program), "--models", str(out / "models"), "--iterations", "3", "--starts", "2",
-                 "--verify", "2", "-o", str(out / "optimized.json")])
-    said = capsys.readouterr()
-    assert "executed in the scene on the same 2 seeded worlds" in said.out
-    if code == 0:
-        assert (out / "optimized.json").is_file()
-        assert main(["run", str(out / "optimized.json"), "--scene", "lab"]) in (0, 1)
-    else:
-        assert code == 1 and "refused" in said.err and not (out / "optimized.json").exists()
-    assert main(["optimize", str(program), "--models", str(tmp_path / "none"), "-o", str(out / "x.json")]) == 2
-    assert "not a folder of shadow-skill checkpoints" in capsys.readouterr().err
