@@ -157,7 +157,6 @@ def main() -> None:
 
     import torch
 
-    from nrp.formats.program import Program
     from nrp.kb.bridge import KnowledgeBase
     from nrp.shadow.close_loop import optimize_in_scene, train_models
     from nrp.shadow.scene_runs import SceneRunner, seeds_of, vary_paths
