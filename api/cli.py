@@ -807,9 +807,10 @@ def cmd_optimize(args: argparse.Namespace) -> int:
 def _print_verification(checked) -> None:
     b, a = checked.before, checked.after
     print(f"executed in the scene on the same {len(checked.seeds)} seeded worlds (before -> after):")
+    path = (f"path {b['path_length']:.3f} -> {a['path_length']:.3f} m, "
+            if math.isfinite(b["path_length"]) and math.isfinite(a["path_length"]) else "")
     print(f"  task success {b['task_success']:.0%} -> {a['task_success']:.0%}, cycle time {b['cycle_time']:.2f} -> "
-          f"{a['cycle_time']:.2f} s, path {b['path_length']:.3f} -> {a['path_length']:.3f} m, "
-          f"{checked.objective} {b['objective']:.4g} -> {a['objective']:.4g}")
+          f"{a['cycle_time']:.2f} s, {path}{checked.objective} {b['objective']:.4g} -> {a['objective']:.4g}")
 
 
 def _optimize_in_scene(program, args: argparse.Namespace) -> int:
@@ -880,6 +881,9 @@ def _optimize_trajectories(program, args: argparse.Namespace) -> int:
     from nrp.shadow.spi_dp import optimize_trajectories
     from nrp.sim.scene import SceneError, load_scene
 
+    if args.scene and program.scene and Path(args.scene).stem != program.scene:
+        raise UsageError(f"{args.program} is a program for scene {program.scene!r}, not {args.scene!r}")
+    args.scene = args.scene or program.scene
     if not args.scene:
         raise UsageError("--trajectories needs --scene: the motions are planned in that workcell")
     with KnowledgeBase() as kb:

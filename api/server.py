@@ -297,7 +297,9 @@ class OptimizationRequest(BaseModel):
     per_round: int = Field(20, ge=1, le=1000, description="with scene: executions per refinement round")
     verify: int = Field(10, ge=1, le=1000, description="with scene: seeded executions of input and result each")
     epochs: int = Field(60, ge=1, le=1000, description="with scene: training epochs")
-    objective: str = Field("fail+cycle", max_length=100)
+    objective: str | None = Field(None, max_length=100,
+                                  description="default fail+cycle; with scene fail+0.02*cycle (a failure weighs "
+                                              "as much as 50 s of cycle time)")
     iterations: int = Field(200, ge=1, le=100_000)
     starts: int = Field(16, ge=1, le=1024)
     freeze: list[str] = Field(default_factory=list, max_length=1000,
@@ -499,11 +501,14 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
         from nrp.shadow.objectives import parse_objective
 
         state = request.app.state
+        closed = body.scene is not None or isinstance(body.program, dict)
+        if body.objective is None:
+            body.objective = "fail+0.02*cycle" if closed else "fail+cycle"
         try:
             parse_objective(body.objective)
         except ValueError as exc:
             raise ApiError(422, "invalid_request", f"body.objective: {exc}", place="body.objective") from None
-        if body.scene is not None or isinstance(body.program, dict):
+        if closed:
             return await _close_loop(state, body)
         parent = await _program(state, body.program, place="body.program")
         params = body.model_dump(include={"program", "objective", "iterations", "starts", "freeze", "lr", "seed"})

@@ -2,10 +2,11 @@
 CMA-ES and random search given the same number of simulated executions.
 
     MUJOCO_GL=osmesa .venv/bin/python bench/close_loop.py [--out out/close_loop]
-        [--demos hang_healingsalve_00,hang_batterypack_00,hang_hangingdummy_00] [--scenes lab,supermarket]
+        [--cases lab:hang_healingsalve_00,...,supermarket:hang_hangingdummy_01]
         [--train 60] [--rounds 2] [--per-round 20] [--repeats 2] [--seeds 3] [--evals 200] [--workers 2]
+        [--epochs 60] [--iterations 150] [--starts 16]
 
-For every demonstration and scene, steps cached in ``--out/<scene>_<demo>/`` (a rerun of the same
+For every case (a scene and a demonstration; default six demonstrations, three per scene), steps cached in ``--out/<scene>_<demo>/`` (a rerun of the same
 command resumes; delete a file to redo its step):
 
 1. ``program.json``: the program synthesized from the demonstration for the scene, through
@@ -42,6 +43,8 @@ ROOT = Path(__file__).resolve().parents[1]
 WEIGHT = 0.02
 OBJECTIVE = f"fail+{WEIGHT}*cycle"
 EVAL_SEED = 12345
+CASES = ["lab:hang_healingsalve_00", "lab:hang_batterypack_00", "lab:hang_hangingdummy_00",
+         "supermarket:hang_healingsalve_01", "supermarket:hang_batterypack_01", "supermarket:hang_hangingdummy_01"]
 VARY = ["insert_hole_onto_peg/search.min_force", "insert_hole_onto_peg/search.max_force",
         "insert_hole_onto_peg/search.extents_x", "insert_hole_onto_peg/search.extents_y",
         "insert_hole_onto_peg/search.path_increment", "insert_hole_onto_peg/search.vel",
@@ -140,8 +143,7 @@ def row_of(runs) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="out/close_loop")
-    ap.add_argument("--demos", default="hang_healingsalve_00,hang_batterypack_00,hang_hangingdummy_00")
-    ap.add_argument("--scenes", default="lab,supermarket")
+    ap.add_argument("--cases", default=",".join(CASES), help="SCENE:DEMO,... (demonstrations of examples/demos)")
     ap.add_argument("--perturb", default="bar_tip=0.01,product=0.005", help="the worlds (nrp shadow collect --perturb)")
     ap.add_argument("--vary", nargs="+", default=VARY)
     ap.add_argument("--train", type=int, default=60, help="executions the shadow is first trained on")
@@ -153,6 +155,8 @@ def main() -> None:
     ap.add_argument("--chunk", type=int, default=20, help="held-out worlds per saved chunk")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--epochs", type=int, default=60)
+    ap.add_argument("--iterations", type=int, default=150, help="SPI's Adam iterations")
+    ap.add_argument("--starts", type=int, default=16, help="SPI's starting points")
     args = ap.parse_args()
 
     import torch
@@ -171,17 +175,20 @@ def main() -> None:
     seeds = list(range(args.seeds))
     budget = args.train + args.rounds * args.per_round
     results: dict = {"objective": OBJECTIVE, "variation": variation.to_json(), "vary": args.vary, "box": BOX,
-                     "budget": budget, "seeds": len(seeds), "evals": args.evals, "programs": {}}
+                     "budget": budget, "seeds": len(seeds), "evals": args.evals, "settings": vars(args),
+                     "cpus": os.cpu_count(), "programs": {}}
     kb = KnowledgeBase()
     scenes: dict = {}
-    cases = [(scene, demo) for scene in args.scenes.split(",") for demo in args.demos.split(",")]
+    cases = [tuple(case.split(":", 1)) for case in args.cases.split(",")]
+    if any(len(case) != 2 for case in cases):
+        raise SystemExit(f"--cases {args.cases}: expected SCENE:DEMO,...")
     try:
         for scene_name, demo in cases:
             out = out_root / f"{scene_name}_{demo}"
             program = synthesized(out, demo, scene_name, kb, scenes)
             vary = vary_paths(program, args.vary)
             label = f"{scene_name}/{demo}"
-            with SceneRunner(scene_name, workers=args.workers) as runner:
+            with SceneRunner(scene_name, workers=args.workers, kb=kb, loaded=scenes.get(scene_name)) as runner:
                 t = time.perf_counter()
                 train = collected(out / "train.npz", runner, program, args.train, vary, variation, 0, scene_name)
                 log(f"{label}: {len(train)} training executions ({time.perf_counter() - t:.0f} s), task success "
@@ -197,7 +204,7 @@ def main() -> None:
                         outcome = optimize_in_scene(program, runner, models, objective=OBJECTIVE, data=out / "train.npz",
                                                     rounds=args.rounds, per_round=args.per_round, verify_runs=0, seed=s,
                                                     variation=variation, config=config,
-                                                    spi=dict(iterations=150, starts=16, lr=0.02))
+                                                    spi=dict(iterations=args.iterations, starts=args.starts, lr=0.02))
                         changed = outcome.program.parameters()
                         file.write_text(json.dumps({"values": {p: changed[p].value for p in vary},
                                                     "executions": args.train + outcome.executions,

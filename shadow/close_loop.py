@@ -42,10 +42,15 @@ import numpy as np
 from nrp.formats.errors import InputError, NrpError
 from nrp.formats.program import Program
 from nrp.formats.trajectories import load_trajectories
+from nrp.shadow.datasets import ProgramDataset, SkillDataset, data_hash
 from nrp.shadow.objectives import parse_objective
 from nrp.shadow.params import ParamLayout
+from nrp.shadow.program import PROGRAM, ShadowProgram
 from nrp.shadow.scene_runs import (SceneRunner, collect_in_scene, load_scene_executions, measure,
                                    save_scene_executions, seeds_of)
+from nrp.shadow.skills import ShadowSkill
+from nrp.shadow.spi import optimize
+from nrp.shadow.train import TrainConfig, evaluate, evaluate_adapter, train_adapter, train_skill
 from nrp.sim.skills.perturb import Variation
 
 __all__ = ["ModelsReport", "Outcome", "Verification", "measured_objective", "optimize_in_scene", "refine", "train_models",
@@ -70,8 +75,6 @@ class ModelsReport:
 
 
 def _config(config):
-    from nrp.shadow.train import TrainConfig
-
     return config or TrainConfig(hidden=32, layers=2, stride=5, epochs=60)
 
 
@@ -92,11 +95,6 @@ def train_models(data, program: Program | None, models: str | Path, *, skills: S
     scene (module docs) into the folder ``models``; ``skills`` (``subprogram/skill`` keys) get
     shadow skills of their own (default: none; ``["varied"]``: the skills whose parameters the
     data varied). ``held_out`` keeps that share of executions aside and reports the metrics on it."""
-    from nrp.shadow.datasets import ProgramDataset, SkillDataset, data_hash
-    from nrp.shadow.program import PROGRAM, ShadowProgram
-    from nrp.shadow.skills import ShadowSkill
-    from nrp.shadow.train import evaluate, evaluate_adapter, train_adapter, train_skill
-
     t0 = time.perf_counter()
     say = log or (lambda _msg: None)
     batch, recorded, meta = _read(data)
@@ -169,8 +167,6 @@ def shadow_for(program: Program, models: str | Path):
     """The shadow of ``program`` from ``models``, or an :class:`InputError` that says what is
     missing or does not fit (no folder, no models of this program, a program the models were
     not trained for)."""
-    from nrp.shadow.program import PROGRAM, ShadowProgram
-
     folder = Path(models).expanduser()
     if not folder.is_dir():
         raise InputError(str(folder), "no shadow models here: train them with nrp shadow train RUNS.npz -o "
@@ -179,12 +175,18 @@ def shadow_for(program: Program, models: str | Path):
         shadow = ShadowProgram.build(program, folder)
     except ValueError as exc:
         raise InputError(str(folder), f"the shadow models do not fit program {program.name!r}: {exc}") from None
-    trained = [k for k in shadow.keys if shadow.skill(k).adaptation is not None]
-    if PROGRAM not in shadow.adapters and not trained:
+    if PROGRAM not in shadow.adapters:
+        # without the program adapter nothing knows when the task succeeds in the scene: shadow
+        # skills alone (found by skill type, e.g. the peg cell's) do not fit a program of a scene
         names = sorted({p.name.split(".")[0] for p in folder.glob("*.adapter.pt")})
-        raise InputError(str(folder), f"no shadow models of program {program.name!r}"
-                         + (f" (the folder has those of {', '.join(names)})" if names else "")
-                         + ": collect executions of it and train (nrp shadow collect, nrp shadow train)")
+        owner = manifest(folder).get("program")
+        skills = sorted(p.name for p in folder.glob("*.pt") if not p.name.endswith(".adapter.pt"))
+        seen = (f" (the folder has those of {', '.join(names)})" if names else
+                f" (the folder's models are of {owner!r})" if owner and owner != program.name else
+                f" (the folder has shadow skills only: {', '.join(skills)}, not trained on this program in its scene)"
+                if skills else "")
+        raise InputError(str(folder), f"no shadow models of program {program.name!r}{seen}: collect executions of "
+                         "it and train (nrp shadow collect PROGRAM --scene SCENE, nrp shadow train RUNS.npz)")
     return shadow
 
 
@@ -209,7 +211,11 @@ class Verification:
     reason: str
 
     def to_json(self) -> dict[str, Any]:
-        return asdict(self)
+        """As JSON (a figure that was not measured, as the path length of unrecorded runs, is ``null``)."""
+        doc = asdict(self)
+        for side in ("before", "after"):
+            doc[side] = {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in doc[side].items()}
+        return doc
 
     def summary(self) -> str:
         b, a = self.before, self.after
@@ -230,7 +236,8 @@ def verify(runner: SceneRunner, program: Program, optimised: Program, *, runs: i
         raise InputError("optimised", "is not the input program with other parameter values")
     before, after = program.parameters(), optimised.parameters()
     changes = {p: after[p].value for p in layout.paths if after[p] != before[p]}
-    base, new = runner.evaluate(program, [{}, changes], seeds, variation)
+    recorded = any(name == "path" for _, name in parse_objective(objective).terms)    # path lengths need trajectories
+    base, new = runner.evaluate(program, [{}, changes], seeds, variation, record=recorded)
     rows = []
     for runs_ in (base, new):
         row = measure(runs_)
@@ -294,8 +301,6 @@ def refine(program: Program, runner: SceneRunner, models: str | Path, *, data: s
     """SPI refined in ``rounds`` on the program's own executions (module docs); returns the last
     SPI result and one dict per round (centre, measured success of the round's executions). The
     rounds' executions and models are written beside ``models`` (``<models>.round_<k>/``)."""
-    from nrp.shadow.spi import optimize
-
     say = log or (lambda _msg: None)
     spi = dict(spi or {})
     meta = _read(data)[2]
@@ -352,8 +357,6 @@ def optimize_in_scene(program: Program, runner: SceneRunner, models: str | Path,
     """SPI of a synthesized program over its shadow in ``models`` (refined in ``rounds`` on
     executions in ``runner``'s scene, which need the ``data`` the models were trained on),
     then verified on ``verify_runs`` seeded worlds (module docs; 0: not verified)."""
-    from nrp.shadow.spi import optimize
-
     parse_objective(objective)
     if rounds and data is None:
         data = manifest(models).get("data")

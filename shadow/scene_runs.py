@@ -27,6 +27,7 @@ its ``perturb_seed``, ``values`` and ``task_success``, and the ``program``, ``sc
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
@@ -36,10 +37,14 @@ import numpy as np
 from nrp.formats.errors import InputError
 from nrp.formats.program import Program
 from nrp.formats.trajectories import load_trajectories, save_trajectories
+from nrp.kb.bridge import KnowledgeBase
 from nrp.shadow.collect import sample_values
 from nrp.shadow.params import ParamLayout
+from nrp.sim.scene import load_scene
+from nrp.sim.skills.execute import run_prefix, run_program
 from nrp.sim.skills.outcome import SkillResult
 from nrp.sim.skills.perturb import Variation
+from nrp.synth.evaluate import goal_for
 
 __all__ = ["SceneExecution", "SceneRunner", "collect_in_scene", "default_vary", "load_scene_executions",
            "measure", "save_scene_executions", "seeds_of", "vary_paths"]
@@ -70,7 +75,9 @@ class SceneExecution:
 
     @property
     def path_length(self) -> float:
-        """TCP path length (m) of the executed skills."""
+        """TCP path length (m) of the executed skills (NaN for an unrecorded execution)."""
+        if self.results and not any(len(r.trajectory) for r in self.results):
+            return math.nan
         return float(sum(np.linalg.norm(np.diff(r.trajectory[:, 2:5], axis=0), axis=1).sum()
                          for r in self.results if len(r.trajectory) > 1))
 
@@ -114,12 +121,8 @@ def _scene(name: str, kb=None):
     """Scene ``name`` of this process (loaded once, with a knowledge base of its own unless ``kb``)."""
     scenes = _WORKER.setdefault("scenes", {})
     if name not in scenes:
-        from nrp.sim.scene import load_scene
-
         if kb is None:
             if "kb" not in _WORKER:
-                from nrp.kb.bridge import KnowledgeBase
-
                 _WORKER["kb"] = KnowledgeBase()
             kb = _WORKER["kb"]
         scenes[name] = load_scene(kb, name)
@@ -148,9 +151,6 @@ def run_job(job: Mapping[str, Any], scene=None) -> tuple[int, list[dict]]:
     """Execute one world of a job: ``{"index", "scene", "program", "seed", "values": [..],
     "variation", "record"}``; every value set runs on the world of ``seed``, those beyond the
     first sharing the run's beginning. Returns ``(index, one plain dict per value set)``."""
-    from nrp.sim.skills.execute import run_prefix, run_program
-    from nrp.synth.evaluate import goal_for
-
     scene = scene if scene is not None else _scene(job["scene"])
     program = Program.from_json(job["program"])
     value_sets = [dict(v) for v in job["values"]]
@@ -228,15 +228,16 @@ class SceneRunner:
             done(index, out)
 
     def evaluate(self, program: Program, value_sets: Sequence[Mapping[str, Any]], seeds: Iterable[int],
-                 variation: Variation = Variation(), progress: Callable[[int, int], None] | None = None
-                 ) -> list[list[SceneExecution]]:
+                 variation: Variation = Variation(), progress: Callable[[int, int], None] | None = None,
+                 record: bool = False) -> list[list[SceneExecution]]:
         """Each of ``value_sets`` (changes of ``program``'s parameters; ``{}`` the program itself)
-        executed once on each world of ``seeds``: ``[set][seed]`` executions, unrecorded."""
+        executed once on each world of ``seeds``: ``[set][seed]`` executions, unrecorded unless
+        ``record`` (then with trajectories, and path lengths)."""
         seeds = list(seeds)
         doc = program.to_json()
         out: list[list[SceneExecution | None]] = [[None] * len(seeds) for _ in value_sets]
         jobs = [{"index": k, "program": doc, "seed": s, "values": [dict(v) for v in value_sets],
-                 "variation": variation.to_json(), "record": False} for k, s in enumerate(seeds)]
+                 "variation": variation.to_json(), "record": bool(record)} for k, s in enumerate(seeds)]
         finished = [0]
 
         def done(k: int, outcomes: list[dict]) -> None:
@@ -338,7 +339,8 @@ def load_scene_executions(path: str | Path) -> list[SceneExecution]:
 
 
 def measure(runs: Sequence[SceneExecution]) -> dict[str, float]:
-    """Measured task success rate (with its standard error), mean cycle time (s) and path length (m)."""
+    """Measured task success rate (with its standard error), mean cycle time (s) and path length
+    (m; NaN for unrecorded executions)."""
     if not runs:
         raise ValueError("measure: no executions")
     ok = np.array([r.success for r in runs], float)

@@ -119,8 +119,15 @@ def test_optimize_trajectories_runs_spi_dp_over_the_planned_motions(tmp_path):
     out = tmp_path / "synth"
     assert run("synth", "examples/demos/place_healingsalve_00.json", "--scene", "lab", "-o", str(out)).returncode == 0
     optimised = tmp_path / "opt.json"
+    wrong = run("optimize", str(out / "program.json"), "--trajectories", "--scene", "supermarket", "-o", str(optimised))
+    assert wrong.returncode == 2 and "a program for scene 'lab'" in wrong.stderr
     proc = run("optimize", str(out / "program.json"), "--trajectories", "--scene", "lab", "--dp-iterations", "1",
-               "-o", str(optimised), env={"MUJOCO_GL": "osmesa"})
+               "--verify", "2", "-o", str(optimised), env={"MUJOCO_GL": "osmesa"})
+    # executed in the scene next to its input before it is written, and refused if it does worse
+    assert "executed in the scene on the same 2 seeded worlds" in proc.stdout, proc.stdout + proc.stderr
+    if proc.returncode == 1:
+        assert "refused:" in proc.stderr and "nothing written" in proc.stderr and not optimised.exists()
+        return
     assert proc.returncode == 0, proc.stderr
     assert "SPI-DP over" in proc.stdout and "NOT planned" not in proc.stdout
     from nrp.formats.program import Program
@@ -131,7 +138,6 @@ def test_optimize_trajectories_runs_spi_dp_over_the_planned_motions(tmp_path):
     for sub, skill in moves:
         shift = np.subtract(skill.params["goal"].value[:3], old[f"{sub}/{skill.name}"].params["goal"].value[:3])
         assert np.abs(shift).max() <= 0.03 + 1e-9          # inside the +-3 cm box SPI-DP optimises in
-    assert run("optimize", str(out / "program.json"), "--trajectories", "-o", str(optimised)).returncode == 2
 
 
 def test_optimize_names_a_missing_program(tmp_path):

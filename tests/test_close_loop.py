@@ -20,6 +20,7 @@ from nrp.kb.bridge import KnowledgeBase
 from nrp.shadow.close_loop import measured_objective, optimize_in_scene, shadow_for, train_models, verify
 from nrp.shadow.scene_runs import (SceneRunner, collect_in_scene, default_vary, load_scene_executions,
                                    save_scene_executions, vary_paths)
+from nrp.shadow.skills import ShadowSkill
 from nrp.shadow.train import TrainConfig
 from nrp.sim.scene import load_scene
 from nrp.sim.skills.execute import run_prefix, run_program
@@ -141,3 +142,14 @@ def test_missing_or_foreign_models_are_named(lab, tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(InputError, match=f"no shadow models of program '{program.name}'"):
         shadow_for(program, tmp_path / "empty")
+
+
+def test_shadow_skills_of_another_cell_do_not_fit_a_program_of_a_scene(lab, tmp_path):
+    """The issue's NaN: peg-cell shadow skills, found by skill type, taken for the lab program's."""
+    _, scene, program = lab
+    (tmp_path / "peg").mkdir()
+    ShadowSkill("spiral_search_relative", 20, 0.1).save(tmp_path / "peg" / "spiral_search_relative.pt")
+    with pytest.raises(InputError, match="shadow skills only: spiral_search_relative.pt"):
+        shadow_for(program, tmp_path / "peg")
+    with SceneRunner("lab", loaded=scene) as runner, pytest.raises(InputError, match="no shadow models of program"):
+        optimize_in_scene(program, runner, tmp_path / "peg", verify_runs=1)

@@ -240,6 +240,40 @@ def test_optimization_jobs_run_spi_on_a_stored_program(api):
         assert job["error"]["type"] == "ValueError" and "shadow skill" in job["error"]["message"], job
 
 
+def test_optimization_jobs_close_the_loop_in_the_program_scene(api):
+    """POST /v1/optimizations with a scene: collect -> train -> SPI -> verify in the lab's physics,
+    with progress naming the stage; the result is measured by re-execution, not by the model."""
+    trace = post_trace(api)
+    program = api.post("/v1/programs", json={"trace": trace["id"], "scene": "lab"}).json()
+    bad = api.post("/v1/optimizations", json={"program": program["id"], "scene": "kitchen"})
+    assert bad.status_code == 422 and bad.json()["error"]["place"] == "body.scene"
+    wrong = api.post("/v1/optimizations", json={"program": program["id"], "scene": "supermarket"})
+    assert wrong.status_code == 422 and "for scene 'lab'" in wrong.json()["error"]["message"]
+    search = "insert_hole_onto_peg/search"
+    started = api.post("/v1/optimizations", json={
+        "program": program["program"], "scene": "lab", "executions": 4, "rounds": 0, "verify": 1, "epochs": 1,
+        "iterations": 2, "starts": 1, "vary": [f"{search}.extents_x", f"{search}.vel"],
+        "perturb": {"bar_tip": 0.004, "product": 0.002}})
+    assert started.status_code == 202 and started.json()["kind"] == "close_loop", started.text
+    seen, deadline = set(), time.monotonic() + 600
+    while time.monotonic() < deadline:
+        job = api.get(f"/v1/jobs/{started.json()['id']}").json()
+        seen.add((job.get("message") or "").split(":")[0])
+        if job["state"] in ("done", "failed"):
+            break
+        time.sleep(0.2)
+    assert "collecting executions in lab" in seen, seen
+    result = job["result"] if job["state"] == "done" else job["error"]
+    if job["state"] == "done":                       # accepted: stored with its measured before/after
+        checked = result["verification"]
+        assert result["accepted"] and len(checked["seeds"]) == 1
+        assert checked["after"]["task_success"] >= checked["before"]["task_success"]
+        stored = api.get(f"/v1/programs/{result['program']}").json()
+        assert stored["source"] == "optimization" and stored["parent"] == program["id"]
+    else:                                            # refused, with the measured reason
+        assert job["error"]["type"] == "refused" and job["error"]["message"].startswith("refused:"), job
+
+
 def test_a_restart_keeps_programs_and_marks_running_jobs_interrupted(server, api):
     trace = post_trace(api)
     program = api.post("/v1/programs", json={"trace": trace["id"], "scene": "lab"}).json()
