@@ -295,7 +295,8 @@ class OptimizationRequest(BaseModel):
     perturb: PerturbationSpec = Field(default_factory=PerturbationSpec)
     rounds: int = Field(1, ge=0, le=10, description="with scene: refinement rounds")
     per_round: int = Field(20, ge=1, le=1000, description="with scene: executions per refinement round")
-    verify: int = Field(10, ge=1, le=1000, description="with scene: seeded executions of input and result each")
+    verify: int = Field(10, ge=1, le=1000, description="seeded executions in the program's scene of input and result "
+                                                       "each before the result is stored (refused if it does worse)")
     epochs: int = Field(60, ge=1, le=1000, description="with scene: training epochs")
     objective: str | None = Field(None, max_length=100,
                                   description="default fail+cycle; with scene fail+0.02*cycle (a failure weighs "
@@ -511,13 +512,17 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
         if closed:
             return await _close_loop(state, body)
         parent = await _program(state, body.program, place="body.program")
-        params = body.model_dump(include={"program", "objective", "iterations", "starts", "freeze", "lr", "seed"})
+        params = body.model_dump(include={"program", "objective", "iterations", "starts", "freeze", "lr", "seed",
+                                           "verify"})
 
         def finish(output: dict[str, Any]) -> tuple[Any, dict | None]:
+            summary = {k: output[k] for k in ("spi", "accepted", "reason", "verification")}
+            if not output["accepted"]:
+                return summary, {"type": "refused", "message": output["reason"]}
             pid = state.store.add_program(trace=parent["trace"], scene=parent["scene"], options=params,
                                           program=output["program"], text=output["text"], report=output["spi"],
                                           source="optimization", parent=parent["id"])
-            return {"program": pid, "spi": output["spi"]}, None
+            return {"program": pid, **summary}, None
 
         kwargs = {k: v for k, v in params.items() if k != "program"}
         job = state.runner.start("optimize", params, tasks.optimize_program,

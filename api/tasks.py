@@ -112,13 +112,15 @@ def synthesize_trace(ctx: TaskContext, *, trace: dict[str, Any], scene: str, sou
 # ---------------------------------------------------------------- optimisation
 def optimize_program(ctx: TaskContext, *, program: dict[str, Any], objective: str = "fail+cycle",
                      iterations: int = 200, starts: int = 16, freeze: list[str] | None = None,
-                     lr: float = 0.01, seed: int = 0) -> dict[str, Any]:
+                     lr: float = 0.01, seed: int = 0, verify: int = 10) -> dict[str, Any]:
     """Shadow Program Inversion of an ``nrp-program/1`` document (``shadow.spi.optimize``).
 
     The shadow skills are the default models (``$NRP_SHADOW_MODELS`` or ``~/.cache/nrp/shadow``;
     priors only without them). Progress is the iteration count; ``ctx.should_stop()`` ends the
-    optimisation early with what it has. Returns ``{"program": doc, "text": str, "spi":
-    SPIResult.to_json() without the program}``.
+    optimisation early with what it has. A program of a scene is then executed there next to
+    its input on ``verify`` seeded worlds (``shadow.close_loop.verify``; 0: not verified).
+    Returns ``{"program": doc, "text": str, "spi": SPIResult.to_json() without the program,
+    "accepted", "reason", "verification"}``.
     """
     from nrp.formats.program import Program
     from nrp.formats.program_text import to_text
@@ -132,7 +134,17 @@ def optimize_program(ctx: TaskContext, *, program: dict[str, Any], objective: st
     result = optimize(source, objective, iterations=iterations, starts=starts, freeze=tuple(freeze or ()),
                       lr=lr, seed=seed, progress=progress, should_stop=ctx.should_stop)
     spi = {k: v for k, v in result.to_json().items() if k != "program"}
-    return {"program": result.program.to_json(), "text": to_text(result.program), "spi": spi}
+    checked = None
+    if source.scene and verify and not ctx.should_stop():
+        from nrp.shadow.close_loop import verify as verify_in_scene
+        from nrp.shadow.scene_runs import SceneRunner
+
+        ctx.progress(iterations, iterations, f"executing input and result on {verify} seeded worlds in {source.scene}")
+        with SceneRunner(source.scene, loaded=_scene(ctx, source.scene)) as runner:
+            checked = verify_in_scene(runner, source, result.program, runs=verify, seed=seed, objective=objective)
+    return {"program": result.program.to_json(), "text": to_text(result.program), "spi": spi,
+            "accepted": checked is None or checked.accepted, "reason": "not verified" if checked is None else
+            checked.reason, "verification": None if checked is None else checked.to_json()}
 
 
 def close_loop_program(ctx: TaskContext, *, program: dict[str, Any], scene: str, executions: int = 60,

@@ -236,6 +236,9 @@ def test_optimization_jobs_run_spi_on_a_stored_program(api):
         optimized = api.get(f"/v1/programs/{job['result']['program']}").json()
         assert optimized["source"] == "optimization" and optimized["parent"] == program["id"]
         assert job["result"]["spi"]["iterations"] == 2
+        assert job["result"]["accepted"] and len(job["result"]["verification"]["seeds"]) == 10
+    elif job["error"]["type"] == "refused":          # executed in the lab, it did worse than its input
+        assert job["error"]["message"].startswith("refused:") and job["result"]["verification"] is not None
     else:                                            # without them SPI says what is missing
         assert job["error"]["type"] == "ValueError" and "shadow skill" in job["error"]["message"], job
 
@@ -249,9 +252,12 @@ def test_optimization_jobs_close_the_loop_in_the_program_scene(api):
     assert bad.status_code == 422 and bad.json()["error"]["place"] == "body.scene"
     wrong = api.post("/v1/optimizations", json={"program": program["id"], "scene": "supermarket"})
     assert wrong.status_code == 422 and "for scene 'lab'" in wrong.json()["error"]["message"]
+    broken = dict(program["program"], subprograms="none")
+    invalid = api.post("/v1/optimizations", json={"program": broken, "scene": "lab"})
+    assert invalid.status_code == 422 and invalid.json()["error"]["place"].startswith("body.program"), invalid.text
     search = "insert_hole_onto_peg/search"
     started = api.post("/v1/optimizations", json={
-        "program": program["program"], "scene": "lab", "executions": 4, "rounds": 0, "verify": 1, "epochs": 1,
+        "program": program["id"], "scene": "lab", "executions": 4, "rounds": 0, "verify": 1, "epochs": 1,
         "iterations": 2, "starts": 1, "vary": [f"{search}.extents_x", f"{search}.vel"],
         "perturb": {"bar_tip": 0.004, "product": 0.002}})
     assert started.status_code == 202 and started.json()["kind"] == "close_loop", started.text
