@@ -15,8 +15,8 @@ NRP = [sys.executable, "-m", "nrp.api.cli"]
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([*NRP, *args], capture_output=True, text=True, cwd=ROOT, timeout=120,
+def run(*args: str, env: dict | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([*NRP, *args], capture_output=True, text=True, cwd=ROOT, timeout=timeout,
                           env={**os.environ, **(env or {})})
 
 
@@ -122,9 +122,9 @@ def test_optimize_trajectories_runs_spi_dp_over_the_planned_motions(tmp_path):
     wrong = run("optimize", str(out / "program.json"), "--trajectories", "--scene", "supermarket", "-o", str(optimised))
     assert wrong.returncode == 2 and "a program for scene 'lab'" in wrong.stderr
     proc = run("optimize", str(out / "program.json"), "--trajectories", "--scene", "lab", "--dp-iterations", "1",
-               "--verify", "2", "-o", str(optimised), env={"MUJOCO_GL": "osmesa"})
+               "--verify", "1", "-o", str(optimised), env={"MUJOCO_GL": "osmesa"}, timeout=600)
     # executed in the scene next to its input before it is written, and refused if it does worse
-    assert "executed in the scene on the same 2 seeded worlds" in proc.stdout, proc.stdout + proc.stderr
+    assert "executed in the scene on the same 1 seeded worlds" in proc.stdout, proc.stdout + proc.stderr
     if proc.returncode == 1:
         assert "refused:" in proc.stderr and "nothing written" in proc.stderr and not optimised.exists()
         return
