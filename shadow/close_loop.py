@@ -25,8 +25,9 @@ again on all executions so far (``round_<k>/`` beside the models), SPI again.
 **Verification** (:func:`verify`): the optimised program and its input run on the same
 ``verify_runs`` seeded worlds of the variation (seeds apart from training and held-out ones);
 the optimised program is *refused* if its measured task success is lower than the input's, or
-its measured objective (the objective's ``fail``, ``cycle`` and ``path`` terms, measured; others
-are not measurable and left out) is higher. Before/after come from those runs, not the model.
+at equal task success its executions got less far or its measured objective (the objective's
+``fail``, ``cycle`` and ``path`` terms, measured; others are not measurable and left out) is
+higher (:func:`judge`). Before/after come from those runs, not the model.
 """
 from __future__ import annotations
 
@@ -53,8 +54,8 @@ from nrp.shadow.spi import optimize
 from nrp.shadow.train import TrainConfig, evaluate, evaluate_adapter, train_adapter, train_skill
 from nrp.sim.skills.perturb import Variation
 
-__all__ = ["ModelsReport", "Outcome", "Verification", "measured_objective", "optimize_in_scene", "refine", "train_models",
-           "verify", "PRIOR_DT"]
+__all__ = ["ModelsReport", "Outcome", "Verification", "judge", "measured_objective", "optimize_in_scene", "refine",
+           "train_models", "verify", "PRIOR_DT"]
 
 PRIOR_DT = 0.2          # seconds per step of a skill without an adapter of its own (10 rows at 50 Hz)
 MANIFEST = "shadow.json"
@@ -209,6 +210,7 @@ class Verification:
     objective: str
     accepted: bool
     reason: str
+    nominal: dict[str, bool] = field(default_factory=dict)   # task success in the unperturbed scene
 
     def to_json(self) -> dict[str, Any]:
         """As JSON (a figure that was not measured, as the path length of unrecorded runs, is ``null``)."""
@@ -235,7 +237,10 @@ def verify(runner: SceneRunner, program: Program, optimised: Program, *, runs: i
     if ParamLayout.of(optimised).paths != layout.paths:
         raise InputError("optimised", "is not the input program with other parameter values")
     before, after = program.parameters(), optimised.parameters()
-    changes = {p: after[p].value for p in layout.paths if after[p] != before[p]}
+    # every changed value, numeric or not (SPI-DP changes planned paths together with their goals)
+    changes = {p: after[p].value for p in after if p not in before or after[p] != before[p]}
+    if program.with_values(changes).to_json() != optimised.to_json():
+        raise InputError("optimised", "is not the input program with other parameter values")
     recorded = any(name == "path" for _, name in parse_objective(objective).terms)    # path lengths need trajectories
     base, new = runner.evaluate(program, [{}, changes], seeds, variation, record=recorded)
     rows = []
@@ -244,15 +249,41 @@ def verify(runner: SceneRunner, program: Program, optimised: Program, *, runs: i
         row["objective"] = measured_objective(objective, row)
         rows.append(row)
     b, a = rows
+    accepted, reason = judge(b, a, len(seeds))
+    # the scene as it is (what `nrp run` executes): a result that fails there where its input
+    # succeeds is refused, whatever it does in the varied worlds
+    plain, result = (runs_[0] for runs_ in runner.evaluate(program, [{}, changes], [None], variation))
+    nominal = {"before": plain.success, "after": result.success}
+    if accepted and plain.success and not result.success:
+        failed = next((r for r in result.results if not r.success), None)
+        accepted, reason = False, ("refused: it fails in the scene as it is (unperturbed), where its input succeeds"
+                                   + (f" ({failed.name}: {failed.reason})" if failed is not None else
+                                      " (the goal does not hold)"))
+    return Verification(seeds, b, a, objective, accepted, reason, nominal)
+
+
+def judge(before: Mapping[str, float], after: Mapping[str, float], worlds: int) -> tuple[bool, str]:
+    """Whether the optimised program's measured row ``after`` is no worse than its input's
+    ``before`` (:func:`nrp.shadow.scene_runs.measure` rows with ``objective``): refused if its task
+    success is lower, accepted if it is higher (task success comes first, whatever the weights of
+    the objective); at equal task success refused if its executions got less far (fewer skills
+    succeeded on average: a program that fails at once is not better for its short cycle), else
+    if its measured objective is higher."""
+    b, a = before, after
     if a["task_success"] < b["task_success"]:
-        accepted, reason = False, (f"refused: task success {a['task_success']:.0%} is below the input's "
-                                   f"{b['task_success']:.0%} on the same {len(seeds)} worlds")
-    elif a["objective"] > b["objective"] + 1e-9:
-        accepted, reason = False, (f"refused: the measured objective {a['objective']:.4g} is worse than the "
-                                   f"input's {b['objective']:.4g} on the same {len(seeds)} worlds")
-    else:
-        accepted, reason = True, "accepted: no worse than the input on the same worlds"
-    return Verification(seeds, b, a, objective, accepted, reason)
+        return False, (f"refused: task success {a['task_success']:.0%} is below the input's "
+                       f"{b['task_success']:.0%} on the same {worlds} worlds")
+    if a["task_success"] > b["task_success"]:
+        return True, (f"accepted: task success {a['task_success']:.0%} against the input's "
+                      f"{b['task_success']:.0%} on the same {worlds} worlds")
+    if a["task_success"] == b["task_success"] and a["skills_done"] < b["skills_done"] - 1e-9:
+        return False, (f"refused: at the same task success ({a['task_success']:.0%}) its executions got less far, "
+                       f"{a['skills_done']:.2g} skills succeeded on average against the input's "
+                       f"{b['skills_done']:.2g}, on the same {worlds} worlds")
+    if a["objective"] > b["objective"] + 1e-9:
+        return False, (f"refused: the measured objective {a['objective']:.4g} is worse than the "
+                       f"input's {b['objective']:.4g} on the same {worlds} worlds")
+    return True, "accepted: no worse than the input on the same worlds"
 
 
 # --------------------------------------------------------------------------- SPI, refined, verified

@@ -231,7 +231,8 @@ class SceneRunner:
                  variation: Variation = Variation(), progress: Callable[[int, int], None] | None = None,
                  record: bool = False) -> list[list[SceneExecution]]:
         """Each of ``value_sets`` (changes of ``program``'s parameters; ``{}`` the program itself)
-        executed once on each world of ``seeds``: ``[set][seed]`` executions, unrecorded unless
+        executed once on each world of ``seeds`` (``None``: the scene as it is, unperturbed; its
+        executions have seed -1): ``[set][seed]`` executions, unrecorded unless
         ``record`` (then with trajectories, and path lengths)."""
         seeds = list(seeds)
         doc = program.to_json()
@@ -252,7 +253,8 @@ class SceneRunner:
 
 
 def _execution(values: dict, seed: int, o: Mapping[str, Any]) -> SceneExecution:
-    return SceneExecution(values, int(seed), [SkillResult(**r) for r in o["results"]], bool(o["task_success"]),
+    return SceneExecution(values, -1 if seed is None else int(seed), [SkillResult(**r) for r in o["results"]],
+                          bool(o["task_success"]),
                           bool(o["complete"]), np.asarray(o["bar_offset"], float))
 
 
@@ -339,12 +341,13 @@ def load_scene_executions(path: str | Path) -> list[SceneExecution]:
 
 
 def measure(runs: Sequence[SceneExecution]) -> dict[str, float]:
-    """Measured task success rate (with its standard error), mean cycle time (s) and path length
-    (m; NaN for unrecorded executions)."""
+    """Measured task success rate (with its standard error), mean cycle time (s), mean number of
+    skills that succeeded, and path length (m; NaN for unrecorded executions)."""
     if not runs:
         raise ValueError("measure: no executions")
     ok = np.array([r.success for r in runs], float)
     return {"executions": len(runs), "task_success": float(ok.mean()),
             "task_success_se": float(ok.std(ddof=1) / np.sqrt(len(runs))) if len(runs) > 1 else 0.0,
             "cycle_time": float(np.mean([r.duration for r in runs])),
+            "skills_done": float(np.mean([sum(1 for x in r.results if x.success) for r in runs])),
             "path_length": float(np.mean([r.path_length for r in runs]))}

@@ -17,7 +17,7 @@ import pytest
 from nrp.formats.errors import InputError
 from nrp.formats.trajectories import load_trajectories
 from nrp.kb.bridge import KnowledgeBase
-from nrp.shadow.close_loop import measured_objective, optimize_in_scene, shadow_for, train_models, verify
+from nrp.shadow.close_loop import judge, measured_objective, optimize_in_scene, shadow_for, train_models, verify
 from nrp.shadow.scene_runs import (SceneRunner, collect_in_scene, default_vary, load_scene_executions,
                                    save_scene_executions, vary_paths)
 from nrp.shadow.skills import ShadowSkill
@@ -111,7 +111,7 @@ def test_collect_train_optimise_and_verify_in_the_scene(lab, tmp_path):
         outcome = optimize_in_scene(program, runner, tmp_path / "models", verify_runs=2, seed=1,
                                     spi=dict(iterations=5, starts=4))
         checked = outcome.verification
-        assert len(checked.seeds) == 2 and outcome.executions == 4
+        assert len(checked.seeds) == 2 and outcome.executions == 6         # and the unperturbed scene
         assert checked.before["executions"] == checked.after["executions"] == 2
         assert checked.accepted == (checked.after["task_success"] >= checked.before["task_success"]
                                     and checked.after["objective"] <= checked.before["objective"] + 1e-9)
@@ -153,3 +153,15 @@ def test_shadow_skills_of_another_cell_do_not_fit_a_program_of_a_scene(lab, tmp_
         shadow_for(program, tmp_path / "peg")
     with SceneRunner("lab", loaded=scene) as runner, pytest.raises(InputError, match="no shadow models of program"):
         optimize_in_scene(program, runner, tmp_path / "peg", verify_runs=1)
+
+
+def test_a_program_that_fails_sooner_is_not_better_for_its_short_cycle():
+    """The issue's SPI-DP case: input and result both fail, the result at its first skill (0.02 s)."""
+    row = lambda ok, done, cycle: {"task_success": ok, "skills_done": done, "cycle_time": cycle,  # noqa: E731
+                                   "objective": (1 - ok) + cycle}
+    accepted, reason = judge(row(0.0, 9.0, 19.8), row(0.0, 0.0, 0.02), 3)
+    assert not accepted and "got less far" in reason
+    assert judge(row(0.5, 9.0, 20.0), row(0.5, 9.0, 18.0), 3)[0]
+    assert not judge(row(0.5, 9.0, 20.0), row(0.4, 12.0, 10.0), 3)[0]
+    assert judge(row(0.0, 9.0, 19.8), row(0.67, 12.0, 30.6), 3)[0]      # success first, whatever the weights
+    assert not judge(row(0.5, 9.0, 20.0), row(0.5, 9.0, 21.0), 3)[0]
