@@ -32,8 +32,8 @@ from nrp.api.workers import TaskContext
 from nrp.formats.errors import InputError
 from nrp.kb import queries
 
-__all__ = ["RUN_COLUMNS", "abstract_trace", "assist_answer", "assist_start", "convert_trace", "evaluate_trace",
-           "execute_program", "optimize_program", "synthesize_trace", "train_shadow_skill", "warm_up"]
+__all__ = ["RUN_COLUMNS", "abstract_trace", "assist_answer", "assist_start", "close_loop_program", "convert_trace",
+           "evaluate_trace", "execute_program", "optimize_program", "synthesize_trace", "train_shadow_skill", "warm_up"]
 
 
 def _scene(ctx: TaskContext, name: str):
@@ -378,8 +378,8 @@ _XYZF = (("x", 2), ("y", 3), ("z", 4), ("fx", 16), ("fy", 17), ("fz", 18))
 # ---------------------------------------------------------------- optimisation
 def optimize_program(ctx: TaskContext, *, program: dict[str, Any], objective: str = "fail+cycle",
                      iterations: int = 200, starts: int = 16, freeze: list[str] | None = None,
-                     lr: float = 0.01, seed: int = 0, scene: str | None = None,
-                     models: str | None = None) -> dict[str, Any]:
+                     lr: float = 0.01, seed: int = 0, scene: str | None = None, models: str | None = None,
+                     verify: int = 10) -> dict[str, Any]:
     """Shadow Program Inversion of an ``nrp-program/1`` document (``shadow.spi.optimize``).
 
     The shadow skills are those in the folder ``models`` (:func:`train_shadow_skill` writes one),
@@ -388,9 +388,11 @@ def optimize_program(ctx: TaskContext, *, program: dict[str, Any], objective: st
     where the program does: the robot's state in the scene's initial state (home keyframe), so
     a program whose skills have no trained model can be optimised too; without it, the start
     is the first trained skill's. Progress is the iteration count; ``ctx.should_stop()`` ends
-    the optimisation early with what it has. Returns ``{"program": doc, "text": str, "spi":
-    SPIResult.to_json() without the program, plus "predicted": the shadow's trajectories}``
-    (:func:`_predicted`).
+    the optimisation early with what it has. A program of a scene is then executed there next to
+    its input on ``verify`` seeded worlds (``shadow.close_loop.verify``; 0: not verified).
+    Returns ``{"program": doc, "text": str, "spi": SPIResult.to_json() without the program, plus
+    "predicted": the shadow's trajectories (:func:`_predicted`), "accepted", "reason",
+    "verification"}``.
     """
     from nrp.formats.program import Program
     from nrp.formats.program_text import to_text
@@ -408,7 +410,90 @@ def optimize_program(ctx: TaskContext, *, program: dict[str, Any], objective: st
     spi = {k: v for k, v in result.to_json().items() if k != "program"}
     spi["predicted"] = _predicted(result, models)
     spi["start"] = "scene" if start is not None else "models"
-    return {"program": result.program.to_json(), "text": to_text(result.program), "spi": spi}
+    checked = None
+    if source.scene and verify and not ctx.should_stop():
+        from nrp.shadow.close_loop import verify as verify_in_scene
+        from nrp.shadow.scene_runs import SceneRunner
+
+        ctx.progress(iterations, iterations, f"executing input and result on {verify} seeded worlds in {source.scene}")
+        with SceneRunner(source.scene, loaded=_scene(ctx, source.scene)) as runner:
+            checked = verify_in_scene(runner, source, result.program, runs=verify, seed=seed, objective=objective)
+    return {"program": result.program.to_json(), "text": to_text(result.program), "spi": spi,
+            "accepted": checked is None or checked.accepted, "reason": "not verified" if checked is None else
+            checked.reason, "verification": None if checked is None else checked.to_json()}
+
+
+def close_loop_program(ctx: TaskContext, *, program: dict[str, Any], scene: str, executions: int = 60,
+                       vary: list[str] | None = None, freeze: list[str] | None = None,
+                       perturb: dict[str, Any] | None = None, objective: str = "fail+0.02*cycle",
+                       rounds: int = 1, per_round: int = 20, verify: int = 10, iterations: int = 200,
+                       starts: int = 16, lr: float = 0.01, seed: int = 0, epochs: int = 60) -> dict[str, Any]:
+    """The closed loop for a synthesized program in its scene, in this worker: ``executions``
+    executions under the variation ``perturb`` (:class:`nrp.sim.skills.perturb.Variation` fields)
+    with ``vary`` sampled (default: every numeric parameter not in ``freeze``), the shadow trained
+    on them, SPI refined in ``rounds`` of ``per_round`` executions, then verified on ``verify``
+    seeded worlds (``shadow.close_loop``). Progress names the stage; ``ctx.should_stop()`` ends
+    it between executions and SPI iterations. Returns ``{"program", "text", "accepted", "reason",
+    "verification", "spi", "rounds", "executions"}`` (``program`` is ``None`` when refused)."""
+    import tempfile
+
+    from nrp.formats.program import Program
+    from nrp.formats.program_text import to_text
+    from nrp.shadow.close_loop import optimize_in_scene, train_models
+    from nrp.shadow.scene_runs import SceneRunner, collect_in_scene, default_vary, save_scene_executions, vary_paths
+    from nrp.shadow.train import TrainConfig
+    from nrp.sim.skills.perturb import Variation
+
+    source = Program.from_json(program, source="program")
+    if source.scene and source.scene != scene:
+        raise InputError("scene", f"{scene!r}: the program is for scene {source.scene!r}")
+    variation = Variation.from_json(perturb or {}, "perturb")
+    paths = vary_paths(source, vary) if vary else default_vary(source, freeze or ())
+    if not paths:
+        raise InputError("vary", "no numeric parameter to vary")
+    loaded = _scene(ctx, scene)
+    total = executions + rounds * per_round + 2 * verify
+    done = [0]
+
+    def stage(message: str) -> None:
+        ctx.progress(min(done[0], total), total, message)
+
+    with tempfile.TemporaryDirectory(prefix="nrp-close-loop-") as tmp, \
+            SceneRunner(scene, loaded=loaded) as runner:
+        def collected(d: int, n: int) -> None:
+            done[0] = d
+            stage(f"collecting executions in {scene}: {d}/{n}")
+            if ctx.should_stop():
+                raise InterruptedError("stopped")
+
+        try:
+            runs = collect_in_scene(runner, source, executions, vary=paths, variation=variation, seed=seed,
+                                    progress=collected)
+        except InterruptedError:
+            return {"program": None, "text": "", "accepted": False, "reason": "stopped while collecting",
+                    "verification": None, "spi": None, "rounds": [], "executions": runner.executions}
+        data = save_scene_executions(Path(tmp) / "runs.npz", runs, source, scene, variation, vary=paths, seed=seed)
+        stage("training the shadow program")
+        train_models(data, source, Path(tmp) / "models", config=TrainConfig(hidden=32, layers=2, stride=5,
+                                                                              epochs=epochs, seed=seed))
+
+        def log(message: str) -> None:
+            done[0] = runner.executions
+            stage(message)
+
+        stage("SPI" + (f", refined in {rounds} rounds" if rounds else ""))
+        outcome = optimize_in_scene(source, runner, Path(tmp) / "models", objective=objective, data=data, rounds=rounds,
+                                    per_round=per_round, verify_runs=verify, seed=seed, variation=variation,
+                                    freeze=tuple(freeze or ()), spi=dict(iterations=iterations, starts=starts, lr=lr),
+                                    log=log, should_stop=ctx.should_stop)
+        done[0] = total
+        stage(outcome.reason)
+    summary = outcome.to_json()
+    accepted = outcome.accepted and outcome.verification is not None
+    return {"program": outcome.program.to_json() if accepted else None,
+            "text": to_text(outcome.program) if accepted else "", "accepted": accepted, "reason": outcome.reason,
+            "verification": summary["verification"], "spi": summary["spi"], "rounds": summary["rounds"],
+            "executions": summary["executions"]}
 
 
 def _start_row(scene) -> Any:
