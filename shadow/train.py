@@ -50,8 +50,8 @@ from nrp.shadow.skills import ShadowSkill
 from nrp.shadow.tensors import EOS, POS, STATE, SUCCESS
 from nrp.sim.kinematics import torch_threads
 
-__all__ = ["TrainConfig", "adapter_priors", "evaluate", "evaluate_adapter", "precompute_priors", "train_adapter",
-           "train_skill"]
+__all__ = ["TrainConfig", "adapter_priors", "evaluate", "evaluate_adapter", "finetune_adapter", "precompute_priors",
+           "train_adapter", "train_skill"]
 
 Progress = Callable[[int, int, float], None]
 
@@ -233,6 +233,33 @@ def train_adapter(shadow: ShadowProgram, data: ProgramDataset, scope: str = PROG
         adaptation = _adaptation(x, priors, trajectories, config)
         losses = _fit(adaptation, x, priors, trajectories, config, progress)
     return adaptation, losses
+
+
+def finetune_adapter(shadow: ShadowProgram, data: ProgramDataset, adaptation: Adaptation, scope: str = PROGRAM,
+                     config: TrainConfig = TrainConfig(lr=2e-4, epochs=20),
+                     progress: Progress | None = None) -> tuple[Adaptation, list[float]]:
+    """Finetune a trained (pretrained) adapter of ``scope`` on ``data`` (seed 3.2.1.2, sequential
+    transfer learning): a copy of ``adaptation`` -- ``adaptation`` itself is left as it was, so the
+    pretrained model can be finetuned from scratch again -- fitted with :func:`train_adapter`'s
+    loop at ``config.lr`` (lower than pretraining's, to keep its priors), its normalisations kept
+    (the inputs' box stays the pretraining data's, which is where the model is valid). Returns the
+    finetuned adaptation (eval mode) and the mean loss of each epoch."""
+    import copy
+
+    scope = shadow.check_scope(scope)
+    _check_data(shadow, data)
+    if adaptation.adapter.params != len(shadow.columns(scope)):
+        raise ValueError(f"finetuning the {scope} adapter: it takes {adaptation.adapter.params} inputs, "
+                         f"{scope} of {shadow.program.name!r} has {len(shadow.columns(scope))}")
+    if len(data) < 1:
+        raise ValueError(f"finetuning the {scope} adapter: no executions")
+    cols, span = shadow.columns(scope), shadow.span(scope)
+    with torch_threads(config.threads):
+        priors = adapter_priors(shadow, data.x, data.start, scope)
+        tuned = copy.deepcopy(adaptation)
+        torch.manual_seed(config.seed)
+        losses = _fit(tuned, data.x[:, cols], priors, data.trajectories[:, span], config, progress)
+    return tuned, losses
 
 
 def evaluate_adapter(shadow: ShadowProgram, data: ProgramDataset, scope: str = PROGRAM,
