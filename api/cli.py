@@ -32,6 +32,7 @@ files must go into existing folders (checked before a command runs, see
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -902,6 +903,82 @@ def _optimize_trajectories(program, args: argparse.Namespace) -> int:
 
 
 # -------------------------------------------------------------- batch / serve
+def cmd_lifelong(args: argparse.Namespace) -> int:
+    """``nrp lifelong``: lifelong SPI in the peg cell (:mod:`nrp.shadow.lifelong`): ``source``
+    collects a source dataset over a family of environments, ``pretrain`` trains on it, ``start``
+    makes a loop folder, ``run`` executes the loop in the simulator under a drifting hole,
+    ``record`` adds one execution made elsewhere (JSON, e.g. from a robot), ``status`` prints the
+    current parameters. The loop's state is its folder: every command continues where the last stopped."""
+    import numpy as np
+
+    from nrp.shadow import lifelong as L
+
+    action = args.lifelong_command
+    if action == "source":
+        from nrp.shadow.collect import collect, save_executions, worker_pool
+
+        if args.envs < 1 or args.per_env < 1:
+            raise UsageError("--envs and --per-env must be >= 1")
+        program, rng, family = L.lifelong_program(), np.random.default_rng(args.seed), L.EnvironmentFamily()
+        runs = []
+        with worker_pool(args.workers) if args.workers > 1 else contextlib.nullcontext() as pool:
+            for e in range(args.envs):
+                runs += collect(program, args.per_env, values=L.sample_box(L.BOX, rng, args.per_env),
+                                holes=family.sample(rng), seed=args.seed * 100_003 + e, workers=args.workers, pool=pool)
+                print(f"environment {e + 1}/{args.envs}: {len(runs)} executions", file=sys.stderr)
+        save_executions(args.output, runs, program=program.to_json())
+        print(f"{args.output}: {len(runs)} executions, success rate {np.mean([r.success for r in runs]):.3f}")
+        return 0
+    if action == "pretrain":
+        from nrp.shadow.train import TrainConfig
+
+        info = L.pretrain(args.source, L.lifelong_program(), args.output,
+                          TrainConfig(hidden=64, layers=2, stride=5, epochs=args.epochs, lr=args.lr))
+        print(json.dumps(info, indent=1))
+        return 0
+    if action == "start":
+        try:
+            settings = L.LoopSettings.from_json(json.loads(args.settings) if args.settings else {})
+        except json.JSONDecodeError as exc:
+            raise UsageError(f"--settings: not JSON ({exc})") from None
+        loop = L.LifelongLoop.create(args.folder, L.lifelong_program(), args.models, settings)
+        print(json.dumps(loop.status(), indent=1))
+        return 0
+    loop = L.LifelongLoop.open(args.folder)
+    if action == "run":
+        from nrp.shadow.collect import Execution, execute
+        from nrp.sim.cells.peg import PegCell
+
+        cell = PegCell()
+        first = loop.executions
+        _, holes = L.DriftProcess().sample(first + args.n, seed=args.drift_seed)
+
+        def run(program, k):
+            results = execute(cell, program, holes[k])
+            return Execution({}, holes[k], results, complete=len(results) == len(list(program.skills())))
+
+        def say(msg: str) -> None:
+            print(msg, file=sys.stderr)
+
+        records = L.run_loop(loop, run, args.n, say)
+        fails = [not r.success for r in records]
+        print(f"executions {first}..{loop.executions - 1}: failure rate {np.mean(fails):.3f}, mean cycle time "
+              f"{np.mean([r.duration for r in records]):.2f} s, {sum(bool(r.refit) for r in records)} refits")
+        print(json.dumps({"values": loop.state["values"]}))
+        return 0
+    if action == "record":
+        try:
+            data = json.loads(Path(args.execution).read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise UsageError(f"{args.execution}: {exc}") from None
+        rec = loop.record(L.execution_from_json(data, loop.program, args.execution))
+        print(json.dumps({"index": rec.index, "refit": rec.refit, "next_values": loop.status()["next_values"]},
+                         indent=1))
+        return 0
+    print(json.dumps(loop.status(), indent=1))
+    return 0
+
+
 def cmd_batch(args: argparse.Namespace) -> int:
     from nrp.api.batch import run_batch, summary_table
 
@@ -1164,6 +1241,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1, help="processes executing in parallel (default 1)")
     p.add_argument("--dp-iterations", type=int, default=10, help="with --trajectories: outer Adam iterations (default 10)")
     p.set_defaults(func=cmd_optimize)
+
+    life = sub.add_parser("lifelong", help="lifelong SPI: pretrain, then keep a program optimal while its cell drifts "
+                          "(peg cell)").add_subparsers(dest="lifelong_command", required=True, metavar="ACTION")
+    p = life.add_parser("source", help="the source dataset: executions over a family of hole distributions "
+                        "(40 x 16: about 5 min on 2 workers)")
+    _output_file(p, "-o", "--output", required=True, help="source.npz")
+    p.add_argument("--envs", type=int, default=40, help="environments drawn from the family")
+    p.add_argument("--per-env", type=int, default=16, help="executions per environment, parameters drawn over the box")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=2)
+    p = life.add_parser("pretrain", help="pretrain the program adapter on a source dataset (about 1 min per 100 "
+                        "executions at 40 epochs)")
+    p.add_argument("source", help="a file of nrp lifelong source")
+    _output_folder(p, "-o", "--output", required=True, help="models folder")
+    p.add_argument("--epochs", type=int, default=40)
+    p.add_argument("--lr", type=float, default=2e-3, help="pretraining learning rate (finetuning has its own, lower)")
+    p = life.add_parser("start", help="a new loop folder from pretrained models")
+    p.add_argument("folder")
+    p.add_argument("--models", required=True, help="folder of nrp lifelong pretrain")
+    p.add_argument("--settings", help='JSON of shadow.lifelong.LoopSettings, e.g. \'{"buffer": 64, "refit_every": 5}\'')
+    p = life.add_parser("run", help="N more executions of the loop in the peg cell, the hole drifting with jumps "
+                        "(about 1.5 s per execution, plus 5-8 s per refit)")
+    p.add_argument("folder")
+    p.add_argument("-n", type=int, default=10)
+    p.add_argument("--drift-seed", type=int, default=0, help="seed of the hole's drift sequence")
+    p = life.add_parser("record", help="add one execution made elsewhere (JSON: values, skills with trajectories)")
+    p.add_argument("folder")
+    p.add_argument("execution", help="execution.json")
+    p = life.add_parser("status", help="the loop's current parameters, buffer and last refit (JSON)")
+    p.add_argument("folder")
+    for p in life.choices.values():
+        p.set_defaults(func=cmd_lifelong)
 
     p = sub.add_parser("batch", help="convert every trace of a folder into a program (parallel, resumable)")
     p.add_argument("folder", help="a folder of nrp-trace/1 files (*.json, *.json.gz)")

@@ -21,7 +21,9 @@ Endpoints (OpenAPI at ``/docs`` and ``/openapi.json``):
   ``POST /v1/optimizations``: optimise a stored program (SPI) as a background job;
   ``GET /v1/jobs``, ``GET /v1/jobs/{id}``: jobs with state and progress;
   ``POST /v1/jobs/{id}/cancel``;
-- ``POST /v1/query``: a Prolog goal, answered under the sandbox.
+- ``POST /v1/query``: a Prolog goal, answered under the sandbox;
+- ``POST /v1/lifelong``, ``GET /v1/lifelong/{id}``, ``POST /v1/lifelong/{id}/executions``:
+  lifelong-SPI loops, executions posted one by one, current parameters read back (:mod:`nrp.api.lifelong_routes`).
 
 How it holds up:
 
@@ -86,6 +88,7 @@ from uvicorn.protocols.http.h11_impl import H11Protocol
 
 from nrp.api import tasks
 from nrp.api.jobs import JobRunner
+from nrp.api.lifelong_routes import lifelong_router
 from nrp.api.store import Store, check_id
 from nrp.api.workers import TaskCancelled, TaskFailed, WorkerCrashed, WorkerPool
 from nrp.formats.errors import InputError, NrpError, Unavailable
@@ -590,6 +593,7 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
 
     app.include_router(open_routes)
     app.include_router(routes)
+    app.include_router(lifelong_router(data))      # /v1/lifelong: api/lifelong_routes.py
     return app
 
 

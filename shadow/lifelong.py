@@ -500,6 +500,14 @@ def execution_from_json(data: Any, program: Program, where: str = "execution") -
                      complete=complete)
 
 
+def execution_to_json(run: Execution) -> dict[str, Any]:
+    """The JSON form :func:`execution_from_json` reads (e.g. to post a simulated execution to the service)."""
+    return {"values": _plain(dict(run.values)),
+            "skills": [{"skill": r.skill, "name": r.name, "success": bool(r.success), "duration": float(r.duration),
+                        "reason": r.reason, "params": _plain(dict(r.params)),
+                        "trajectory": np.asarray(r.trajectory, float).tolist()} for r in run.results]}
+
+
 def run_loop(loop: LifelongLoop, execute: Callable[[Program, int], Execution], n: int,
              log: Callable[[str], None] | None = None) -> list[Record]:
     """``n`` more executions of ``loop`` (``execute(program, index)`` runs one), recorded as they finish."""
@@ -517,4 +525,4 @@ def run_loop(loop: LifelongLoop, execute: Callable[[Program, int], Execution], n
     return records
 
 
-__all__ += ["Record", "run_loop"]
+__all__ += ["Record", "execution_to_json", "run_loop"]
