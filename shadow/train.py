@@ -36,6 +36,7 @@ as :func:`evaluate` does a skill, and how well its prior alone predicted success
 """
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import asdict, dataclass
 from typing import Callable
@@ -244,8 +245,6 @@ def finetune_adapter(shadow: ShadowProgram, data: ProgramDataset, adaptation: Ad
     loop at ``config.lr`` (lower than pretraining's, to keep its priors), its normalisations kept
     (the inputs' box stays the pretraining data's, which is where the model is valid). Returns the
     finetuned adaptation (eval mode) and the mean loss of each epoch."""
-    import copy
-
     scope = shadow.check_scope(scope)
     _check_data(shadow, data)
     if adaptation.adapter.params != len(shadow.columns(scope)):
