@@ -927,7 +927,8 @@ def cmd_lifelong(args: argparse.Namespace) -> int:
                                 holes=family.sample(rng), seed=args.seed * 100_003 + e, workers=args.workers, pool=pool)
                 print(f"environment {e + 1}/{args.envs}: {len(runs)} executions", file=sys.stderr)
         save_executions(args.output, runs, program=program.to_json())
-        print(f"{args.output}: {len(runs)} executions, success rate {np.mean([r.success for r in runs]):.3f}")
+        print(f"{args.output}: {len(runs)} executions, task success rate "
+              f"{np.mean([L.task_success(r) for r in runs]):.3f}")
         return 0
     if action == "pretrain":
         from nrp.shadow.train import TrainConfig

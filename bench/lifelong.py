@@ -68,7 +68,8 @@ def run_method(job: tuple) -> tuple:
     import torch
 
     from nrp.shadow.blackbox import cma_es
-    from nrp.shadow.lifelong import BOX, DriftProcess, LifelongLoop, LoopSettings, lifelong_program, run_loop
+    from nrp.shadow.lifelong import (BOX, DriftProcess, LifelongLoop, LoopSettings, lifelong_program, run_loop,
+                                     task_success)
 
     torch.set_num_threads(1)
     method, seed, n, out, refit_every = job
@@ -77,7 +78,7 @@ def run_method(job: tuple) -> tuple:
     rows = []
 
     def row(k, run, values):
-        rows.append({"k": k, "success": run.success, "cycle": run.duration, "hole": holes[k].tolist(),
+        rows.append({"k": k, "success": task_success(run), "cycle": run.duration, "hole": holes[k].tolist(),
                      "mean": means[k].tolist(), "values": {p: list(v) if isinstance(v, tuple) else v
                                                            for p, v in values.items()}})
 
@@ -120,7 +121,7 @@ def run_method(job: tuple) -> tuple:
                 values = values_of(x)
                 run = _run(program.with_values(values), holes[k])
                 row(k, run, values)
-                costs.append(float(not run.success) + 0.02 * run.duration)
+                costs.append(float(not task_success(run)) + 0.02 * run.duration)
             return np.array(costs)
 
         lam = 4 + int(3 * np.log(len(x0)))
@@ -137,7 +138,7 @@ def data_efficiency(job: tuple) -> tuple:
     import torch
 
     from nrp.shadow.collect import collect, load_executions, save_executions
-    from nrp.shadow.lifelong import BOX, EnvironmentFamily, finetune, lifelong_program
+    from nrp.shadow.lifelong import BOX, EnvironmentFamily, finetune, lifelong_program, task_success
     from nrp.shadow.program import ShadowProgram
     from nrp.shadow.spi import optimize
 
@@ -157,10 +158,10 @@ def data_efficiency(job: tuple) -> tuple:
         spi = optimize(program, "fail+0.02*cycle", shadow=shadow, iterations=100, starts=8, freeze=frozen, lr=0.03,
                        seed=target)
         test = collect(spi.program, evals, vary=[], holes=holes, seed=92_000 + target, cell=_cell())
-        rows[size] = {"failure_rate": float(np.mean([not r.success for r in test])),
+        rows[size] = {"failure_rate": float(np.mean([not task_success(r) for r in test])),
                       "cycle_time": float(np.mean([r.duration for r in test]))}
     default = collect(program, evals, vary=[], holes=holes, seed=92_000 + target, cell=_cell())
-    rows["expert"] = {"failure_rate": float(np.mean([not r.success for r in default])),
+    rows["expert"] = {"failure_rate": float(np.mean([not task_success(r) for r in default])),
                       "cycle_time": float(np.mean([r.duration for r in default]))}
     return target, {"hole_mean": list(holes.mean), "hole_sigma": holes.sigma[0], "rows": rows}
 
@@ -185,16 +186,16 @@ def main() -> None:
     ap.add_argument("--sizes", default="32,64,128", help="target dataset sizes of the data-efficiency row")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--quick", action="store_true",
-                    help="reduced configuration: 24 x 12 source executions, 100 executions, 30 evaluations")
+                    help="reduced configuration: 24 x 12 source executions, 80 executions, 20 evaluations, 2 targets")
     args = ap.parse_args()
     if args.quick:
-        args.envs, args.per_env, args.executions, args.eval, args.epochs = 24, 12, 100, 30, 30
+        args.envs, args.per_env, args.executions, args.eval, args.epochs, args.targets = 24, 12, 80, 20, 60, 2
 
     import torch
 
     from nrp.formats.trajectories import load_trajectories
     from nrp.shadow.collect import collect, save_executions, worker_pool
-    from nrp.shadow.lifelong import BOX, EnvironmentFamily, lifelong_program, pretrain, sample_box
+    from nrp.shadow.lifelong import BOX, EnvironmentFamily, lifelong_program, pretrain, sample_box, task_success
     from nrp.shadow.train import TrainConfig
 
     torch.set_num_threads(1)
@@ -220,7 +221,7 @@ def main() -> None:
                 runs += collect(program, args.per_env, values=sample_box(BOX, rng, args.per_env), holes=family.sample(rng),
                                 seed=e, workers=args.workers, pool=pool)
         save_executions(source, runs, program=program.to_json(), executions_total=n_source)
-        log(f"  {time.perf_counter() - t:.0f} s, success rate {np.mean([r.success for r in runs]):.3f}")
+        log(f"  {time.perf_counter() - t:.0f} s, task success rate {np.mean([task_success(r) for r in runs]):.3f}")
     pre = out / "pretrained" / f"{program.name}._program.adapter.pt"
     if not pre.exists():
         log(f"pretraining on {n_source} executions, {args.epochs} epochs")

@@ -49,11 +49,13 @@ from nrp.shadow.params import ParamLayout
 from nrp.shadow.program import PROGRAM, ShadowProgram
 from nrp.shadow.skills import ShadowSkill
 from nrp.shadow.spi import optimize
+from nrp.shadow.tensors import SUCCESS
 from nrp.shadow.train import TrainConfig, evaluate_adapter, finetune_adapter, train_adapter
+from nrp.sim.cells.peg import PLATE_TOP, TCP_ABOVE_PEG_BOTTOM
 from nrp.sim.skills.outcome import SkillResult
 
-__all__ = ["BOX", "DriftProcess", "EnvironmentFamily", "LifelongLoop", "LoopSettings", "RingBuffer",
-           "execution_from_json", "finetune", "lifelong_program", "pretrain", "sample_box", "shadow_of"]
+__all__ = ["BOX", "GOAL_Z", "DriftProcess", "EnvironmentFamily", "LifelongLoop", "LoopSettings", "RingBuffer",
+           "execution_from_json", "finetune", "lifelong_program", "pretrain", "sample_box", "shadow_of", "task_success"]
 
 #: The box the source dataset's parameters are drawn from (and so SPI's domain): the touch's
 #: direction (x, y in the TCP frame; z stays 1) sets where the spiral starts -- a lateral
@@ -78,6 +80,21 @@ def lifelong_program() -> Program:
     0.02
     """
     return peg_search_program().with_values({"peg/touch.vel": 0.02, "peg/touch.max_distance": 0.025})
+
+
+#: The TCP height below which the peg's bottom is more than 1 mm below the plate's top: in the hole.
+GOAL_Z = PLATE_TOP + TCP_ABOVE_PEG_BOTTOM - 0.001
+
+
+def task_success(run: Execution) -> bool:
+    """Whether the task's goal holds at the end of ``run``, read from its recorded trajectory (as
+    a robot's recording has it too): the TCP ended below :data:`GOAL_Z`, so the grasped peg is in
+    the hole -- whether the search found it or the touch already dropped in (the hole has 2 mm of
+    clearance: a touch right above it goes straight in, and the spiral that follows finds no drop).
+    The loop counts failures by this, not by the skills' outcomes."""
+    if not run.results or not len(run.results[-1].trajectory):
+        return False
+    return bool(float(np.asarray(run.results[-1].trajectory)[-1, 4]) < GOAL_Z)
 
 
 def sample_box(box: Mapping[str, tuple[Sequence[float], Sequence[float]]], rng: np.random.Generator,
@@ -164,7 +181,11 @@ def _dataset(runs: Sequence[Execution], shadow: ShadowProgram) -> ProgramDataset
     """Executions as the shadow's training data (through an ``nrp-trajectories/1`` file, as on disk)."""
     with tempfile.TemporaryDirectory() as tmp:
         path = save_executions(Path(tmp) / "runs.npz", runs, program=shadow.program.to_json())
-        return ProgramDataset.from_batch(load_trajectories(path), shadow)
+        data = ProgramDataset.from_batch(load_trajectories(path), shadow)
+    goal = np.array([task_success(runs[e]) for e in data.meta["executions"]], bool)
+    data.success = goal                           # the task's success, on every step (program-level tokens)
+    data.trajectories[:, :, SUCCESS] = torch.as_tensor(goal, dtype=data.trajectories.dtype)[:, None]
+    return data
 
 
 def pretrain(source: Sequence[Execution] | str | Path, program: Program, models: str | Path,
@@ -190,7 +211,7 @@ def pretrain(source: Sequence[Execution] | str | Path, program: Program, models:
 
 
 def finetune(pretrained: ShadowProgram, runs: Sequence[Execution],
-             config: TrainConfig = TrainConfig(lr=2e-4, epochs=20)) -> tuple[ShadowProgram, list[float]]:
+             config: TrainConfig = TrainConfig(lr=1e-3, epochs=30)) -> tuple[ShadowProgram, list[float]]:
     """A new shadow whose program adapter is the pretrained one finetuned on ``runs`` (the
     pretrained shadow is left as it was)."""
     if PROGRAM not in pretrained.adapters:
@@ -258,8 +279,8 @@ class LoopSettings:
     vary: tuple[str, ...] = tuple(BOX)
     scatter: float = 0.03
     objective: str = "fail+0.02*cycle"
-    lr: float = 2e-4
-    epochs: int = 20
+    lr: float = 1e-3
+    epochs: int = 30
     iterations: int = 100
     starts: int = 8
     spi_lr: float = 0.03
@@ -403,7 +424,7 @@ class LifelongLoop:
         self.buffer.add(index, run)
         self.state["executions"] = index + 1
         self._save()
-        rec = Record(index, run.success, run.duration, dict(run.values))
+        rec = Record(index, task_success(run), run.duration, dict(run.values))
         if self.due():
             rec.refit = self.refit()
         return rec

@@ -18,7 +18,7 @@ from nrp.formats.errors import InputError
 from nrp.shadow.collect import Execution, collect, execute
 from nrp.shadow.lifelong import (BOX, DriftProcess, EnvironmentFamily, LifelongLoop, LoopSettings, RingBuffer,
                                  execution_from_json, execution_to_json, finetune, lifelong_program, pretrain,
-                                 run_loop, sample_box, shadow_of)
+                                 run_loop, sample_box, shadow_of, task_success)
 from nrp.shadow.program import PROGRAM, ShadowProgram
 from nrp.shadow.train import TrainConfig, evaluate_adapter
 from nrp.sim.cells.peg import PegCell
@@ -180,3 +180,15 @@ def test_the_service_takes_executions_one_by_one_and_keeps_its_loops_across_a_re
         assert status["executions"] == 3 and status["values"] == answers[-1]["values"]
         assert status["next_values"] == answers[-1]["next_values"]
         assert status["buffer"]["held"] == 3 and status["refits"] == 1
+
+
+def test_the_task_succeeds_when_the_peg_ends_in_the_hole_however_it_got_there(cell):
+    program = lifelong_program()
+    dropped_in = drifting(cell, 1)(program, 0)                # the hole 1.5, 1 mm off: the touch goes straight in
+    assert not dropped_in.success and task_success(dropped_in)      # the spiral after it finds no drop
+    far = Execution({}, np.zeros(2), execute(cell, program, (0.005, 0.004)), complete=True)
+    assert not far.success and not task_success(far)          # the 5 mm spiral misses a hole 6.4 mm away
+    shifted = program.with_values({"peg/touch.direction": (1.0, -0.8, 1.0), "peg/search.extents_x": 0.004,
+                                   "peg/search.extents_y": 0.004})
+    found = Execution({}, np.zeros(2), execute(cell, shifted, (0.005, 0.004)), complete=True)
+    assert task_success(found)                                # a diagonal touch 5, 4 mm over lands on it
