@@ -138,7 +138,7 @@ def data_efficiency(job: tuple) -> tuple:
     import torch
 
     from nrp.shadow.collect import collect, load_executions, save_executions
-    from nrp.shadow.lifelong import BOX, EnvironmentFamily, finetune, lifelong_program, task_success
+    from nrp.shadow.lifelong import BOX, EnvironmentFamily, LoopSettings, finetune, lifelong_program, task_success
     from nrp.shadow.program import ShadowProgram
     from nrp.shadow.spi import optimize
 
@@ -155,10 +155,11 @@ def data_efficiency(job: tuple) -> tuple:
     rows = {}
     for size in [0, *sizes]:
         shadow = finetune(pretrained, runs[:size])[0] if size else pretrained
-        spi = optimize(program, "fail+0.02*cycle", shadow=shadow, iterations=100, starts=8, freeze=frozen, lr=0.03,
-                       seed=target)
+        s = LoopSettings()                       # SPI as the loop runs it
+        spi = optimize(program, s.objective, shadow=shadow, iterations=s.iterations, starts=s.starts, freeze=frozen,
+                       lr=s.spi_lr, seed=target)
         test = collect(spi.program, evals, vary=[], holes=holes, seed=92_000 + target, cell=_cell())
-        rows[size] = {"failure_rate": float(np.mean([not task_success(r) for r in test])),
+        rows[str(size)] = {"failure_rate": float(np.mean([not task_success(r) for r in test])),
                       "cycle_time": float(np.mean([r.duration for r in test]))}
     default = collect(program, evals, vary=[], holes=holes, seed=92_000 + target, cell=_cell())
     rows["expert"] = {"failure_rate": float(np.mean([not task_success(r) for r in default])),

@@ -269,7 +269,10 @@ class LoopSettings:
     ``vary`` the parameters SPI may change (the others are frozen); ``scatter`` the exploration:
     each execution's parameters are the optimum plus Gaussian noise of that share of the box
     (0: none); ``objective`` SPI's; ``lr``, ``epochs`` of finetuning; ``iterations``,
-    ``starts``, ``spi_lr`` of SPI; ``seed`` of the exploration and SPI's starts.
+    ``starts``, ``spi_lr`` of SPI -- by default a local step from the current optimum (one start,
+    50 Adam steps of 1 % of the box: at most about half the box per refit), a trust region
+    against the finetuned model's errors far from the data, which drove random starts into the
+    box's corners; ``seed`` of the exploration and SPI's starts.
     """
 
     buffer: int = 64
@@ -281,9 +284,9 @@ class LoopSettings:
     objective: str = "fail+0.02*cycle"
     lr: float = 1e-3
     epochs: int = 30
-    iterations: int = 100
-    starts: int = 8
-    spi_lr: float = 0.03
+    iterations: int = 50
+    starts: int = 1
+    spi_lr: float = 0.01
     seed: int = 0
 
     @classmethod
