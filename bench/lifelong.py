@@ -277,15 +277,17 @@ def main() -> None:
               f"{cycles[:, WARMUP:].mean():>15.2f}   " + " ".join(f"{v:.3f}" for v in late))
     results["table"] = table
     print("(± the spread (std) over the seeds)")
-    print(f"\ndata efficiency: failure rate (cycle time) of SPI after finetuning on N target executions, "
-          f"{args.eval} executions each, {args.targets} stationary target environments")
-    labels = ["expert", "0", *map(str, sizes)]
-    print("   " + "".join(f"{('N=' + k) if k != 'expert' else 'expert':>18}" for k in labels))
-    for t, row in sorted(eff.items()):
-        print(f"t{t} " + "".join(f"{row['rows'][k]['failure_rate']:>10.3f} ({row['rows'][k]['cycle_time']:4.2f})"
-                                 for k in labels) + f"   hole {np.round(np.array(row['hole_mean']) * 1000, 1)} mm")
-    mean_row = {k: float(np.mean([row["rows"][k]["failure_rate"] for row in eff.values()])) for k in labels}
-    print("mean" + "".join(f"{mean_row[k]:>18.3f}" for k in labels))
+    mean_row: dict = {}
+    if eff:
+        print(f"\ndata efficiency: failure rate (cycle time) of SPI after finetuning on N target executions, "
+              f"{args.eval} executions each, {args.targets} stationary target environments")
+        labels = ["expert", "0", *map(str, sizes)]
+        print("   " + "".join(f"{('N=' + k) if k != 'expert' else 'expert':>18}" for k in labels))
+        for t, row in sorted(eff.items()):
+            print(f"t{t} " + "".join(f"{row['rows'][k]['failure_rate']:>10.3f} ({row['rows'][k]['cycle_time']:4.2f})"
+                                     for k in labels) + f"   hole {np.round(np.array(row['hole_mean']) * 1000, 1)} mm")
+        mean_row = {k: float(np.mean([row["rows"][k]["failure_rate"] for row in eff.values()])) for k in labels}
+        print("mean" + "".join(f"{mean_row[k]:>18.3f}" for k in labels))
     results["data_efficiency"] = {"targets": eff, "mean_failure": mean_row}
     results["seconds"] = time.perf_counter() - t_all
     (out / "results.json").write_text(json.dumps(results, indent=1))
