@@ -36,6 +36,8 @@ Endpoints (OpenAPI at ``/docs`` and ``/openapi.json``):
   ``POST /v1/programs/{id}/edits``: store it as a new program; ``POST /v1/runs``: execute a
   stored program in its scene as a job (kind ``run``), its frames at
   ``GET /v1/jobs/{id}/frames/{n}``.
+- ``POST /v1/lifelong``, ``GET /v1/lifelong/{id}``, ``POST /v1/lifelong/{id}/executions``:
+  lifelong-SPI loops, executions posted one by one, current parameters read back (:mod:`nrp.api.lifelong_routes`).
 
 How it holds up:
 
@@ -102,6 +104,7 @@ from uvicorn.protocols.http.h11_impl import H11Protocol
 
 from nrp.api import tasks, views, workbench
 from nrp.api.jobs import JobRunner
+from nrp.api.lifelong_routes import lifelong_router
 from nrp.api.store import Store, check_id
 from nrp.api.workers import TaskCancelled, TaskFailed, WorkerCrashed, WorkerPool
 from nrp.formats.errors import InputError, NrpError, Unavailable
@@ -899,6 +902,7 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
 
     app.include_router(open_routes)
     app.include_router(routes)
+    app.include_router(lifelong_router(data))      # /v1/lifelong: api/lifelong_routes.py
     return app
 
 
