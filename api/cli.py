@@ -43,7 +43,7 @@ import shutil
 import sys
 import time
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 from nrp.api.machine import free_cores, torch_threads
 from nrp.formats.errors import InputError, NrpError
@@ -454,7 +454,7 @@ def cmd_shadow_collect(args: argparse.Namespace) -> int:
     if args.scene:
         return _collect_in_scene(args)
     scene_only = [flag for flag, value in (("--perturb", args.perturb), ("--held-out", args.held_out),
-                                           ("--freeze", args.freeze)) if value]
+                                           ("--freeze", args.freeze), ("--ray", args.ray)) if value]
     if scene_only:
         raise UsageError(f"{', '.join(scene_only)} need --scene: the peg cell's variation is --hole-mean/--hole-sigma")
     try:
@@ -527,8 +527,8 @@ def _collect_in_scene(args: argparse.Namespace) -> int:
     held = out.with_name(out.stem + ".held_out.npz")
     sets = [(out, args.n, 0)] + ([(held, args.held_out, 1)] if args.held_out else [])
     meta = dict(vary=vary, seed=args.seed, box={k: list(v) for k, v in box.items()})
-    with KnowledgeBase() as kb:
-        with SceneRunner(args.scene, workers=args.workers, kb=kb) as runner:
+    with KnowledgeBase() as kb, contextlib.ExitStack() as stack:
+        with SceneRunner(args.scene, workers=args.workers, kb=kb, pool=_ray_pool(args, stack)) as runner:
             try:
                 runner.scene()
             except InputError as exc:
@@ -789,10 +789,13 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     if args.models and not Path(args.models).is_dir():
         raise UsageError(f"--models {args.models}: not a folder of shadow-skill checkpoints")
     if args.trajectories:
+        if args.ray:
+            raise UsageError("--ray: SPI-DP plans in this process (it executes nothing in parallel)")
         return _optimize_trajectories(program, args)
     if args.scene or program.scene:
         return _optimize_in_scene(program, args)
-    scene_only = [f for f, v in (("--refine", args.refine), ("--data", args.data), ("--perturb", args.perturb)) if v]
+    scene_only = [f for f, v in (("--refine", args.refine), ("--data", args.data), ("--perturb", args.perturb),
+                                 ("--ray", args.ray)) if v]
     if scene_only:
         raise UsageError(f"{', '.join(scene_only)}: for a program of a scene (--scene)")
     try:
@@ -855,8 +858,8 @@ def _optimize_in_scene(program, args: argparse.Namespace) -> int:
     models = Path(args.models) if args.models else default_models_dir()
     variation = Variation.parse(args.perturb) if args.perturb else None
     log = lambda msg: print(msg, flush=True)  # noqa: E731
-    with KnowledgeBase() as kb:
-        with SceneRunner(scene, workers=args.workers, kb=kb) as runner:
+    with KnowledgeBase() as kb, contextlib.ExitStack() as stack:
+        with SceneRunner(scene, workers=args.workers, kb=kb, pool=_ray_pool(args, stack)) as runner:
             try:
                 runner.scene()
             except InputError as exc:
@@ -1194,10 +1197,22 @@ def _ray_options(p: argparse.ArgumentParser, task: str, local: str = "") -> None
     p.add_argument("--workers", type=int, default=None,
                    help=f"{local or 'Ray workers of a local instance'} (default: the cores free now, "
                         "cores minus the load average)")
+    _ray_option(p, f"one Ray task per {task}")
+
+
+def _ray_option(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
-                   help=f"one Ray task per {task} on warm workers: a local Ray instance (no ADDRESS: --workers "
-                        "CPUs) or the running cluster at ADDRESS (host:port or 'auto'), one worker per CPU; "
-                        "needs pip install -e '.[ray]'")
+                   help=f"{what} on warm workers: a local Ray instance (no ADDRESS: --workers CPUs) or the running "
+                        "cluster at ADDRESS (host:port or 'auto'), one worker per CPU; needs pip install -e '.[ray]'")
+
+
+def _ray_pool(args: argparse.Namespace, stack: contextlib.ExitStack) -> Any:
+    """The Ray pool of ``--ray`` (closed with ``stack``), or ``None`` without it."""
+    if args.ray is None:
+        return None
+    from nrp.api.cluster import open_pool
+
+    return stack.enter_context(open_pool(args.ray, _workers(args)))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -1316,6 +1331,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hole offset scatter X,Y in m (default 0.00025,0.00025)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1, help="processes executing in parallel (default 1)")
+    _ray_option(p, "with --scene: one Ray task per execution")
     _output_file(p, "-o", "--output", required=True, help="the trajectories file (.npz)")
     p.set_defaults(func=cmd_shadow_collect)
     p = shadow.add_parser("train", help="train a shadow skill per skill of a trajectories file, or (--adapter) "
@@ -1387,6 +1403,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--perturb", metavar="SPEC", help="the worlds of the verification and refinement (default: those "
                                                      "the models were trained on; see nrp shadow collect)")
     p.add_argument("--workers", type=int, default=1, help="processes executing in parallel (default 1)")
+    _ray_option(p, "with a scene: one Ray task per execution (collection, refinement, verification)")
     p.add_argument("--dp-iterations", type=int, default=10, help="with --trajectories: outer Adam iterations (default 10)")
     p.set_defaults(func=cmd_optimize)
 

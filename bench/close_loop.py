@@ -4,7 +4,11 @@ CMA-ES and random search given the same number of simulated executions.
     MUJOCO_GL=osmesa .venv/bin/python bench/close_loop.py [--out out/close_loop]
         [--cases lab:hang_healingsalve_00,...,supermarket:hang_hangingdummy_01]
         [--train 60] [--rounds 2] [--per-round 20] [--repeats 2] [--seeds 3] [--evals 200] [--workers 2]
-        [--epochs 60] [--iterations 150] [--starts 16]
+        [--epochs 60] [--iterations 150] [--starts 16] [--ray [ADDRESS]]
+
+With ``--ray`` every execution (training data, refinement rounds, the CMA-ES and random-search
+candidates, the held-out worlds) is a task on the warm workers of a Ray cluster (README: "Batch
+work on a Ray cluster"): the full experiment, about 11 core-hours, then spreads over its nodes.
 
 For every case (a scene and a demonstration; default six demonstrations, three per scene), steps cached in ``--out/<scene>_<demo>/`` (a rerun of the same
 command resumes; delete a file to redo its step):
@@ -154,6 +158,8 @@ def main() -> None:
     ap.add_argument("--evals", type=int, default=200, help="held-out worlds every program is executed on")
     ap.add_argument("--chunk", type=int, default=20, help="held-out worlds per saved chunk")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                    help="executions as Ray tasks: a local instance of --workers CPUs, or the cluster at ADDRESS")
     ap.add_argument("--epochs", type=int, default=60)
     ap.add_argument("--iterations", type=int, default=150, help="SPI's Adam iterations")
     ap.add_argument("--starts", type=int, default=16, help="SPI's starting points")
@@ -161,6 +167,7 @@ def main() -> None:
 
     import torch
 
+    from nrp.api.cluster import open_pool
     from nrp.kb.bridge import KnowledgeBase
     from nrp.shadow.close_loop import optimize_in_scene, train_models
     from nrp.shadow.scene_runs import SceneRunner, seeds_of, vary_paths
@@ -178,6 +185,7 @@ def main() -> None:
                      "budget": budget, "seeds": len(seeds), "evals": args.evals, "settings": vars(args),
                      "cpus": os.cpu_count(), "programs": {}}
     kb = KnowledgeBase()
+    pool = open_pool(args.ray, args.workers) if args.ray else None
     scenes: dict = {}
     cases = [tuple(case.split(":", 1)) for case in args.cases.split(",")]
     if any(len(case) != 2 for case in cases):
@@ -188,7 +196,8 @@ def main() -> None:
             program = synthesized(out, demo, scene_name, kb, scenes)
             vary = vary_paths(program, args.vary)
             label = f"{scene_name}/{demo}"
-            with SceneRunner(scene_name, workers=args.workers, kb=kb, loaded=scenes.get(scene_name)) as runner:
+            with SceneRunner(scene_name, workers=args.workers, kb=kb, loaded=scenes.get(scene_name),
+                             pool=pool) as runner:
                 t = time.perf_counter()
                 train = collected(out / "train.npz", runner, program, args.train, vary, variation, 0, scene_name)
                 log(f"{label}: {len(train)} training executions ({time.perf_counter() - t:.0f} s), task success "
@@ -251,6 +260,8 @@ def main() -> None:
             results["programs"][label] = {"program": program.name, "rows": rows}
     finally:
         kb.close()
+        if pool is not None:
+            pool.close()
     results["seconds"] = time.perf_counter() - t_all
     (out_root / "results.json").write_text(json.dumps(results, indent=1))
     print_table(results, seeds)

@@ -28,6 +28,7 @@ its ``perturb_seed``, ``values`` and ``task_success``, and the ``program``, ``sc
 from __future__ import annotations
 
 import math
+from concurrent.futures import as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
@@ -47,7 +48,7 @@ from nrp.sim.skills.perturb import Variation
 from nrp.synth.evaluate import goal_for
 
 __all__ = ["SceneExecution", "SceneRunner", "collect_in_scene", "default_vary", "load_scene_executions",
-           "measure", "save_scene_executions", "seeds_of", "vary_paths"]
+           "measure", "save_scene_executions", "scene_task", "seeds_of", "vary_paths"]
 
 
 @dataclass
@@ -175,6 +176,17 @@ def run_job(job: Mapping[str, Any], scene=None) -> tuple[int, list[dict]]:
     return int(job["index"]), out
 
 
+def scene_task(ctx: Any, *, job: Mapping[str, Any]) -> tuple[int, list[dict]]:
+    """:func:`run_job` as a task of a worker pool (:class:`nrp.api.workers.WorkerPool`, or
+    :class:`nrp.api.cluster.RayPool` on a cluster): the job's scene is loaded once per worker,
+    with the worker's knowledge base (``ctx.kb``), and kept in its cache (``ctx.cache``, the
+    same place :mod:`nrp.api.tasks` keeps its scenes)."""
+    scenes = ctx.cache.setdefault("scenes", {})
+    if job["scene"] not in scenes:
+        scenes[job["scene"]] = load_scene(ctx.kb, job["scene"])
+    return run_job(job, scenes[job["scene"]])
+
+
 def _ignore_sigint() -> None:
     import signal
 
@@ -184,13 +196,17 @@ def _ignore_sigint() -> None:
 class SceneRunner:
     """Runs jobs of one scene in this process (``workers=1``; with ``kb``, that knowledge base;
     with ``loaded``, that already loaded :class:`nrp.sim.scene.Scene`) or in ``workers`` spawned
-    processes, each with its own knowledge base and scene. A context manager (it closes its pool)."""
+    processes, each with its own knowledge base and scene, or as tasks (:func:`scene_task`) of
+    ``pool``: anything with ``submit(func, **kwargs).future``, e.g. a
+    :class:`nrp.api.cluster.RayPool` of warm workers on a cluster (the caller owns and closes it).
+    A context manager (it closes its own process pool)."""
 
-    def __init__(self, scene: str, workers: int = 1, kb=None, loaded=None) -> None:
+    def __init__(self, scene: str, workers: int = 1, kb=None, loaded=None, pool: Any = None) -> None:
         if workers < 1:
             raise InputError("workers", f"{workers}: at least 1")
         self.scene_name, self.workers, self._kb, self._loaded = str(scene), int(workers), kb, loaded
         self._pool = None
+        self._tasks = pool
         self.executions = 0          # value sets executed so far (the budget spent)
 
     def __enter__(self) -> SceneRunner:
@@ -212,6 +228,13 @@ class SceneRunner:
     def run(self, jobs: Sequence[Mapping[str, Any]], done: Callable[[int, list[dict]], None]) -> None:
         """Execute ``jobs`` (:func:`run_job`), calling ``done(index, outcomes)`` as each finishes."""
         jobs = [dict(job, scene=self.scene_name) for job in jobs]
+        if self._tasks is not None:                 # tasks of a worker pool (a Ray cluster): as they finish
+            futures = [self._tasks.submit(scene_task, job=job).future for job in jobs]
+            for future in as_completed(futures):
+                index, out = future.result()
+                self.executions += len(out)
+                done(index, out)
+            return
         if self.workers <= 1 or len(jobs) <= 1:
             scene = self.scene()
             for job in jobs:

@@ -152,3 +152,23 @@ def test_eval_on_ray_rows_equal_the_local_ones_and_a_bad_demo_stops_nothing(clus
               "skill_successes"]
     assert [remote[PICKED[0]][k] for k in counts] == [str(local[k]) for k in counts]
     assert remote[PICKED[0]]["failures"] == " | ".join(local["failures"])
+
+
+def test_shadow_collect_on_ray_gives_the_executions_of_one_process(cluster, tmp_path):
+    """`nrp shadow collect --scene lab --ray`: one Ray task per execution, the same executions
+    (seeds, sampled values, outcomes, trajectories) as in this process."""
+    import numpy as np
+
+    from nrp.api.cli import main
+    from nrp.shadow.scene_runs import load_scene_executions
+
+    program = str(ROOT / "tests" / "data" / "sim" / "lab_hang.json")
+    argv = ["shadow", "collect", program, "--scene", "lab", "-n", "3", "--vary", "hang/thread"]
+    assert main(argv + ["-o", str(tmp_path / "local.npz")]) == 0
+    assert main(argv + ["-o", str(tmp_path / "ray.npz"), "--ray", "--workers", "2"]) == 0
+    local, remote = (load_scene_executions(tmp_path / f"{n}.npz") for n in ("local", "ray"))
+    assert [(r.seed, r.values, r.task_success) for r in remote] == [(r.seed, r.values, r.task_success) for r in local]
+    for a, b in zip(local, remote):
+        assert [s.success for s in a.results] == [s.success for s in b.results]
+        for x, y in zip(a.results, b.results):
+            np.testing.assert_allclose(x.trajectory, y.trajectory, atol=1e-9)
