@@ -43,13 +43,26 @@ def kb() -> KnowledgeBase:
     base.close()
 
 
-@pytest.fixture
-def clean_kb(kb: KnowledgeBase) -> KnowledgeBase:
-    """The session knowledge base, restored to just the bundled ontologies after the test."""
-    yield kb
+def _restore(kb: KnowledgeBase) -> None:
+    """Back to just the bundled ontologies."""
     for graph in kb.graphs():
         if not graph.startswith("ontology/"):
             kb.unload(graph)
     queries.unload_tracks(kb)  # TF tracks of every NEEM
     if set(kb.graphs()) != ONTOLOGY_GRAPHS:
         kb.load_ontologies()
+
+
+@pytest.fixture
+def clean_kb(kb: KnowledgeBase) -> KnowledgeBase:
+    """The session knowledge base, restored to just the bundled ontologies after the test."""
+    yield kb
+    _restore(kb)
+
+
+@pytest.fixture(scope="module")
+def module_kb(kb: KnowledgeBase) -> KnowledgeBase:
+    """The session knowledge base for a module's fixtures (one process has one KB), restored to
+    just the bundled ontologies after the module."""
+    yield kb
+    _restore(kb)

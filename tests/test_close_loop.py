@@ -16,7 +16,6 @@ import pytest
 
 from nrp.formats.errors import InputError
 from nrp.formats.trajectories import load_trajectories
-from nrp.kb.bridge import KnowledgeBase
 from nrp.shadow.close_loop import judge, measured_objective, optimize_in_scene, shadow_for, train_models, verify
 from nrp.shadow.scene_runs import (SceneRunner, collect_in_scene, default_vary, load_scene_executions,
                                    save_scene_executions, vary_paths)
@@ -34,16 +33,15 @@ TINY = TrainConfig(hidden=8, layers=1, stride=5, epochs=3)
 
 
 @pytest.fixture(scope="module")
-def lab():
+def lab(module_kb):
     """The knowledge base, the lab scene and the program synthesized for it (``nrp synth``'s pipeline)."""
     from nrp.api.pipeline import make_program
     from nrp.synth.neem import read_demonstration
 
-    with KnowledgeBase() as kb:
-        scene = load_scene(kb, "lab")
-        outcome = make_program(kb, read_demonstration(kb, DEMO), scene)
-        assert outcome.program is not None, outcome.reason
-        yield kb, scene, outcome.program
+    scene = load_scene(module_kb, "lab")
+    outcome = make_program(module_kb, read_demonstration(module_kb, DEMO), scene)
+    assert outcome.program is not None, outcome.reason
+    yield module_kb, scene, outcome.program
 
 
 def test_a_resumed_run_is_the_whole_run_to_the_bit(lab):

@@ -122,13 +122,13 @@ def test_a_cluster_is_joined_by_its_address(tmp_path):
         subprocess.run([ray_bin, "stop", "--force"], capture_output=True, env=env, timeout=300)
 
 
-def test_eval_on_ray_rows_equal_the_local_ones_and_a_bad_demo_stops_nothing(cluster, traces, tmp_path, capsys):
+def test_eval_on_ray_rows_equal_the_local_ones_and_a_bad_demo_stops_nothing(cluster, traces, tmp_path, capsys,
+                                                                          clean_kb):
     """`nrp eval --ray`: one task per demonstration; a bad one is named after the others ran, the
     others are kept, and the rerun without it resumes from them; rows equal the in-process ones."""
     from dataclasses import asdict
 
     from nrp.api.cli import main
-    from nrp.kb.bridge import KnowledgeBase
     from nrp.sim.scene import load_scene
     from nrp.synth.evaluate import Checkpoint, evaluate_demo
 
@@ -146,8 +146,7 @@ def test_eval_on_ray_rows_equal_the_local_ones_and_a_bad_demo_stops_nothing(clus
     assert main(["eval", str(folder), "--scene", "lab", "-o", str(out), "--ray"]) == 0
     assert "resuming: 2 of 2 demos done" in capsys.readouterr().out
     remote = {row["demo"]: row for row in csv.DictReader((out / "eval.csv").open())}
-    with KnowledgeBase() as kb:
-        local = asdict(evaluate_demo(kb, folder / PICKED[0], load_scene(kb, "lab")))
+    local = asdict(evaluate_demo(clean_kb, folder / PICKED[0], load_scene(clean_kb, "lab")))
     counts = ["demo", "variant", "scenario", "candidates", "considered", "grounded", "executions", "task_successes",
               "skill_successes"]
     assert [remote[PICKED[0]][k] for k in counts] == [str(local[k]) for k in counts]

@@ -189,17 +189,29 @@ def run_program(program, scene, *, perturb_seed: int | None = None, record: bool
     t0 = ctl.time
     results: list[SkillResult] = []
     paths: list[str] = []
-    failed = None
-    skills = list(program.skills())
+    failed = _run_skills(ctl, list(program.skills()), results, paths, progress)
+    return _report(ctl, scene, goal, settle, results, paths, failed, t0, wall, applied)
+
+
+def _run_skills(ctl: Controller, skills: Sequence, results: list[SkillResult], paths: list[str],
+                progress: Callable[[int, int, str], None] | None = None) -> str | None:
+    """Execute ``skills`` ((subprogram, skill) pairs) in order on ``ctl``, appending to ``results``
+    and ``paths``, up to the first that fails; returns its path (``None``: all succeeded)."""
+    done = len(results)
     for i, (sub, skill) in enumerate(skills):
         if progress is not None:
-            progress(i, len(skills), f"{sub.name}/{skill.name}")
-        result = execute_skill(ctl, skill)
-        results.append(result)
+            progress(done + i, done + len(skills), f"{sub.name}/{skill.name}")
+        results.append(execute_skill(ctl, skill))
         paths.append(f"{sub.name}/{skill.name}")
-        if not result.success:
-            failed = paths[-1]
-            break
+        if not results[-1].success:
+            return paths[-1]
+    return None
+
+
+def _report(ctl: Controller, scene, goal, settle: float, results: list[SkillResult], paths: list[str],
+            failed: str | None, t0: float, wall: float, applied) -> ExecutionReport:
+    """The run's report, after the goal check (``settle`` s of physics first) if there is a goal;
+    ``t0`` the controller's time at the start, ``wall`` the wall clock's."""
     checked = None
     if goal is not None:
         ctl.hold(settle)
@@ -214,22 +226,9 @@ def _resume(program, scene, prefix: Prefix, record: bool, goal, settle: float) -
     skills = list(program.skills())
     if [skill.to_json() for _, skill in skills[:prefix.count]] != prefix.skills:
         raise ValueError(f"program {program.name!r} does not begin with the {prefix.count} skills of the prefix")
-    wall = time.perf_counter()
+    wall = time.perf_counter() - prefix.wall_time           # the prefix's own wall time counts
     ctl = prefix.restore(scene, record)
     results, paths, failed = list(prefix.results), list(prefix.paths), prefix.failed
     if failed is None:
-        for sub, skill in skills[prefix.count:]:
-            result = execute_skill(ctl, skill)
-            results.append(result)
-            paths.append(f"{sub.name}/{skill.name}")
-            if not result.success:
-                failed = paths[-1]
-                break
-    checked = None
-    if goal is not None:
-        ctl.hold(settle)
-        checked = check_goal(scene, goal)
-    return ExecutionReport(success=failed is None, skill_results=results,
-                           task_success=None if checked is None else bool(checked), sim_time=ctl.time - prefix.start_time,
-                           wall_time=prefix.wall_time + time.perf_counter() - wall, failed=failed, goal=checked,
-                           perturbation=prefix.perturbation, paths=paths)
+        failed = _run_skills(ctl, skills[prefix.count:], results, paths)
+    return _report(ctl, scene, goal, settle, results, paths, failed, prefix.start_time, wall, prefix.perturbation)
