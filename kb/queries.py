@@ -25,7 +25,7 @@ from nrp.kb.bridge import KnowledgeBase, quote_atom
 
 __all__ = ["abstraction_page", "asserted_type", "assignments", "count_classes", "episode", "feature", "is_class",
            "is_designed_object", "is_instance", "is_subclass", "load_neem", "skill_parameter", "task_info",
-           "time_interval", "unload_tracks", "unload_neem", "value"]
+           "time_interval", "timing_tolerances", "unload_tracks", "unload_neem", "value"]
 
 _OWL_NAMED_INDIVIDUAL = "http://www.w3.org/2002/07/owl#NamedIndividual"
 
@@ -125,6 +125,21 @@ def task_info(kb: KnowledgeBase, task: str) -> list[Any]:
     """What abstraction made of a task individual (``task_info/2``): its type, action, start,
     end, parameters and proof, as the info term's arguments."""
     return kb.query_one("task_info(%s, I)" % _atoms(task))["I"]["args"]
+
+
+#: The timing tolerances' properties in the knowledge base, by ``Tolerances`` field.
+TOLERANCE_PROPERTIES = {"contact_gap": "contactGap", "support_gap": "supportGap",
+                        "containment_gap": "containmentGap", "grasp_gap": "graspGap", "lag": "eventLag"}
+
+
+def timing_tolerances(kb: KnowledgeBase) -> dict[str, float]:
+    """The default timing tolerances (s) of ``nrp:DefaultTimingTolerances`` (``holds/3``), by
+    :class:`nrp.formats.timeline.Tolerances` field; a missing one is 0."""
+    out = {}
+    for name, prop in TOLERANCE_PROPERTIES.items():
+        answer = kb.query_one("holds(%s, %s, V)" % _atoms(NRP + "DefaultTimingTolerances", NRP + prop))
+        out[name] = 0.0 if answer is None else float(answer["V"])
+    return out
 
 
 # ------------------------------------------------------------------ grounding

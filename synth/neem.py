@@ -21,6 +21,15 @@ percent-encoded, so any id gives a valid IRI; see :class:`_Names` for ids that w
 6. one ``soma:SituationTransition`` per action with its initial, runtime and terminal
    situations.
 
+Step 3 also adds the *effective* states of :func:`nrp.formats.timeline.effective_states`
+when timing tolerances change anything: a bridged state ``<first>_bridged`` (a
+``soma:State`` with its own situation) ``nrp:bridges`` the trace states it stands for, each
+of which ``nrp:bridgedInto`` it; a trace state dropped as shorter than the lag tolerance is
+``nrp:isNoise true``. The trace states keep their own situations; only the effective ones
+take part in the actions' transitions. The episode records the tolerances, unless all are 0
+(``nrp:contactGap``, ``nrp:supportGap``, ``nrp:containmentGap``, ``nrp:graspGap``,
+``nrp:eventLag``).
+
 Situations per action, for a state ``s`` (``s.end`` is infinite when the state held to the
 end of the recording) and an action ``[a0, a1]``: initial if ``s.start <= a0 < s.end``;
 terminal if ``s.start <= a1 < s.end`` (at the end of the recording: if ``s.end`` is
@@ -37,7 +46,8 @@ Usage::
 
     from nrp.synth.neem import ingest, ingest_batch, neem_triples
     neem_triples(trace)                              # [(subject, predicate, object), ...]
-    graph = ingest(kb, trace)                        # 'neem/<id>'; all or nothing
+    graph = ingest(kb, trace)                        # 'neem/<id>'; all or nothing (the KB's tolerances)
+    graph = ingest(kb, trace, Tolerances())          # states exactly as recorded
     ingested, errors = ingest_batch(kb, paths)       # bad traces reported, the rest kept
 """
 
@@ -51,7 +61,7 @@ from urllib.parse import quote, unquote
 import numpy as np
 
 from nrp.formats.namespaces import NRP, PREFIXES, expand, neem_namespace
-from nrp.formats.timeline import situation_sets, timeline
+from nrp.formats.timeline import Tolerances, effective_states, situation_sets, timeline
 from nrp.formats.trace import Trace, TraceError
 from nrp.formats.trace_reader import read_trace
 from nrp.kb import queries
@@ -68,6 +78,11 @@ STATE_TYPES = {
     "containment": ("soma:ContainmentState", "nrp:ContainmentRelation",
                     [("contained", "nrp:ContainedObject"), ("container", "nrp:ContainerRole")]),
 }
+
+#: The episode's record of the tolerances its NEEM was built with (same properties as the
+#: knowledge base's defaults, ``nrp:DefaultTimingTolerances``).
+_TOLERANCE_PROPERTIES = {"contact_gap": "nrp:contactGap", "support_gap": "nrp:supportGap",
+                         "containment_gap": "nrp:containmentGap", "grasp_gap": "nrp:graspGap", "lag": "nrp:eventLag"}
 
 FEATURE_PROPERTIES = {
     NRP + "Hole": "nrp:hasHole",
@@ -192,19 +207,21 @@ class _Triples:
         self.triples.append((subject, _iri(predicate), obj))
 
 
-def neem_triples(trace: Trace) -> list[Triple]:
-    """The NEEM of ``trace`` as triples with full IRIs (steps 1-6 of the module docstring)."""
+def neem_triples(trace: Trace, tolerances: Tolerances = Tolerances()) -> list[Triple]:
+    """The NEEM of ``trace`` as triples with full IRIs (steps 1-6 of the module docstring),
+    its states read with ``tolerances`` (default: exactly as recorded)."""
     triples = _Triples(trace, _Names())
-    _build(trace, triples)
+    _build(trace, triples, tolerances)
     if triples.names.clash:
         triples = _Triples(trace, _Names(escaped=True))
-        _build(trace, triples)
+        _build(trace, triples, tolerances)
         assert not triples.names.clash, "escaped NEEM names are unique by construction"
     return triples.triples
 
 
-def _build(trace: Trace, w: _Triples) -> None:
+def _build(trace: Trace, w: _Triples, tolerances: Tolerances) -> None:
     node, add = w.node, w.add
+    effective = effective_states(trace, tolerances)
     # 1. semantic map
     for agent in trace.agents:
         add(node(agent.id), "a", agent.type_iri)
@@ -234,32 +251,31 @@ def _build(trace: Trace, w: _Triples) -> None:
     add(episode, "dul:executesTask", task)
     _interval(w, ("Episode", True), 0.0, trace.duration)
 
-    # 3. states, situations, relation descriptions and bindings
+    # 3. states, situations, relation descriptions and bindings: the trace's own, then the
+    # effective ones that bridging and lag tolerance made (module docs, "Timing tolerance")
     for state in trace.states:
-        state_type, relation, roles = STATE_TYPES[state.type]
-        s = node(state.id)
-        add(s, "a", _iri("soma:State"))
-        add(s, "nrp:hasTraceId", _literal(state.id))
-        add(node(state.id, "type"), "a", _iri(state_type))
-        add(s, "dul:isClassifiedBy", node(state.id, "type"))
-        _interval(w, (state.id, False), state.start, trace.duration if state.end is None else state.end)
-        situation, description = node(state.id, "situation"), node(state.id, "relation")
-        add(situation, "a", _iri("dul:Situation"))
-        add(situation, "nrp:manifestsIn", s)
-        add(situation, "dul:satisfies", description)
-        add(description, "a", _iri(relation))
-        fillers = list(state.roles["objects"]) if state.type == "contact" else [state.roles[k] for k, _ in roles]
-        for i, ((_, role_class), filler) in enumerate(zip(roles, fillers), start=1):
-            binding, role = node(state.id, f"binding{i}"), node(state.id, f"role{i}")
-            add(description, "soma:hasBinding", binding)
-            add(binding, "a", _iri("soma:RoleFillerBinding"))
-            add(binding, "soma:hasBindingRole", role)
-            add(binding, "soma:hasBindingFiller", node(filler))
-            add(role, "a", _iri(role_class))
-            add(s, "dul:hasParticipant", node(filler))
+        _state(w, trace, state, node(state.id), (state.id, ""))
+    if not tolerances.exact:
+        for name, value in tolerances.as_dict().items():
+            add(episode, _TOLERANCE_PROPERTIES[name], _literal(value))
+    situation_of: dict[str, str] = {}
+    kept = {src for e in effective for src in e.sources}
+    for e in effective:
+        if not e.changed:
+            situation_of[e.state.id] = node(e.state.id, "situation")
+            continue
+        s = node(e.sources[0], "bridged")
+        _state(w, trace, e.state, s, (e.sources[0], "bridged_"))
+        situation_of[e.state.id] = node(e.sources[0], "bridged_situation")
+        for src in e.sources:
+            add(s, "nrp:bridges", node(src))
+            add(node(src), "nrp:bridgedInto", s)
+    for state in trace.states:
+        if state.id not in kept:
+            add(node(state.id), "nrp:isNoise", _literal(True))
 
     # 4.-6. actions (recorded and anonymous) and their situation transitions
-    for segment in timeline(trace):
+    for segment in timeline(trace, [e.state for e in effective]):
         generated = segment.trace_id is None
         a = node(segment.local, generated=generated)
         add(a, "a", segment.type_iri or _iri("dul:Action"))
@@ -277,9 +293,41 @@ def _build(trace: Trace, w: _Triples) -> None:
         add(transition, "a", _iri("soma:SituationTransition"))
         add(transition, "nrp:manifestsIn", a)
         for prop, states in zip(("soma:hasInitialSituation", "nrp:hasRuntimeSituation", "soma:hasTerminalSituation"),
-                                situation_sets(trace, segment)):
+                                situation_sets(trace, segment, [e.state for e in effective])):
             for sid in states:
-                add(transition, prop, node(sid, "situation"))
+                add(transition, prop, situation_of[sid])
+
+
+def _state(w: _Triples, trace: Trace, state, s: str, names: tuple[str, str]) -> None:
+    """A ``soma:State`` individual ``s`` for ``state``, with its type, interval, situation,
+    relation and role bindings; ``names`` = (base, prefix) of the individuals it adds."""
+    node, add = w.node, w.add
+    base, pre = names
+    state_type, relation, roles = STATE_TYPES[state.type]
+    add(s, "a", _iri("soma:State"))
+    if not pre:
+        add(s, "nrp:hasTraceId", _literal(state.id))
+    add(node(base, pre + "type"), "a", _iri(state_type))
+    add(s, "dul:isClassifiedBy", node(base, pre + "type"))
+    time = node(base, pre + "time")
+    add(s, "dul:hasTimeInterval", time)
+    add(time, "a", _iri("dul:TimeInterval"))
+    add(time, "soma:hasIntervalBegin", _literal(state.start))
+    add(time, "soma:hasIntervalEnd", _literal(trace.duration if state.end is None else state.end))
+    situation, description = node(base, pre + "situation"), node(base, pre + "relation")
+    add(situation, "a", _iri("dul:Situation"))
+    add(situation, "nrp:manifestsIn", s)
+    add(situation, "dul:satisfies", description)
+    add(description, "a", _iri(relation))
+    fillers = list(state.roles["objects"]) if state.type == "contact" else [state.roles[k] for k, _ in roles]
+    for i, ((_, role_class), filler) in enumerate(zip(roles, fillers), start=1):
+        binding, role = node(base, f"{pre}binding{i}"), node(base, f"{pre}role{i}")
+        add(description, "soma:hasBinding", binding)
+        add(binding, "a", _iri("soma:RoleFillerBinding"))
+        add(binding, "soma:hasBindingRole", role)
+        add(binding, "soma:hasBindingFiller", node(filler))
+        add(role, "a", _iri(role_class))
+        add(s, "dul:hasParticipant", node(filler))
 
 
 def _interval(w: _Triples, owner: tuple[str, bool], start: float, end: float) -> None:
@@ -298,7 +346,7 @@ def tf_tracks(trace: Trace) -> list[tuple[str, np.ndarray, np.ndarray]]:
     return [(individual(trace.id, thing), trace.tf[frame].t, trace.tf[frame].pose) for thing, frame in owners]
 
 
-def neem_document(trace: Trace) -> str:
+def neem_document(trace: Trace, tolerances: Tolerances = Tolerances()) -> str:
     """The NEEM of ``trace`` as one JSON document for ``neem_load_json/2`` (``kb/prolog/neem.pl``)::
 
         {"iris": [IRI, ...],
@@ -323,7 +371,7 @@ def neem_document(trace: Trace) -> str:
             return index(o)
         return {"literal": o.lexical} if o.datatype is None else {"literal": o.lexical, "type": index(o.datatype)}
 
-    triples = [[index(s), index(p), obj(o)] for s, p, o in neem_triples(trace)]
+    triples = [[index(s), index(p), obj(o)] for s, p, o in neem_triples(trace, tolerances)]
     tracks = [{"thing": index(thing), "t": t.tolist(), "pose": pose.ravel().tolist()}
               for thing, t, pose in tf_tracks(trace)]
     document = {"iris": list(iris), "triples": triples, "tracks": tracks}
@@ -351,8 +399,19 @@ def read_demonstration(kb: KnowledgeBase, path: str | Path) -> Trace:
     return read_trace(path, known_class=known_class_checker(kb))
 
 
-def ingest(kb: KnowledgeBase, trace: Trace | str | Path) -> str:
+def default_tolerances(kb: KnowledgeBase, **overrides: float | None) -> Tolerances:
+    """The knowledge base's timing tolerances (``nrp:DefaultTimingTolerances`` in ``nrp.ttl``),
+    with the ``overrides`` that are not ``None`` (``contact_gap=0.05``, ...)."""
+    values = queries.timing_tolerances(kb)
+    values.update({k: float(v) for k, v in overrides.items() if v is not None})
+    return Tolerances(**values)
+
+
+def ingest(kb: KnowledgeBase, trace: Trace | str | Path, tolerances: Tolerances | None = None) -> str:
     """Put the NEEM of ``trace`` (a :class:`Trace` or a trace file) into the KB; return its graph.
+
+    ``tolerances`` (default: the knowledge base's, :func:`default_tolerances`) say how state
+    timing is read (``nrp.formats.timeline``: bridged gaps, lagging changes as one event).
 
     All or nothing: the RDF graph and the TF tracks are replaced together, and on any
     error the knowledge base is left as it was. Raises :class:`TraceError` for a bad
@@ -361,7 +420,7 @@ def ingest(kb: KnowledgeBase, trace: Trace | str | Path) -> str:
     if not isinstance(trace, Trace):
         trace = read_trace(trace, known_class=known_class_checker(kb))
     graph = neem_graph(trace.id)
-    queries.load_neem(kb, neem_document(trace), graph)
+    queries.load_neem(kb, neem_document(trace, default_tolerances(kb) if tolerances is None else tolerances), graph)
     return graph
 
 
@@ -390,7 +449,7 @@ def unload(kb: KnowledgeBase, trace_id: str) -> None:
     queries.unload_neem(kb, neem_graph(trace_id))
 
 
-def rdf_graph(trace: Trace):
+def rdf_graph(trace: Trace, tolerances: Tolerances = Tolerances()):
     """The NEEM of ``trace`` as an ``rdflib.Graph``: the triples of :func:`neem_triples`."""
     import rdflib
 
@@ -398,7 +457,7 @@ def rdf_graph(trace: Trace):
     for prefix, ns in PREFIXES.items():
         graph.bind(prefix, ns)
     graph.bind("neem", neem_namespace(trace.id))
-    for s, p, o in neem_triples(trace):
+    for s, p, o in neem_triples(trace, tolerances):
         if isinstance(o, Literal):
             value = rdflib.Literal(o.lexical, datatype=None if o.datatype is None else rdflib.URIRef(o.datatype))
         else:
@@ -407,11 +466,11 @@ def rdf_graph(trace: Trace):
     return graph
 
 
-def export(trace: Trace, path: str | Path) -> Path:
+def export(trace: Trace, path: str | Path, tolerances: Tolerances = Tolerances()) -> Path:
     """Write the NEEM of ``trace`` as Turtle (``.ttl``) or JSON-LD (``.jsonld``/``.json``) with rdflib."""
     path = Path(path)
     fmt = {".ttl": "turtle", ".jsonld": "json-ld", ".json": "json-ld"}.get(path.suffix)
     if fmt is None:
         raise ValueError(f"{path}: unknown NEEM file type {path.suffix!r}; use .ttl or .jsonld")
-    rdf_graph(trace).serialize(path, format=fmt, encoding="utf-8")
+    rdf_graph(trace, tolerances).serialize(path, format=fmt, encoding="utf-8")
     return path

@@ -246,7 +246,7 @@ def check_ingest(kb, base: Baseline, data: dict, ids: dict[str, str], frames: di
     assert set(after["graphs"]) - set(before["graphs"]) == {graph}
     assert after["graphs"][graph] == base.count  # the same number of triples: nothing injected
     triples = stored_triples(kb, graph)
-    assert triples == set(neem.neem_triples(trace))  # stored exactly as built
+    assert triples == set(neem.neem_triples(trace, neem.default_tolerances(kb)))  # stored exactly as built
     back = {new: old for old, new in {**frames, **ids}.items()}
     assert same(triples, trace, back, base)
     for s, p, o in triples:
@@ -262,7 +262,7 @@ def check_ingest(kb, base: Baseline, data: dict, ids: dict[str, str], frames: di
     for old, poses in base.poses.items():
         assert [Baseline.pose(kb, trace.id, ids[old], t) for t in base.times] == poses
     # a replacement that the KB refuses (a malformed track) leaves the NEEM and everything else
-    document = json.loads(neem.neem_document(trace))
+    document = json.loads(neem.neem_document(trace, neem.default_tolerances(kb)))
     document["tracks"][-1]["pose"].pop()
     with pytest.raises(PrologError, match="tf_track"):
         kb.query(f"neem_load_json({quote_atom(json.dumps(document, ensure_ascii=False))}, {quote_atom(graph)})")
@@ -297,8 +297,9 @@ def test_hostile_names_abstract_synthesize_and_export(neem_kb, baselines, lab, t
     assert normalised_program(program.to_json(), trace.id, back) == base.program
     assert from_text(to_text(program)).to_json() == program.to_json()  # names in its texts round-trip
     # export: Turtle and JSON-LD hold exactly the NEEM, and the Turtle loads back into the KB
-    built = set(neem.rdf_graph(trace))
-    ttl, jsonld = neem.export(trace, tmp_path / "neem.ttl"), neem.export(trace, tmp_path / "neem.jsonld")
+    tol = neem.default_tolerances(kb)
+    built = set(neem.rdf_graph(trace, tol))
+    ttl, jsonld = neem.export(trace, tmp_path / "neem.ttl", tol), neem.export(trace, tmp_path / "neem.jsonld", tol)
     assert set(rdflib.Graph().parse(ttl, format="turtle")) == built
     assert set(rdflib.Graph().parse(jsonld, format="json-ld")) == built
     kb.load(ttl, graph="import/hostile")

@@ -12,7 +12,7 @@ import rdflib.compare
 from conftest import DATA, ROOT
 
 from nrp.formats.namespaces import neem_namespace
-from nrp.formats.timeline import timeline
+from nrp.formats.timeline import Tolerances, timeline
 from nrp.formats.trace import TraceError
 from nrp.formats.trace_reader import load_trace, read_trace
 from nrp.kb.bridge import PrologError, quote_atom
@@ -37,7 +37,7 @@ def situations(kb, kind: str, action: str) -> list[str]:
 
 @pytest.fixture
 def hang(clean_kb):
-    graph = neem.ingest(clean_kb, HANG)
+    graph = neem.ingest(clean_kb, HANG, Tolerances())   # the states exactly as recorded
     assert graph == "neem/hang_demo_001"
     return clean_kb
 

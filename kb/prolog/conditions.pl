@@ -98,6 +98,7 @@ condition(soon(R, Dt), Act, _, held(after, R, S, States)) :- !,
     has_time_interval(Act, _, End),
     relation_holds(R, S),
     situation_state(S, State),
+    effective_state(State),
     has_time_interval(State, Begin, _),
     Begin > End, Begin =< End + Dt,
     situation_trace_states(S, States).
@@ -138,10 +139,23 @@ relation_holds(contained(O, C), S) :- object_contained(O, C, S).
 %!  situation_trace_states(+Situation, -TraceIds) is det.
 %
 %   TraceIds are the ids (strings) in the demonstration trace of the states
-%   that Situation manifests in.
+%   that Situation manifests in: the state's own, or, for an effective
+%   state that bridges trace states (neem.py, timing tolerances), theirs.
 
 situation_trace_states(S, Ids) :-
-    findall(Id, ( situation_state(S, St), holds(St, nrp:hasTraceId, Id) ), Ids).
+    findall(Id, ( situation_state(S, St), state_trace_id(St, Id) ), Ids).
+
+state_trace_id(St, Id) :-
+    (   holds(St, nrp:hasTraceId, Id)
+    *-> true
+    ;   holds(St, nrp:bridges, Src), holds(Src, nrp:hasTraceId, Id)
+    ).
+
+%   A state that takes part in the actions' transitions: not one that was
+%   bridged into an effective state or dropped as noise.
+effective_state(St) :-
+    \+ holds(St, nrp:bridgedInto, _),
+    \+ holds(St, nrp:isNoise, _).
 
 %   displacement(+Object, +Action, -[DX, DY, DZ]): TF position change of
 %   Object from the action's begin to its end.
