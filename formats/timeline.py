@@ -42,6 +42,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from nrp.formats.errors import InputError
 from nrp.formats.trace import State, Trace
 
 __all__ = ["EffectiveState", "Segment", "Tolerances", "bridge_states", "effective_states", "situation_sets",
@@ -67,7 +68,6 @@ class Tolerances:
     def __post_init__(self) -> None:
         for name, value in self.as_dict().items():
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                from nrp.formats.errors import InputError
                 raise InputError(name, f"{value!r}: a tolerance is a finite number of seconds, not negative")
 
     def as_dict(self) -> dict[str, float]:
