@@ -211,6 +211,20 @@ class Ctx:
         yield Segment(0.04, grip=FINGER_OPEN, label="release")
         yield Segment(self.dur(0.35), label="release")
 
+    def put_down_at(self, spot: np.ndarray, clear_z: float | None = None) -> Iterator[Segment]:
+        """Carry the held product (lying flat) over ``spot``, lower it there (its centre to
+        ``spot``), let go and lift the hand clear of ``clear_z``."""
+        q = self.hand.target_quat
+        above = spot.copy()
+        above[2] = max(spot[2] + 0.08, (clear_z or 0.0) + 0.06)
+        yield Segment(self.dur(0.8), pos=self.hand_target_for(self.p_pos(), above, q), noise=0.003, label="transport")
+        yield Segment(self.dur(0.7), pos=self.shift([0, 0, spot[2] - self.p_pos()[2]]), label="lower")
+        self.mark("put_back")
+        yield from self.release()
+        top = max(self.hand.target_pos[2] + 0.08, (clear_z or 0.0) + FINGERTIP_Y + 0.04)
+        yield Segment(self.dur(0.6), pos=self.shift([0, 0, top - self.hand.target_pos[2]]), label="retract")
+        yield Segment(0.2)
+
     def bump_flat(self, clear_z: float | None = None) -> Iterator[Segment]:
         """Push a product lying flat by its bottom end along its length (+tab direction)
         with the closed fingers: it slides ~3 cm, interrupting its support."""
@@ -325,12 +339,18 @@ def setup_hanging(ctx: Ctx, bar: int, s: float) -> None:
     _set_product(ctx, pos, [1, 0, 0, 0])
 
 
-def script_hang(ctx: Ctx, bar: int, s_goal: float, interrupt: bool, glitch: bool):
+def script_hang(ctx: Ctx, bar: int, s_goal: float, interrupt: bool, glitch: bool, repeat: bool = False):
     yield Segment(ctx.dur(0.3))
     rim = E.BASKET_FLOOR_Z + E.BASKET_WALL_H
     if interrupt:
         yield from ctx.bump_flat(clear_z=rim)
     yield from ctx.pick_from_above(clear_z=rim, lift_to=rim + 0.13)
+    if repeat:      # second thoughts: back into the basket, a little aside, and picked again
+        c = np.array(E.BASKET_POS)
+        spot = np.array([c[0] + ctx.rng.uniform(-0.05, 0.05), c[1] + ctx.rng.uniform(-0.04, 0.02),
+                         E.BASKET_FLOOR_Z + ctx.v.box[1] / 2 + 0.006])
+        yield from ctx.put_down_at(spot, clear_z=rim)
+        yield from ctx.pick_from_above(clear_z=rim, lift_to=rim + 0.13)
     if glitch:
         yield from ctx.drop_and_regrasp()
     # transport, turning upright, to 5 cm in front of the bar's tip, hole on the bar axis
@@ -402,13 +422,18 @@ def script_unhang(ctx: Ctx, bar: int, interrupt: bool, glitch: bool, basket_goal
     yield Segment(ctx.dur(0.6))
 
 
-def script_place(ctx: Ctx, interrupt: bool, glitch: bool, goal: np.ndarray, yaw: float):
+def script_place(ctx: Ctx, interrupt: bool, glitch: bool, goal: np.ndarray, yaw: float, repeat: bool = False):
     v = ctx.v
     yield Segment(ctx.dur(0.3))
     rim = E.BASKET_FLOOR_Z + E.BASKET_WALL_H     # keep the fingers above the basket
     if interrupt:
         yield from ctx.bump_flat(clear_z=rim)
     yield from ctx.pick_from_above(clear_z=rim, lift_to=E.TABLE_TOP_Z + 0.25)
+    if repeat:      # put it down on the table a little further on, and pick it again
+        spot = ctx.p_pos() + np.array([ctx.rng.uniform(0.03, 0.08), ctx.rng.uniform(-0.03, 0.03), 0.0])
+        spot[2] = E.TABLE_TOP_Z + v.box[1] / 2 + 0.006
+        yield from ctx.put_down_at(spot, clear_z=rim)
+        yield from ctx.pick_from_above(clear_z=rim, lift_to=E.TABLE_TOP_Z + 0.25)
     if glitch:
         yield from ctx.drop_and_regrasp()
     q = _yaw(Q_DOWN, yaw)
@@ -429,6 +454,15 @@ def script_place(ctx: Ctx, interrupt: bool, glitch: bool, goal: np.ndarray, yaw:
     yield Segment(ctx.dur(0.8), pos=HAND_HOME + ctx.rng.uniform(-0.05, 0.05, 3), quat=Q_UPRIGHT,
                   noise=0.004, label="retract")
     yield Segment(ctx.dur(0.5))
+
+
+def _with_pauses(script, rng: np.random.Generator, chance: float):
+    """The script with a pause (the hand stays, 0.3-1.2 s) after a labelled step, by ``chance``."""
+    for seg in script:
+        yield seg
+        if seg.label in ("close", "lift", "transport", "lower", "release", "slide_on", "pull_off") \
+                and rng.random() < chance:
+            yield Segment(float(rng.uniform(0.3, 1.2)), label="pause")
 
 
 # ============================================================================ API
@@ -455,10 +489,14 @@ def _check(trace: dict, scenario: str, pid: str, goal_supporter: str, extra: dic
             raise RecordingError(f"{trace['id']}: product hangs from {len(on_bar)} bars")
 
 
-def _check_options(trace: dict, pid: str, interrupt: bool, glitch: bool) -> None:
+def _check_options(trace: dict, pid: str, interrupt: bool, glitch: bool, repeat: bool = False) -> None:
     """The physics must really have done what the options ask for."""
     sts = trace["states"]
     grasps = [s for s in sts if s["type"] == "grasp" and s["object"] == pid]
+    if repeat:
+        if len(grasps) != 2:
+            raise RecordingError(f"{trace['id']}: {len(grasps)} grasps, not 2 (put back and picked again)")
+        return
     if interrupt:
         first = next(s for s in sts if s["type"] == "support" and s["supported"] == pid)
         same = [s for s in sts if s["type"] == "support" and s["supported"] == pid
@@ -480,15 +518,26 @@ def _check_options(trace: dict, pid: str, interrupt: bool, glitch: bool) -> None
 
 def record(scenario: str, seed: int, *, interrupt: bool = False, glitch: bool = False,
            variant: str | None = None, trace_id: str | None = None,
-           full_static_tf: bool = False, return_recorder: bool = False):
+           full_static_tf: bool = False, return_recorder: bool = False, repeat: bool = False,
+           support_while_grasped: bool = False, pauses: float = 0.0, rng: np.random.Generator | None = None):
     """Record one scripted demonstration and return its ``nrp-trace/1`` dict.
 
     ``variant`` (``healingsalve``, ``hangingdummy``, ``batterypack``) is drawn from the
     seed unless given.  Raises :class:`RecordingError` when the demonstration fails in
-    the physics (the goal does not hold on the detected states at the end)."""
+    the physics (the goal does not hold on the detected states at the end).
+
+    For realistic recordings (:mod:`nrp.sim.demo.realistic`): ``repeat`` puts the product
+    back where it was picked from and picks it again (hang, place: several tasks);
+    ``support_while_grasped`` detects support as a VR engine does, also while the hand holds
+    the object (so a support ends when the object is lifted, before its contact ends);
+    ``pauses`` is the chance that the demonstrator stops for a moment (0.3-1.2 s) after a
+    step; ``rng`` replaces the seed's random numbers."""
     if scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {scenario!r}; expected one of {SCENARIOS}")
-    rng = np.random.default_rng([int(seed), SCENARIOS.index(scenario), int(interrupt), int(glitch)])
+    if repeat and scenario == "unhang":
+        raise ValueError("repeat: hang and place only")
+    if rng is None:
+        rng = np.random.default_rng([int(seed), SCENARIOS.index(scenario), int(interrupt), int(glitch)])
     keys = list(E.VARIANTS)
     vkey = variant if variant is not None else keys[int(rng.integers(len(keys)))]
     if vkey not in E.VARIANTS:
@@ -496,7 +545,7 @@ def record(scenario: str, seed: int, *, interrupt: bool = False, glitch: bool = 
     env = E.build_env(vkey)
     data = mujoco.MjData(env.model)
     hand = ScriptedHand(env.model, data, rng)
-    rec = Recorder(env, data, hand)
+    rec = Recorder(env, data, hand, support_while_grasped=support_while_grasped)
     ctx = Ctx(env, data, hand, rng, rec)
     home = HAND_HOME + rng.uniform(-0.05, 0.05, 3)
     hand.reset(home, Q_UPRIGHT, FINGER_OPEN)
@@ -506,7 +555,7 @@ def record(scenario: str, seed: int, *, interrupt: bool = False, glitch: bool = 
                       "place": "ShelfBoard_0"}[scenario]
     if scenario == "hang":
         setup_in_basket(ctx)
-        script = script_hang(ctx, bar, float(rng.uniform(0.075, 0.12)), interrupt, glitch)
+        script = script_hang(ctx, bar, float(rng.uniform(0.075, 0.12)), interrupt, glitch, repeat)
         what = f"{env.product_id} from the basket onto a mounting bar"
     elif scenario == "unhang":
         setup_hanging(ctx, bar, float(rng.uniform(0.075, 0.12)))
@@ -518,10 +567,10 @@ def record(scenario: str, seed: int, *, interrupt: bool = False, glitch: bool = 
     else:
         goal = np.array([rng.uniform(-0.35, 0.35), rng.uniform(0.77, 0.81), 0.0])
         setup_on_table(ctx)
-        script = script_place(ctx, interrupt, glitch, goal, math.radians(rng.uniform(-15, 15)))
+        script = script_place(ctx, interrupt, glitch, goal, math.radians(rng.uniform(-15, 15)), repeat)
         what = f"{env.product_id} from the table onto the shelf board"
     mujoco.mj_forward(env.model, data)
-    rec.run(script)
+    rec.run(_with_pauses(script, rng, pauses) if pauses > 0 else script)
 
     flags = "".join(["_interrupted" if interrupt else "", "_glitch" if glitch else ""])
     tid = trace_id or f"{scenario}{flags}_{vkey}_s{int(seed):04d}"
@@ -530,7 +579,7 @@ def record(scenario: str, seed: int, *, interrupt: bool = False, glitch: bool = 
     trace = rec.trace(tid, task=TASKS[scenario], description=desc, full_static_tf=full_static_tf)
     _check(trace, scenario, env.product_id, goal_supporter,
            {"final_pos": np.round(ctx.p_pos(), 3).tolist()})
-    _check_options(trace, env.product_id, interrupt, glitch)
+    _check_options(trace, env.product_id, interrupt, glitch, repeat)
     if return_recorder:
         return trace, rec, ctx
     return trace

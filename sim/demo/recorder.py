@@ -20,7 +20,8 @@ support(A, B)
     changed by less than ``SUPPORT_LIN`` m/s and ``SUPPORT_ANG`` rad/s between every two
     samples of the last ``SUPPORT_WINDOW`` (so the turning point of a swing is not
     rest, and a state never ends before the motion that ends it) -- and B's contact force
-    on A pushes upwards with at least ``SUPPORT_FORCE_FRACTION`` of A's weight (so a side
+    on A pushes upwards with at least ``SUPPORT_FORCE_FRACTION`` of A's weight (with
+    ``support_while_grasped``, as in VR engines, a held object counts too) (so a side
     contact, e.g. leaning against a wall, is a contact but not a support; resting on and
     hanging from both carry weight).
 containment(O, basket)
@@ -164,7 +165,7 @@ class Recorder:
     """Runs one scripted episode in one environment and turns it into a trace."""
 
     def __init__(self, env: E.DemoEnv, data: mujoco.MjData, hand: ScriptedHand,
-                 sample_hz: int = SAMPLE_HZ):
+                 sample_hz: int = SAMPLE_HZ, support_while_grasped: bool = False):
         self.env = env
         self.m = env.model
         self.d = data
@@ -174,6 +175,7 @@ class Recorder:
         if abs(self.substeps * self.dt * sample_hz - 1.0) > 1e-6:
             raise ValueError("physics rate must be a multiple of the sample rate")
         self.sample_dt = self.substeps * self.dt
+        self.support_while_grasped = support_while_grasped
         self.body_of = [mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_BODY, th.body)
                         if th.body != "world" else 0 for th in env.things]
         self.dynamic = [i for i, th in enumerate(env.things) if th.dynamic]
@@ -365,7 +367,9 @@ class Recorder:
                                             SUPPORT_WINDOW, "max")
                 fz = np.array([f[2] for f in S.force.get((a, b), [np.zeros(3)] * n)])
                 carries = _smooth(fz, 3) >= SUPPORT_FORCE_FRACTION * mass * G
-                raw = x & ~grasp[a] & (lin < SUPPORT_LIN) & (ang < SUPPORT_ANG) & carries
+                # a held object is never supported by the hand that holds it
+                free = np.ones(n, bool) if self.support_while_grasped and b != h else ~grasp[a]
+                raw = x & free & (lin < SUPPORT_LIN) & (ang < SUPPORT_ANG) & carries
                 out[("support", a, b)] = debounce(raw)
         lo, hi = E.basket_interior()
         c = env.basket_index
