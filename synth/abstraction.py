@@ -71,13 +71,19 @@ class ProofStep:
             return f"{self.scope}: {self.condition}: in no situation"
         if self.kind == "measured":
             return f"{self.condition}: measured {self.value:.3f} m"
+        if self.kind == "merged":
+            return f"merged {', '.join(self.trace_states)}: {self.condition}"
         return self.condition
 
 
 @dataclass(frozen=True)
 class TaskCandidate:
     """One task of a candidate sequence: the task individual, its type (CURIE), the action
-    (trace-local name) that executes it, the action's time span, parameters and proof."""
+    (trace-local name) that executes it, the action's time span, parameters and proof.
+
+    ``actions``: every action that executes it; more than one when abstraction merged a run
+    of consecutive actions into this task (its proof then begins with a ``merged`` step that
+    says why)."""
 
     task: str
     type: str
@@ -86,6 +92,12 @@ class TaskCandidate:
     end: float
     parameters: tuple[Parameter, ...]
     proof: tuple[ProofStep, ...]
+    actions: tuple[str, ...] = ()
+
+    @property
+    def merged(self) -> bool:
+        """Whether several consecutive actions execute this task."""
+        return len(self.actions) > 1
 
 
 @dataclass(frozen=True)
@@ -149,7 +161,8 @@ class Abstraction:
             lines.append(f"candidate {i}: " + ", ".join(t.type for t in cand))
             for t in cand:
                 params = ", ".join(str(p) for p in t.parameters)
-                lines.append(f"  {t.type} by {t.action} [{t.start:.2f}-{t.end:.2f} s] ({params})")
+                by = " + ".join(t.actions) if t.merged else t.action
+                lines.append(f"  {t.type} by {by} [{t.start:.2f}-{t.end:.2f} s] ({params})")
                 lines.extend(f"      {step}" for step in t.proof)
         if self.truncated:
             lines.append("(more candidates exist)")
@@ -217,6 +230,10 @@ def _proof_step(names: _Names, step: dict) -> ProofStep:
         return ProofStep("absent", scope=args[0], **names.condition(args[1], negated=True))
     if kind == "measured":
         return ProofStep("measured", value=float(args[1]), **names.condition(args[0]))
+    if kind == "merged":
+        actions, because = args
+        return ProofStep("merged", str(because), trace_states=tuple(names.name(a) for a in actions),
+                         relation="merged")
     return ProofStep("fact", **names.condition(args[0]))
 
 
@@ -253,8 +270,8 @@ def abstract(kb: KnowledgeBase, trace_id: str, *, max_candidates: int = 100,
 
 def _task_candidate(kb: KnowledgeBase, names: _Names, task: str) -> TaskCandidate:
     info = queries.task_info(kb, task)
-    task_type, action, start, end, params, proof = info
+    task_type, action, start, end, params, proof, actions = info
     return TaskCandidate(
         task=task, type=curie(task_type), action=names.name(action), start=start, end=end,
         parameters=tuple(Parameter(curie(p["args"][0]), names.value(p["args"][1])) for p in params),
-        proof=tuple(_proof_step(names, step) for step in proof))
+        proof=tuple(_proof_step(names, step) for step in proof), actions=tuple(names.name(a) for a in actions))

@@ -18,7 +18,10 @@ task type: a thing with an ``nrp:Tip`` feature (a peg, a mounting bar) gives ``h
 container (a site ``<body>_interior`` or a type whose name contains ``Basket``/``Container``)
 gives ``in``, anything else ``on``. So ``Transporting, Releasing`` over a basket is judged as
 "in the basket" like ``PuttingInto``. A program without such a subprogram has no goal
-(``None``): its executions count as failed tasks.
+(``None``): its executions count as failed tasks. So do those of a program whose goal
+already holds in the reset scene (reported as ``goal holds before the run``): there the
+check would say nothing about the program. (:mod:`nrp.synth.goal` has the rules; the
+physics verification of :mod:`nrp.synth.synthesis` uses them too.)
 
 **Evaluation** (:func:`evaluate_demo`): each demonstration is synthesized with
 ``all_programs=True`` (one program per candidate task sequence that grounds, the candidates
@@ -39,83 +42,16 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
-import mujoco
-
-from nrp.formats.namespaces import NRP, SOMA
-from nrp.sim import robot as R
-from nrp.sim.geometry import robot_bodies
 from nrp.sim.skills.execute import run_program
+from nrp.sim.skills.goals import check_goal
 from nrp.sim.skills.perturb import unperturb
 from nrp.synth.abstraction import abstract
+from nrp.synth.goal import GOAL_TASKS, goal_for
 from nrp.synth.neem import read_demonstration
 from nrp.synth.synthesis import synthesize
 
 __all__ = ["GOAL_TASKS", "Checkpoint", "DemoResult", "evaluate_demo", "evaluate_demos", "goal_for", "parse_goal", "plot", "render",
            "summarize", "table", "variant_of", "write_csv"]
-
-
-#: Task types (full IRIs) whose end state is the task's goal.
-GOAL_TASKS = tuple(NRP + t for t in ("InsertHoleOntoPeg", "PegInHoleInsertion", "PuttingInto", "Stacking")) + \
-    tuple(SOMA + t for t in ("Placing", "PuttingDown", "Releasing"))
-
-
-def _scene_objects(sub) -> list[str]:
-    """The scene objects (local names) of a subprogram's provenance ``kb_facts``."""
-    out = []
-    for fact in sub.provenance.kb_facts:
-        if " -> " not in fact:
-            continue
-        local = fact.split(" -> ", 1)[1].split(" ", 1)[0].strip()
-        if local and local not in out:
-            out.append(local)
-    return out
-
-
-def _is_free(scene, iri: str) -> bool:
-    m = scene.model
-    ind = scene.individuals.get(iri)
-    if ind is None or ind.kind != "body":
-        return False
-    b = m.body(ind.frame).id
-    j = m.body_jntadr[b]
-    return j >= 0 and m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE
-
-
-def _is_robot(scene, iri: str) -> bool:
-
-    ind = scene.individuals.get(iri)
-    if ind is None:
-        return False
-    m = scene.model
-    body = m.body(ind.frame).id if ind.kind == "body" else int(m.site_bodyid[m.site(ind.frame).id])
-    return body in robot_bodies(m, R.BASE_BODY)
-
-
-def _relation(scene, target: str) -> str:
-    if any(owner == target and NRP + "Tip" in scene.individuals[f].types for f, owner in scene.features.items()):
-        return "hangs_on"
-    ind = scene.individuals[target]
-    if ind.kind == "body" and mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_SITE, ind.frame + "_interior") >= 0:
-        return "in"
-    if any(k in t.rsplit("#", 1)[-1] for t in ind.types for k in ("Basket", "Container")):
-        return "in"
-    return "on"
-
-
-def goal_for(program, scene) -> dict[str, str] | None:
-    """The goal ``{"relation", "object", "target"}`` (IRIs) ``program`` should reach in ``scene``,
-    from its last goal task (module docs), or ``None``."""
-    for sub in reversed(program.subprograms):
-        if sub.task_type not in GOAL_TASKS:
-            continue
-        iris = [scene.iri(n) for n in _scene_objects(sub)]
-        iris = [i for i in iris if i in scene.individuals and not _is_robot(scene, i)]
-        products = [i for i in iris if _is_free(scene, i)]
-        targets = [i for i in iris if i not in products]
-        if not products or not targets:
-            continue          # e.g. a Releasing without a supporter: look further back
-        return {"relation": _relation(scene, targets[0]), "object": products[0], "target": targets[0]}
-    return None
 
 
 def parse_goal(text: str, scene) -> dict[str, str]:
@@ -188,11 +124,15 @@ def evaluate_demo(kb, path: str | Path, scene, *, perturb_seeds: int = 0, max_ca
     failures: list[str] = []
     for k, program in enumerate(result.programs):
         goal = goal_for(program, scene)
+        unperturb(scene)
+        scene.reset()
+        vacuous = goal is not None and bool(check_goal(scene, goal))
         for seed in seeds:
             executions += 1
-            if goal is None:
+            if goal is None or vacuous:
                 if len(failures) < max_failures:
-                    failures.append(f"program {k} seed {seed}: no goal inferred")
+                    failures.append(f"program {k} seed {seed}: " + ("no goal inferred" if goal is None else
+                                                                    "goal holds before the run"))
                 continue
             report = run_program(program, scene, perturb_seed=seed, goal=goal, record=False)
             skills_ok += report.success

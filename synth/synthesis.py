@@ -14,6 +14,18 @@ the previous task's next one, then the next object assignment, then the next can
 sequence. It stops at the first fully grounded program unless ``all_programs``; the report
 says what was tried and why each rejected attempt was rejected.
 
+**Verification in the physics** (``verify=True``, what every entry point does unless told
+``--no-verify``): each task's grounded motions are run in the scene's MuJoCo physics right
+after they are grounded, from where the previous tasks left the physics, and the next task is
+grounded on what the physics then says (the product where it really lies, the robot where it
+really stopped), never on poses the kinematic world predicted open-loop. A skill that fails
+there is one more reason to try the task's next grounding (reported as ``in the physics:
+...``); at the end the program's goal (:func:`nrp.synth.goal.goal_for`) must hold after the
+physics settles, and the whole program must succeed again from the reset scene perturbed by
+each of ``verify_seeds`` (:func:`nrp.sim.skills.perturb.perturb`). A goal that already holds
+at reset is noted (``goal holds before the run``): the check then says nothing. The scene is
+reset afterwards.
+
 Usage::
 
     from nrp.sim.scene import load_scene
@@ -31,16 +43,23 @@ import re
 import time
 from dataclasses import asdict, dataclass, field
 
+import numpy as np
+
 from nrp.formats.namespaces import curie, expand
 from nrp.formats.program import Program, Provenance, Subprogram
 from nrp.formats.trace import Trace
 from nrp.kb import queries
 from nrp.kb.bridge import KnowledgeBase
+from nrp.sim.control import Controller
 from nrp.sim.scene import Scene
+from nrp.sim.skills.execute import Checkpoint, checkpoint, restore, run_program, run_skills
+from nrp.sim.skills.goals import check_goal
+from nrp.sim.skills.perturb import unperturb
 from nrp.synth import neem
 from nrp.synth.abstraction import TaskCandidate, abstract
 from nrp.synth.actions import GROUNDINGS, OBJECT_REQUIREMENTS, ROLE_REQUIREMENTS, TASK_REQUIREMENTS, Context
 from nrp.synth.designators import Knowledge, ObjectDesignator, ObjectGrounding, resolve_objects
+from nrp.synth.goal import goal_for
 from nrp.synth.world import World
 
 
@@ -110,15 +129,79 @@ class SynthesisResult:
         return self.programs[0] if self.programs else None
 
 
+class _Physics:
+    """The scene's physics during verification: one controller, checkpoints to go back to."""
+
+    def __init__(self, scene: Scene, seeds: tuple[int, ...]):
+        self.scene, self.seeds = scene, tuple(seeds)
+        unperturb(scene)
+        scene.reset()
+        self.ctl = Controller(scene, record=False)
+        self.start = checkpoint(self.ctl)
+        self.time = 0.0          # wall time spent in the physics (s)
+
+    def run(self, cp: Checkpoint, task: TaskCandidate, motions) -> tuple[Checkpoint | None, str]:
+        """Run one task's motions from ``cp``; the checkpoint after them, or None and why."""
+        t = time.perf_counter()
+        restore(self.ctl, cp)
+        prov = Provenance(expand(task.type), (task.action,), (), ())
+        ok, results = run_skills(self.ctl, [m.to_skill(prov) for m in motions])
+        self.time += time.perf_counter() - t
+        if not ok:
+            last = results[-1]
+            return None, f"{task.type} ({task.action}): in the physics: {last.skill} failed: {last.reason}"
+        return checkpoint(self.ctl), ""
+
+    def sync(self, world: World) -> World:
+        """The kinematic world as the physics has it now: joints, and the held object's grip."""
+        w = World(self.scene, self.ctl.q(), world.held, None, world.path_steps)
+        if world.held is not None:
+            w.held_in_tcp = np.linalg.inv(w.tcp_matrix()) @ self.scene.frame_matrix(world.held)
+        return w
+
+    def finish(self, cp: Checkpoint, program: Program) -> tuple[str, str]:
+        """``(why not, note)``: why ``program`` (whose skills ran up to ``cp``) is not verified
+        ("" if it is), and what the goal check said."""
+        t = time.perf_counter()
+        try:
+            goal = goal_for(program, self.scene)
+            if goal is None:
+                return "no goal to check in the physics: the program leaves no object anywhere", ""
+            restore(self.ctl, self.start)
+            before = check_goal(self.scene, goal)
+            restore(self.ctl, cp)
+            self.ctl.hold(0.5)
+            after = check_goal(self.scene, goal)
+            if not after:
+                return f"in the physics the goal does not hold at the end: {after.reason}", ""
+            for seed in self.seeds:
+                report = run_program(program, self.scene, perturb_seed=seed, goal=goal, record=False)
+                unperturb(self.scene)
+                if not report.task_success:
+                    what = report.failed or (report.goal.reason if report.goal else "")
+                    return f"in the physics perturbed by seed {seed}: {what}", ""
+            return "", ("goal holds before the run: " if before else "") + after.reason
+        finally:
+            self.time += time.perf_counter() - t
+
+    def close(self) -> None:
+        unperturb(self.scene)
+        self.scene.reset()
+
+
 def synthesize(kb: KnowledgeBase, trace: Trace, scene: Scene, *,
-               all_programs: bool = False, max_candidates: int = 200, max_assignments: int = 64) -> SynthesisResult:
+               all_programs: bool = False, max_candidates: int = 200, max_assignments: int = 64,
+               verify: bool = False, verify_seeds: tuple[int, ...] = (), tolerances=None) -> SynthesisResult:
     """Synthesize a program for ``scene`` from the demonstration ``trace`` (see the module doc).
 
     ``trace`` is a read trace (:func:`nrp.synth.neem.read_demonstration` checks one against the
-    knowledge base), ``scene`` a loaded one (:func:`nrp.sim.scene.load_scene`).
+    knowledge base), ``scene`` a loaded one (:func:`nrp.sim.scene.load_scene`). ``verify``: run
+    every grounded task in the physics (module docs), the finished program also perturbed by
+    each of ``verify_seeds``. ``tolerances``: the NEEM's timing tolerances
+    (:class:`nrp.formats.timeline.Tolerances`; default: the knowledge base's).
     """
     t0 = t1 = time.perf_counter()
-    neem.ingest(kb, trace)
+    neem.ingest(kb, trace, tolerances)
     t2 = time.perf_counter()
     abstraction = abstract(kb, trace.id, max_candidates=max_candidates)
     t3 = time.perf_counter()
@@ -127,26 +210,35 @@ def synthesize(kb: KnowledgeBase, trace: Trace, scene: Scene, *,
     knowledge = Knowledge(kb)
     programs: list[Program] = []
     memo: dict = {}
-    # most specific first across candidates too: first only the least relaxed objects, then any
-    for relax in (False, True):
-        for index, candidate in enumerate(abstraction.candidates, start=1):
-            if all_programs and any(a.ok and a.candidate == index for a in report.attempts):
-                continue
-            for program in _ground_candidate(kb, scene, knowledge, trace, index, candidate, report,
-                                             max_assignments, memo, relax):
-                programs.append(program)
-                break
+    physics = _Physics(scene, verify_seeds) if verify else None
+    try:
+        # most specific first across candidates too: first only the least relaxed objects, then any
+        for relax in (False, True):
+            for index, candidate in enumerate(abstraction.candidates, start=1):
+                if all_programs and any(a.ok and a.candidate == index for a in report.attempts):
+                    continue
+                for program in _ground_candidate(kb, scene, knowledge, trace, index, candidate, report,
+                                                 max_assignments, memo, relax, physics):
+                    programs.append(program)
+                    break
+                if programs and not all_programs:
+                    break
             if programs and not all_programs:
                 break
-        if programs and not all_programs:
-            break
+    finally:
+        if physics is not None:
+            physics.close()
     t4 = time.perf_counter()
-    report.timings = {"neem": t2 - t1, "abstraction": t3 - t2, "grounding": t4 - t3,
-                      "total": t4 - t0}
+    physics_time = physics.time if physics is not None else 0.0
+    report.timings = {"neem": t2 - t1, "abstraction": t3 - t2, "grounding": t4 - t3 - physics_time}
+    if physics is not None:
+        report.timings["physics"] = physics_time
+    report.timings["total"] = t4 - t0
     return SynthesisResult(programs, report)
 
 
-def _ground_candidate(kb, scene, knowledge, trace, index, candidate, report, max_assignments, memo, relax):
+def _ground_candidate(kb, scene, knowledge, trace, index, candidate, report, max_assignments, memo, relax,
+                      physics=None):
     """Programs from one candidate, one per object assignment that grounds. Without ``relax``
     only the least relaxed objects of each designator are tried; with it, only the others."""
     designators = _object_designators(kb, trace, candidate)
@@ -165,18 +257,27 @@ def _ground_candidate(kb, scene, knowledge, trace, index, candidate, report, max
             continue  # one object playing two roles of one task (a product supporting itself)
         known = len(memo)
         reasons: list[str] = []
-        motions = _ground_tasks(scene, knowledge, candidate, assignment, 0, World(scene), reasons, memo)
+        if physics is None:
+            motions = _ground_tasks(scene, knowledge, candidate, assignment, 0, World(scene), reasons, memo)
+        else:
+            restore(physics.ctl, physics.start)
+            def finish(cp, grounded):
+                return physics.finish(cp, _program(trace, scene, candidate, assignment, grounded))
+            motions = _ground_verified(scene, knowledge, candidate, assignment, 0, World(scene), reasons,
+                                       physics, physics.start, finish)
         names = {k: curie(g.iri).rsplit("#", 1)[-1] for k, g in assignment.items()}
         relaxed = [f"{k}: {g.relaxation}" for k, g in assignment.items() if g.relaxation.steps]
         if motions is None:
-            if len(memo) == known:
+            if physics is None and len(memo) == known:
                 continue  # failed on groundings already tried: the same objects in the failing tasks
             fresh += 1
             report.attempts.append(Attempt(index, types, names, relaxed, False,
                                            reasons[-1] if reasons else "no grounding"))
             continue
-        report.attempts.append(Attempt(index, types, names, relaxed, True))
-        yield _program(trace, scene, candidate, assignment, motions)
+        program = _program(trace, scene, candidate, assignment, motions)
+        note = "verified in the physics: " + motions.verification if physics is not None else ""
+        report.attempts.append(Attempt(index, types, names, relaxed, True, note))
+        yield program
     if tried == 0 and not relax:
         report.attempts.append(Attempt(index, types, {}, [], False,
                                        "no scene objects for the demonstrated ones: "
@@ -226,6 +327,47 @@ def _ground_tasks(scene, knowledge, candidate, assignment, i, world, reasons, me
         if rest is not None:
             return [(task, motions)] + rest
     reasons.extend(r for r in why if r not in reasons)
+    return None
+
+
+class _Grounded(list):
+    """The grounded ``(task, motions)`` pairs of a verified program and what verification said."""
+
+    verification = ""
+
+
+def _ground_verified(scene, knowledge, candidate, assignment, i, world, reasons, physics, cp, finish, prefix=()):
+    """As :func:`_ground_tasks`, each task's motions run in the physics from ``cp`` (the state
+    the previous tasks left) and the next task grounded on the physics' state; at the end
+    ``finish(cp, grounded)`` must accept the program (goal and perturbations,
+    :meth:`_Physics.finish`). ``prefix``: the tasks grounded so far with their motions."""
+    if i == len(candidate):
+        grounded = _Grounded(prefix)
+        why, note = finish(cp, grounded)
+        if why:
+            reasons.append(why)
+            return None
+        grounded.verification = note
+        return grounded
+    task = candidate[i]
+    nxt = candidate[i + 1] if i + 1 < len(candidate) else None
+    rule = GROUNDINGS.get(task.type)
+    if rule is None:
+        reasons.append(f"{task.type}: no action designator for this task type")
+        return None
+    restore(physics.ctl, cp)            # grounding reads the scene's physics state
+    ctx = Context(scene, knowledge, task, assignment, nxt, [])
+    for after, motions in rule(ctx, physics.sync(world)):
+        cp_after, why = physics.run(cp, task, motions)
+        if cp_after is None:
+            reasons.append(why)
+            continue
+        done = _ground_verified(scene, knowledge, candidate, assignment, i + 1, physics.sync(after), reasons,
+                                physics, cp_after, finish, (*prefix, (task, motions)))
+        if done is not None:
+            return done
+        restore(physics.ctl, cp)
+    reasons.extend(r for r in ctx.reasons if r not in reasons)
     return None
 
 

@@ -36,7 +36,8 @@ condition failed there.
 :- use_module(conditions, [scope_situation/3, diagnosing/3]).
 :- use_module(tasks, [task_type/1, satisfies_pre/5, satisfies_run/5, satisfies_post/5]).
 :- use_module(library(semweb/rdf11), [rdf/3, rdf/4, rdf_list/2]).
-:- use_module(library(lists), [member/2, append/2, append/3, nth1/3]).
+:- use_module(library(lists), [member/2, append/2, append/3, nth1/3, last/2]).
+:- use_module(library(sort), [predsort/3]).
 :- use_module(library(apply), [maplist/3]).
 :- use_module(library(pairs), [pairs_values/2]).
 :- use_module(library(ordsets), [ord_symdiff/3, ord_union/3]).
@@ -107,14 +108,18 @@ project_task(Act, Type, Params, Proof, Task) :-
     ;   abstraction_graph(Act, Graph),
         task_roles(Type, Roles),
         parameter_goals(Task, Roles, Params, 1, ParamGoals),
-        with_graph(Graph,
-                   kb_project([ instance_of(Task, Type),
-                                holds(Task, dul:isExecutedIn, Act)
-                              | ParamGoals ])),
+        span_actions(Act, Acts),
+        findall(holds(Task, dul:isExecutedIn, A), member(A, Acts), Executed),
+        append([instance_of(Task, Type)|Executed], ParamGoals, Goals),
+        with_graph(Graph, kb_project(Goals)),
         retractall(task_proof(Task, _)),
         assertz(task_proof(Task, Proof))
     ).
 
+task_iri(span(First, Last, _), Type, Params, Task) :- !,
+    task_iri(First, Type, Params, Task0),
+    iri_local(Last, LastLocal),
+    format(atom(Task), '~w_to_~w', [Task0, LastLocal]).
 task_iri(Act, Type, Params, Task) :-
     sub_atom(Act, B, _, A, '#'), !,
     sub_atom(Act, 0, B, _, NS0), atom_concat(NS0, '#', NS),
@@ -129,6 +134,8 @@ iri_local(IRI, Local) :-
     ;   Local = IRI
     ).
 
+abstraction_graph(span(First, _, _), Graph) :- !,
+    abstraction_graph(First, Graph).
 abstraction_graph(Act, Graph) :-
     (   rdf(Act, rdf:type, _, G0), atom_concat('neem/', Id, G0)
     ->  atom_concat('abstraction/', Id, Graph)
@@ -151,6 +158,9 @@ parameter_goals(Task, [Role|Roles], [Filler|Fillers], K, Goals) :-
     parameter_goals(Task, Roles, Fillers, K1, Rest),
     append([ [holds(Task, dul:hasParameter, Par), instance_of(RoleInd, Role), holds(Par, dul:hasRole, RoleInd)],
              Types, Link, Rest ], Goals).
+
+span_actions(span(_, _, Acts), Acts) :- !.
+span_actions(Act, [Act]).
 
 %!  action_change(+Action, -Kind) is det.
 %
@@ -188,16 +198,41 @@ involves_hold(R, All) :-
 %
 %   Tasks is a candidate task sequence for the action sequence Actions:
 %   one task per action that must be interpreted, at most one for those
-%   that may; enumerated lazily on backtracking, without duplicates, the
-%   more specific interpretations first. Fails if an action that must be
-%   interpreted has no interpretation (see abstraction/2 for why).
+%   that may; enumerated lazily on backtracking, without duplicates.
+%
+%   An action that must be interpreted but fits no task alone may be
+%   merged with up to MaxSpan - 1 neighbours (`merge_span/1`, 3) into a
+%   run whose joint interval executes one task (its initial situations
+%   the first action's, its terminal ones the last's; conditions.pl,
+%   span/3): the seed's "sequence of actions executing some common task"
+%   (4.1.9). Such a task's proof begins with `merged(Actions, Because)`.
+%
+%   Order: breadth first over the choices, not depth first. Every action
+%   has its choices in order (its own interpretations, most specific
+%   first; `nothing` for one that may be left out; then the merged runs
+%   that start at it, shorter first), and a candidate's cost is the sum of
+%   its choices' positions: the candidates of cost 0 (every first choice),
+%   then of cost 1 (one action's second choice, early or late), and so on.
+%   So an early choice that cannot be grounded is left as soon as a late
+%   one, and fewer merges and more specific types come first. Fails if
+%   there is no candidate (see abstraction/2 for why).
 
 actions_interpret_to(Actions, Tasks) :-
-    maplist(action_choices, Actions, Choices),
-    \+ memberchk([], Choices),
-    distinct(Tasks, choose(Choices, Tasks)).
+    action_choice_lists(Actions, Choices),
+    distinct(Tasks, choose_best_first(Choices, Tasks)).
 
-action_choices(Act, Choices) :-
+%!  merge_span(-MaxActions) is det.
+%
+%   How many consecutive actions abstraction merges into one task at most.
+
+merge_span(3).
+
+action_choice_lists(Actions, Choices) :-
+    maplist(single_choices, Actions, Singles),
+    merged_choices(Actions, Singles, Merged),
+    maplist(append, Singles, Merged, Choices).
+
+single_choices(Act, Choices) :-
     action_change(Act, Kind),
     (   Kind == none
     ->  Choices = [nothing]
@@ -205,31 +240,118 @@ action_choices(Act, Choices) :-
         (   Kind == must -> Choices = Ts ; append(Ts, [nothing], Choices) )
     ).
 
-choose([], []).
-choose([Cs|Css], Tasks) :-
-    member(C, Cs),
-    (   C = task(T) -> Tasks = [T|Rest] ; Tasks = Rest ),
-    choose(Css, Rest).
+%   merged_choices(+Actions, +Singles, -Merged): per action, the merged
+%   runs that start at it and cover an action that must be interpreted and
+%   has no interpretation of its own: span(Task, N) covers N actions.
+merged_choices(Actions, Singles, Merged) :-
+    length(Actions, N),
+    findall(K, ( nth1(K, Singles, []) ), Lonely),
+    merge_span(Max),
+    findall(I-span(T, Len),
+            ( member(K, Lonely),
+              between(2, Max, Len),
+              Lo is max(1, K - Len + 1), Hi is min(K, N - Len + 1),
+              between(Lo, Hi, I),
+              J is I + Len - 1,
+              run(Actions, I, J, Run),
+              Run = [First|_], last(Run, Last),
+              nth1(K, Actions, Needed),
+              merged_task(span(First, Last, Run), Needed, T) ),
+            Found0),
+    sort(Found0, Found),
+    numlist_choices(1, N, Found, Merged).
+
+numlist_choices(I, N, _, []) :- I > N, !.
+numlist_choices(I, N, Found, [Cs|Css]) :-
+    findall(C, member(I-C, Found), Cs0),
+    predsort(shorter_first, Cs0, Cs),
+    I1 is I + 1,
+    numlist_choices(I1, N, Found, Css).
+
+shorter_first(Order, span(T1, L1), span(T2, L2)) :-
+    compare(Order, L1-T1, L2-T2).
+
+run(Actions, I, J, Run) :-
+    findall(A, ( between(I, J, K), nth1(K, Actions, A) ), Run).
+
+merged_task(Span, Needed, Task) :-
+    interprets_to(Span, Task),
+    Span = span(_, _, Run),
+    (   task_proof(Task, [merged(_, _)|_])
+    ->  true
+    ;   retract(task_proof(Task, Proof)),
+        iri_local_list(Run, Names),
+        iri_local(Needed, NeededName),
+        format(string(Because), "~w changes what the hand holds and fits no task alone; ~w together execute it",
+               [NeededName, Names]),
+        assertz(task_proof(Task, [merged(Run, Because)|Proof]))
+    ).
+
+iri_local_list(IRIs, Text) :-
+    maplist(iri_local, IRIs, Locals),
+    atomic_list_concat(Locals, ', ', Text).
+
+%   choose_best_first(+Choices, -Tasks): the candidates in order of cost
+%   (the sum of the chosen positions), then depth first.
+choose_best_first(Choices, Tasks) :-
+    capacities(Choices, Caps, Max),
+    between(0, Max, Budget),
+    choose_cost(Caps, Budget, Tasks).
+
+%   capacities(+Choices, -ChoicesCaps, -Total): each action's choices with
+%   the largest cost the actions after it can still add.
+capacities([], [], 0).
+capacities([Cs|Css], [Cs-Rest|Rest1], Total) :-
+    capacities(Css, Rest1, Rest),
+    length(Cs, L),
+    Total is Rest + max(0, L - 1).
+
+choose_cost([], 0, []).
+choose_cost([Cs-Cap|Css], Budget, Tasks) :-
+    nth0(I, Cs, C),
+    (   I > Budget -> !, fail ; true ),
+    B1 is Budget - I,
+    B1 =< Cap,
+    (   C = task(T)
+    ->  Tasks = [T|Rest], Css1 = Css
+    ;   C = span(T, Len)
+    ->  Tasks = [T|Rest], Skip is Len - 1, length(Skipped, Skip), append(Skipped, Css1, Css)
+    ;   Tasks = Rest, Css1 = Css
+    ),
+    choose_cost(Css1, B1, Rest).
 
 %!  abstraction(+Episode, -Result) is nondet.
 %
 %   Result is `candidate(Tasks)` for each candidate task sequence of the
-%   demonstration Episode (lazily, on backtracking), or, when there is
-%   none, once `no_interpretation(Action, Why)`: Action is the first
-%   action that must be interpreted and cannot be, and Why lists, for
-%   each task type, the condition at which it failed,
-%   `failure(TaskType, Phase, Scope, Condition)`, the task types that got
-%   furthest first.
+%   demonstration Episode (lazily, on backtracking, in the order of
+%   actions_interpret_to/2), or, when there is none, once
+%   `no_interpretation(Action, Why)`: Action is the first action that must
+%   be interpreted and cannot be, alone or merged with its neighbours, and
+%   Why lists, for each task type, the condition at which it failed (for
+%   the action alone), `failure(TaskType, Phase, Scope, Condition)`, the
+%   task types that got furthest first.
 
 abstraction(Episode, Result) :-
     neem_actions(Episode, Actions),
-    maplist(action_choices, Actions, Choices),
-    (   nth1(I, Choices, []), nth1(I, Actions, Failed)
-    ->  diagnose(Failed, Why),
+    action_choice_lists(Actions, Choices),
+    (   \+ choose_best_first(Choices, _)
+    ->  (   nth1(I, Choices, []), nth1(I, Actions, Failed), \+ covered(I, Choices)
+        ->  true
+        ;   nth1(I, Choices, []), nth1(I, Actions, Failed)
+        ->  true
+        ;   Actions = [Failed|_]
+        ),
+        diagnose(Failed, Why),
         Result = no_interpretation(Failed, Why)
-    ;   distinct(Tasks, choose(Choices, Tasks)),
+    ;   distinct(Tasks, choose_best_first(Choices, Tasks)),
         Result = candidate(Tasks)
     ).
+
+%   covered(+K, +Choices): a merged run starting before action K covers it.
+covered(K, Choices) :-
+    nth1(I, Choices, Cs), I < K,
+    member(span(_, Len), Cs),
+    I + Len - 1 >= K, !.
 
 diagnose(Act, Why) :-
     nb_setval(nrp_failure, []),
@@ -244,13 +366,18 @@ diagnose(Act, Why) :-
 %!  task_info(+Task, -Info) is det.
 %
 %   Info describes a task individual made by interprets_to/2:
-%   `task(Type, Action, Begin, End, Params, Proof)`, Params a list of
-%   `param(Role, Filler)`.
+%   `task(Type, Action, Begin, End, Params, Proof, Actions)`, Params a list
+%   of `param(Role, Filler)`; Actions are the actions that execute it in
+%   time order (more than one for a merged run), Action the first, Begin
+%   and End the run's.
 
-task_info(Task, task(Type, Act, Begin, End, Params, Proof)) :-
+task_info(Task, task(Type, Act, Begin, End, Params, Proof, Acts)) :-
     rdf(Task, rdf:type, Type), Type \== 'http://www.w3.org/2002/07/owl#NamedIndividual', !,
-    rdf(Task, dul:isExecutedIn, Act),
-    has_time_interval(Act, Begin, End),
+    findall(B-A, ( rdf(Task, dul:isExecutedIn, A), has_time_interval(A, B, _) ), Timed0),
+    keysort(Timed0, Timed), pairs_values(Timed, Acts),
+    Acts = [Act|_], last(Acts, LastAct),
+    has_time_interval(Act, Begin, _),
+    has_time_interval(LastAct, _, End),
     findall(K-param(Role, Filler),
             ( rdf(Task, dul:hasParameter, Par),
               sub_atom(Par, _, _, N, '_param'), sub_atom(Par, _, N, 0, KA), atom_number(KA, K),

@@ -1,6 +1,7 @@
 :- module(conditions,
     [ conditions/5,            % +Action, +Scope, +Phase, +Conditions, -Proofs
       scope_situation/3,       % +Scope, +Action, -Situation
+      act_interval/3,          % +Action, -Begin, -End
       relation_holds/2,        % ?Relation, +Situation
       situation_trace_states/2,% +Situation, -TraceIds
       diagnosing/3             % +Action, +TaskType, :Goal
@@ -36,6 +37,12 @@ first, in all three scopes, then `check` conditions (none, not_a, moved...),
 so that a negated condition quantifies over the situations with its
 parameters already bound, whichever scope bound them.
 
+The action may also be a run of consecutive actions, `span(First, Last,
+Actions)` (abstraction.pl merges them when one of them fits no task alone):
+its initial situations are First's, its terminal ones Last's, its runtime
+ones those that are runtime for every action of the run, and its interval
+goes from First's begin to Last's end.
+
 Each proof step says what held and where: `held(Scope, Relation, Situation,
 TraceStateIds)` (Scope `after` for soon/2), `absent(Scope, Relation)`, `fact(Condition)` or
 `measured(Condition, Value)`.
@@ -47,6 +54,7 @@ TraceStateIds)` (Scope `after` for soon/2), `absent(Scope, Relation)`, `fact(Con
                      object_supported/3, objects_touch/3, object_contained/3]).
 :- use_module(tf, [tf_pose/3]).
 :- use_module(library(apply), [include/3, exclude/3]).
+:- use_module(library(lists), [member/2]).
 
 :- meta_predicate diagnosing(+, +, 0).
 
@@ -87,7 +95,8 @@ condition(has_feature(X, C), _, _, fact(has_feature(X, F))) :- !,
     holds(X, nrp:hasFeature, F),
     instance_of(F, C).
 condition(gripper(G), Act, _, fact(gripper(G))) :- !,
-    holds(Act, dul:hasParticipant, Agent),
+    first_action(Act, A0),
+    holds(A0, dul:hasParticipant, Agent),
     holds(Agent, dul:hasPart, G),
     instance_of(G, soma:'PrehensileEffector').
 condition(soon(R, _), Act, _, held(terminal, R, S, States)) :-
@@ -95,7 +104,7 @@ condition(soon(R, _), Act, _, held(terminal, R, S, States)) :-
     relation_holds(R, S),
     situation_trace_states(S, States).
 condition(soon(R, Dt), Act, _, held(after, R, S, States)) :- !,
-    has_time_interval(Act, _, End),
+    act_interval(Act, _, End),
     relation_holds(R, S),
     situation_state(S, State),
     effective_state(State),
@@ -121,9 +130,27 @@ condition(R, Act, Scope, held(Scope, R, S, States)) :-
 %   Scope is `initial`, `runtime` or `terminal` (see neem.pl
 %   has_initial_situation/2 and its siblings).
 
+scope_situation(initial, span(First, _, _), S) :- !, has_initial_situation(First, S).
+scope_situation(terminal, span(_, Last, _), S) :- !, has_terminal_situation(Last, S).
+scope_situation(runtime, span(First, _, Acts), S) :- !,
+    has_runtime_situation(First, S),
+    forall(member(A, Acts), has_runtime_situation(A, S)).
 scope_situation(initial, Act, S) :- has_initial_situation(Act, S).
 scope_situation(runtime, Act, S) :- has_runtime_situation(Act, S).
 scope_situation(terminal, Act, S) :- has_terminal_situation(Act, S).
+
+%!  act_interval(+Action, -Begin, -End) is semidet.
+%
+%   The time interval of an action or of a run of actions (span/3).
+
+act_interval(span(First, Last, _), Begin, End) :- !,
+    has_time_interval(First, Begin, _),
+    has_time_interval(Last, _, End).
+act_interval(Act, Begin, End) :-
+    has_time_interval(Act, Begin, End).
+
+first_action(span(First, _, _), First) :- !.
+first_action(Act, Act).
 
 %!  relation_holds(?Relation, +Situation) is nondet.
 %
@@ -160,7 +187,7 @@ effective_state(St) :-
 %   displacement(+Object, +Action, -[DX, DY, DZ]): TF position change of
 %   Object from the action's begin to its end.
 displacement(O, Act, [DX, DY, DZ]) :-
-    has_time_interval(Act, T0, T1),
+    act_interval(Act, T0, T1),
     tf_pose(O, T0, [X0, Y0, Z0|_]),
     tf_pose(O, T1, [X1, Y1, Z1|_]),
     DX is X1 - X0, DY is Y1 - Y0, DZ is Z1 - Z0.

@@ -20,9 +20,13 @@ on for ``settle`` s after the last skill and the goal is checked (``task_success
 """
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Sequence
+
+import mujoco
+import numpy as np
 
 from nrp.formats.trajectories import load_trajectories, save_trajectories
 from nrp.sim.control import Controller
@@ -31,7 +35,8 @@ from nrp.sim.skills.goals import GoalCheck, check_goal
 from nrp.sim.skills.outcome import SkillResult
 from nrp.sim.skills.perturb import Perturbation, perturb, unperturb
 
-__all__ = ["ExecutionReport", "load_trajectories", "run_program", "save_trajectories"]
+__all__ = ["Checkpoint", "ExecutionReport", "checkpoint", "load_trajectories", "restore", "run_program", "run_skills",
+           "save_trajectories"]
 
 
 @dataclass
@@ -119,3 +124,48 @@ def run_program(program, scene, *, perturb_seed: int | None = None, record: bool
                            task_success=None if checked is None else bool(checked), sim_time=ctl.time - t0,
                            wall_time=time.perf_counter() - wall, failed=failed, goal=checked,
                            perturbation=applied, paths=paths)
+
+
+# ------------------------------------------------------------------ checkpoints
+#: The controller's own state besides the physics (what a skill may change).
+_CONTROLLER_STATE = ("q_cmd", "held", "steps", "_bias_force", "_bias_torque", "_bias_rot", "_bias_com", "_filtered")
+
+
+@dataclass
+class Checkpoint:
+    """The physics and controller state at one moment, to go back to (:func:`restore`)."""
+
+    data: mujoco.MjData
+    controller: dict[str, Any]
+    grip: tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def checkpoint(ctl: Controller) -> Checkpoint:
+    """The state of ``ctl`` and its physics now: the physics data, the controller's commands
+    and force-sensor bias, and the gripper servo (which ``grasp`` tunes in the model)::
+
+        cp = checkpoint(ctl); run_skills(ctl, skills); restore(ctl, cp)   # as if nothing ran
+    """
+    m, a = ctl.model, ctl.grip_act
+    return Checkpoint(copy.copy(ctl.data), {k: copy.deepcopy(getattr(ctl, k)) for k in _CONTROLLER_STATE},
+                      (m.actuator_gainprm[a].copy(), m.actuator_biasprm[a].copy(), m.actuator_forcerange[a].copy()))
+
+
+def restore(ctl: Controller, cp: Checkpoint) -> None:
+    """Put ``ctl`` and its physics back to the checkpoint ``cp``."""
+    m, a = ctl.model, ctl.grip_act
+    mujoco.mj_copyData(ctl.data, m, cp.data)
+    for k, v in cp.controller.items():
+        setattr(ctl, k, copy.deepcopy(v))
+    m.actuator_gainprm[a], m.actuator_biasprm[a], m.actuator_forcerange[a] = cp.grip
+
+
+def run_skills(ctl: Controller, skills: Iterable) -> tuple[bool, list[SkillResult]]:
+    """Run ``skills`` (:class:`~nrp.formats.program.Skill`) on ``ctl`` from its current state,
+    stopping at the first that fails; ``(all succeeded, results)``."""
+    results = []
+    for skill in skills:
+        results.append(execute_skill(ctl, skill))
+        if not results[-1].success:
+            return False, results
+    return True, results
