@@ -260,7 +260,9 @@ def cmd_synth(args: argparse.Namespace) -> int:
     from nrp.synth.neem import read_demonstration
 
     out = Path(args.output)
-    options = SynthesisOptions(all_programs=args.all, plan=args.plan, demo_weight=args.demo_weight)
+    options = SynthesisOptions(all_programs=args.all, plan=args.plan, demo_weight=args.demo_weight,
+                               max_candidates=args.max_candidates, verify=not args.no_verify,
+                               verify_seeds=args.verify_seeds)
     with KnowledgeBase() as kb:
         scene = load_scene(kb, args.scene)
         outcome = make_program(kb, read_demonstration(kb, args.trace), scene, options)
@@ -376,8 +378,16 @@ def _write(path: Path, text: str) -> None:
 def cmd_record(args: argparse.Namespace) -> int:
     from nrp.sim.demo.record import RecordingError, main_record
 
+    if args.realistic is None and args.scenario is None:
+        raise UsageError("record: give --scenario (or --realistic SEED)")
+    if args.realistic is not None and (args.interrupt or args.glitch):
+        raise UsageError("record: --realistic draws its own disturbances; no --interrupt or --glitch with it")
     try:
-        trace = main_record(args.scenario, args.seed, args.output, interrupt=args.interrupt, glitch=args.glitch)
+        if args.realistic is not None:
+            from nrp.sim.demo.realistic import main_realistic
+            trace = main_realistic(args.realistic, args.output, args.scenario)
+        else:
+            trace = main_record(args.scenario, args.seed, args.output, interrupt=args.interrupt, glitch=args.glitch)
     except RecordingError as exc:
         print(f"nrp: the demonstration failed in the physics: {exc}", file=sys.stderr)
         return 1
@@ -842,6 +852,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--demo-weight", type=float, default=0.0, metavar="W",
                    help="with --plan dgpmp2: pull each planned motion toward the demonstrated hand path, bent "
                         "onto the motion's start and goal (the demonstration factor, sigma 0.1 m / sqrt(W); default 0: off)")
+    p.add_argument("--max-candidates", type=int, default=200, metavar="N",
+                   help="candidate task sequences to try at most (default 200)")
+    p.add_argument("--no-verify", action="store_true",
+                   help="emit the first program that grounds kinematically, without running it in the physics "
+                        "(default: a program is emitted only once it succeeds in the scene's physics)")
+    p.add_argument("--verify-seeds", type=int, default=0, metavar="N",
+                   help="the verified program must also succeed perturbed by seeds 0..N-1 (default 0)")
     p.set_defaults(func=cmd_synth)
 
     p = sub.add_parser("run", help="execute a program (JSON) in a scene's MuJoCo physics")
@@ -864,7 +881,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("record", help="record a scripted demonstration in the MuJoCo supermarket")
-    p.add_argument("--scenario", required=True, choices=["hang", "unhang", "place"])
+    p.add_argument("--scenario", choices=["hang", "unhang", "place"],
+                   help="required unless --realistic (then drawn from its seed unless given)")
+    p.add_argument("--realistic", type=int, metavar="SEED",
+                   help="a recording as a VR rig or motion capture would make it: lags, flicker, jitter, pauses, "
+                        "either hand, regrasps, several tasks, drawn from SEED (sim/demo/realistic.py)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--interrupt", action="store_true", help="the first support is interrupted and resumed")
     p.add_argument("--glitch", action="store_true", help="the product slips, touches the floor, is picked up again")

@@ -55,12 +55,17 @@ class SynthesisOptions:
             ``move_to_point`` planned around the obstacles, the path written into the program).
         demo_weight: with ``dgpmp2``, how strongly the plans follow the demonstrated hand paths
             (0: not at all).
+        verify: emit a program only once it succeeds in the scene's physics (each task run as
+            it is grounded, the next grounded on the physics' state; :mod:`nrp.synth.synthesis`).
+        verify_seeds: the verified program must also succeed perturbed by seeds ``0 .. N-1``.
     """
 
     all_programs: bool = False
     max_candidates: int = 200
     plan: Literal["straight", "dgpmp2"] = "straight"
     demo_weight: float = 0.0
+    verify: bool = True
+    verify_seeds: int = 0
 
     def __post_init__(self) -> None:
         if self.plan not in PLANS:
@@ -69,6 +74,8 @@ class SynthesisOptions:
             raise InputError("max_candidates", f"{self.max_candidates}: at least 1")
         if self.demo_weight < 0:
             raise InputError("demo_weight", f"{self.demo_weight}: not negative")
+        if self.verify_seeds < 0:
+            raise InputError("verify_seeds", f"{self.verify_seeds}: not negative")
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -97,7 +104,8 @@ class Outcome:
 def make_program(kb: KnowledgeBase, trace: Trace, scene: Scene, options: SynthesisOptions = SynthesisOptions()
                  ) -> Outcome:
     """Synthesize ``trace``'s program for ``scene`` with ``options`` (see the module docstring)."""
-    result = synthesize(kb, trace, scene, all_programs=options.all_programs, max_candidates=options.max_candidates)
+    result = synthesize(kb, trace, scene, all_programs=options.all_programs, max_candidates=options.max_candidates,
+                        verify=options.verify, verify_seeds=tuple(range(options.verify_seeds)))
     outcome = Outcome(list(result.programs), result.report, options)
     if options.plan == "dgpmp2" and outcome.programs:
         from nrp.shadow.planned_motion import hand_paths, plan_program

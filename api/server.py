@@ -257,11 +257,15 @@ class SynthesisRequest(BaseModel):
                                                 "the obstacles (DGPMP2-ND), as nrp synth --plan dgpmp2")
     demo_weight: float = Field(0.0, ge=0, le=100, description="with dgpmp2: how strongly the plans follow the "
                                "demonstrated hand paths (0: not at all)")
+    verify: bool = Field(True, description="emit a program only once it succeeds in the scene's physics "
+                         "(false: as nrp synth --no-verify)")
+    verify_seeds: int = Field(0, ge=0, le=10, description="the verified program must also succeed perturbed by "
+                              "seeds 0..N-1")
 
     def options(self) -> dict[str, Any]:
         """The synthesis options (``nrp.api.pipeline.SynthesisOptions`` fields)."""
         return {"max_candidates": self.max_candidates, "all_programs": self.all_programs, "plan": self.plan,
-                "demo_weight": self.demo_weight}
+                "demo_weight": self.demo_weight, "verify": self.verify, "verify_seeds": self.verify_seeds}
 
 
 class OptimizationRequest(BaseModel):

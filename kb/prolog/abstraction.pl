@@ -31,9 +31,10 @@ condition failed there.
 */
 
 :- use_module(query, [subclass_of/2, kb_project/1, with_graph/2]).
-:- use_module(neem, [neem_actions/2, has_time_interval/3, object_grasped/3,
+:- use_module(neem, [neem_actions/2, has_time_interval/3, has_initial_situation/2, has_runtime_situation/2,
+                     has_terminal_situation/2, situation_state/2, object_grasped/3,
                      object_supported/3, objects_touch/3, object_contained/3]).
-:- use_module(conditions, [scope_situation/3, diagnosing/3]).
+:- use_module(conditions, [scope_situation/3, diagnosing/3, relation_holds/2]).
 :- use_module(tasks, [task_type/1, satisfies_pre/5, satisfies_run/5, satisfies_post/5]).
 :- use_module(library(semweb/rdf11), [rdf/3, rdf/4, rdf_list/2]).
 :- use_module(library(lists), [member/2, append/2, append/3, nth1/3, last/2]).
@@ -275,6 +276,8 @@ run(Actions, I, J, Run) :-
     findall(A, ( between(I, J, K), nth1(K, Actions, A) ), Run).
 
 merged_task(Span, Needed, Task) :-
+    Span = span(_, _, Run0),
+    kept_in_hand(Run0),
     interprets_to(Span, Task),
     Span = span(_, _, Run),
     (   task_proof(Task, [merged(_, _)|_])
@@ -286,6 +289,56 @@ merged_task(Span, Needed, Task) :-
                [NeededName, Names]),
         assertz(task_proof(Task, [merged(Run, Because)|Proof]))
     ).
+
+%!  kept_in_hand(+Run) is semidet.
+%
+%   Run (consecutive actions) may execute one task only if whatever a hand
+%   holds where the run begins or ends is in touch with something (the hand,
+%   a support, anything) all the time from the run's begin to just after
+%   its end: a
+%   grasp lost for a moment while the fingers keep touching (a regrasp), or
+%   a support that ends before the contact does, but not an object that
+%   falls from the hand and lands somewhere (a slip, not a task).
+
+kept_in_hand(Run) :-
+    Run = [First|_], last(Run, Last),
+    findall(O, ( (   has_initial_situation(First, S)
+                 ;   has_terminal_situation(Last, S)
+                 ),
+                 relation_holds(grasped(O, _), S) ),
+            Held0),
+    sort(Held0, Held),
+    has_time_interval(First, Begin, _),
+    has_time_interval(Last, _, End),
+    forall(member(O, Held), never_free(O, Run, Begin, End)).
+
+%   never_free(+Object, +Run, +Begin, +End): the states of the run's
+%   situations in which Object is grasped, touches or is supported cover
+%   Begin..End (End a little after the run's) without a gap.
+never_free(O, Run, Begin, End) :-
+    findall(B-E,
+            ( member(A, Run),
+              ( has_initial_situation(A, S) ; has_runtime_situation(A, S) ; has_terminal_situation(A, S) ),
+              in_touch(O, S),
+              situation_state(S, St),
+              has_time_interval(St, B, E0),
+              ( number(E0) -> E = E0 ; E = inf ) ),
+            Intervals0),
+    msort(Intervals0, Intervals),
+    Beyond is End + 0.001,           % and still in touch as the run ends: not let go into the air
+    covers(Intervals, Begin, Beyond).
+
+in_touch(O, S) :- relation_holds(grasped(O, _), S), !.
+in_touch(O, S) :- relation_holds(touching(O, _), S), !.
+in_touch(O, S) :- relation_holds(touching(_, O), S), !.
+in_touch(O, S) :- relation_holds(supported(O, _), S).
+
+covers(_, Cur, End) :- Cur >= End, !.
+covers([B-E|Rest], Cur, End) :-
+    B =< Cur + 1.0e-6, !,
+    (   E == inf -> true ; Cur1 is max(Cur, E), covers(Rest, Cur1, End) ).
+covers([_|Rest], Cur, End) :-     % an interval that begins later: keep looking for one reaching Cur
+    covers(Rest, Cur, End).
 
 iri_local_list(IRIs, Text) :-
     maplist(iri_local, IRIs, Locals),

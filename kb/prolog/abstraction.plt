@@ -46,7 +46,7 @@ bar(B) :- hang('ShelfMountingBar_2', B).
 
 iris(CURIEs, IRIs) :- maplist(kb_iri, CURIEs, IRIs).
 
-task_type_of(Task, Type) :- task_info(Task, task(Type, _, _, _, _, _)).
+task_type_of(Task, Type) :- task_info(Task, task(Type, _, _, _, _, _, _)).
 
 %   The type sequences of the first N candidates of an episode.
 candidate_types(E, N, Sequences) :-
@@ -142,7 +142,7 @@ test(interprets_to_grasping) :-
     findall(T, interprets_to(A0, T), [Task]),
     iris([soma:'Grasping', nrp:'GraspedObject', nrp:'GripperRole'], [Grasping, Object, Gripper]),
     task_info(Task, Info),
-    Info = task(Grasping, A0, 0.0, 2.76667, Params, Proof),
+    Info = task(Grasping, A0, 0.0, 2.76667, Params, Proof, [A0]),
     Params == [param(Object, S), param(Gripper, H)],
     Proof = [absent(initial, grasped(S, H)), held(terminal, grasped(S, H), S4, ["st4"])].
 
@@ -177,7 +177,7 @@ test(interprets_to_retracting) :-
     salve(S), hand(H),
     findall(I, ( interprets_to(A5, T), task_info(T, I) ), [Info]),
     iris([soma:'Retracting', nrp:'GripperRole', nrp:'ConnectedObject'], [Retracting, Gripper, Connected]),
-    Info = task(Retracting, A5, 8.36667, 8.4, Params, [fact(gripper(H))|_]),
+    Info = task(Retracting, A5, 8.36667, 8.4, Params, [fact(gripper(H))|_], [A5]),
     Params == [param(Gripper, H), param(Connected, S)].
 
 test(nothing_changes_nothing_interprets) :-
@@ -203,7 +203,7 @@ test(actions_interpret_to_all_sequences) :-
 test(actions_interpret_to_executed_in_order) :-
     hang_episode(E), neem_actions(E, As),
     once(actions_interpret_to(As, Tasks)),
-    maplist([T, A]>>task_info(T, task(_, A, _, _, _, _)), Tasks, Executors),
+    maplist([T, A]>>task_info(T, task(_, A, _, _, _, _, _)), Tasks, Executors),
     append(Executors, [_], As).                 % Action_6 interprets to nothing
 
 test(actions_interpret_to_fails_without_interpretation, [fail]) :-
@@ -212,19 +212,22 @@ test(actions_interpret_to_fails_without_interpretation, [fail]) :-
 
 % ------------------------------------------------------------ abstraction/2
 
-%   The first ten candidates, as nrp abstract prints them.
+%   The first ten candidates, as nrp abstract prints them: breadth first,
+%   by the sum of the positions of the chosen interpretations (every first
+%   choice; then one second choice, the last actions' first; ...), so an
+%   early action's second reading comes before a late one's third.
 test(abstraction_candidates) :-
     hang_episode(E),
     candidate_types(E, 10, Sequences),
     Expected = [ [G, PU, TOO, MC, IHOP, Ret], [G, PU, TOO, MC, IHOP],
-                 [G, PU, TOO, MC, Rel, Ret], [G, PU, TOO, MC, Rel],
-                 [G, PU, TOO, MC, Pl, Ret], [G, PU, TOO, MC, Pl],
-                 [G, PU, TOO, PD, IHOP, Ret], [G, PU, TOO, PD, IHOP],
-                 [G, PU, TOO, PD, Rel, Ret], [G, PU, TOO, PD, Rel] ],
+                 [G, PU, TOO, MC, Rel, Ret], [G, PU, TOO, PD, IHOP, Ret],
+                 [G, PU, Tr, MC, IHOP, Ret], [G, PU, TOO, MC, Rel],
+                 [G, PU, TOO, MC, Pl, Ret], [G, PU, TOO, PD, IHOP],
+                 [G, PU, TOO, PD, Rel, Ret], [G, PU, TOO, Tr, IHOP, Ret] ],
     iris([soma:'Grasping', soma:'PickingUp', nrp:'TakingOutOf', nrp:'MakingContact',
           nrp:'InsertHoleOntoPeg', soma:'Retracting', soma:'Releasing', soma:'Placing',
-          soma:'PuttingDown'],
-         [G, PU, TOO, MC, IHOP, Ret, Rel, Pl, PD]),
+          soma:'PuttingDown', soma:'Transporting'],
+         [G, PU, TOO, MC, IHOP, Ret, Rel, Pl, PD, Tr]),
     Sequences == Expected,
     aggregate_all(count, abstraction(E, candidate(_)), 36).
 
@@ -234,10 +237,10 @@ test(abstraction_first_candidate_most_specific) :-
     hang_episode(E), neem_actions(E, As),
     once(abstraction(E, candidate(Tasks))),
     length(Tasks, 6),
-    forall(( member(T, Tasks), task_info(T, task(Type, A, _, _, _, _)) ),
+    forall(( member(T, Tasks), task_info(T, task(Type, A, _, _, _, _, _)) ),
            ( once(interpretation(A, First, _, _)), First == Type )),
     nth0(6, As, A6),
-    \+ ( member(T, Tasks), task_info(T, task(_, A6, _, _, _, _)) ).
+    \+ ( member(T, Tasks), task_info(T, task(_, A6, _, _, _, _, _)) ).
 
 %   The glitch: one answer, naming Action_3 (3.53333 to 6.1 s), and for
 %   each of the 20 task types the condition where it failed, the types that
