@@ -235,14 +235,34 @@ def cmd_neem_ingest(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------- abstract
+TOLERANCE_NAMES = ("contact_gap", "support_gap", "containment_gap", "grasp_gap", "lag")
+
+
+def _tolerance_overrides(items: Sequence[str] | None) -> dict[str, float]:
+    """``["lag=0.2", "grasp_gap=0"]`` -> ``{"lag": 0.2, "grasp_gap": 0.0}`` (``--tolerance``)."""
+    out = {}
+    for item in items or ():
+        name, sep, value = item.partition("=")
+        if not sep or name not in TOLERANCE_NAMES:
+            raise UsageError(f"--tolerance {item}: expected NAME=SECONDS, NAME one of {', '.join(TOLERANCE_NAMES)}")
+        try:
+            out[name] = float(value)
+        except ValueError:
+            raise UsageError(f"--tolerance {item}: {value!r} is not a number of seconds") from None
+        if not (out[name] >= 0 and out[name] != float("inf")):
+            raise UsageError(f"--tolerance {item}: a tolerance is a finite number of seconds, not negative")
+    return out
+
+
 def cmd_abstract(args: argparse.Namespace) -> int:
     from nrp.formats.trace import TraceError
     from nrp.synth import neem
     from nrp.synth.abstraction import abstract
 
     with KnowledgeBase() as kb:
+        tolerances = neem.default_tolerances(kb, **_tolerance_overrides(args.tolerance))
         try:
-            graph = neem.ingest(kb, args.trace)
+            graph = neem.ingest(kb, args.trace, tolerances)
         except TraceError as exc:
             raise UsageError(str(exc)) from None
         result = abstract(kb, graph.split("/", 1)[1], max_candidates=args.max)
@@ -262,7 +282,8 @@ def cmd_synth(args: argparse.Namespace) -> int:
     out = Path(args.output)
     options = SynthesisOptions(all_programs=args.all, plan=args.plan, demo_weight=args.demo_weight,
                                max_candidates=args.max_candidates, verify=not args.no_verify,
-                               verify_seeds=args.verify_seeds)
+                               verify_seeds=args.verify_seeds,
+                               tolerances=tuple(sorted(_tolerance_overrides(args.tolerance).items())))
     with KnowledgeBase() as kb:
         scene = load_scene(kb, args.scene)
         outcome = make_program(kb, read_demonstration(kb, args.trace), scene, options)
@@ -839,6 +860,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("trace", help="an nrp-trace/1 file")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument("--max", type=int, default=10, help="at most this many candidates (default 10)")
+    p.add_argument("--tolerance", action="append", metavar="NAME=SECONDS",
+                   help="timing tolerance of the NEEM (repeatable; contact_gap, support_gap, containment_gap, "
+                        "grasp_gap, lag; defaults: nrp:DefaultTimingTolerances in kb/ontologies/nrp.ttl)")
     p.set_defaults(func=cmd_abstract)
 
     p = sub.add_parser("synth", help="synthesize a robot program for a scene from a demonstration")
@@ -859,6 +883,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: a program is emitted only once it succeeds in the scene's physics)")
     p.add_argument("--verify-seeds", type=int, default=0, metavar="N",
                    help="the verified program must also succeed perturbed by seeds 0..N-1 (default 0)")
+    p.add_argument("--tolerance", action="append", metavar="NAME=SECONDS",
+                   help="timing tolerance of the NEEM (repeatable; contact_gap, support_gap, containment_gap, "
+                        "grasp_gap, lag; defaults: nrp:DefaultTimingTolerances in kb/ontologies/nrp.ttl)")
     p.set_defaults(func=cmd_synth)
 
     p = sub.add_parser("run", help="execute a program (JSON) in a scene's MuJoCo physics")

@@ -36,6 +36,7 @@ from nrp.formats.program_text import to_text
 from nrp.formats.trace import Trace
 from nrp.kb.bridge import KnowledgeBase
 from nrp.sim.scene import Scene
+from nrp.synth.neem import default_tolerances
 from nrp.synth.synthesis import SynthesisReport, synthesize
 
 __all__ = ["Outcome", "SynthesisOptions", "make_program", "replace_folder", "write_outcome"]
@@ -58,6 +59,8 @@ class SynthesisOptions:
         verify: emit a program only once it succeeds in the scene's physics (each task run as
             it is grounded, the next grounded on the physics' state; :mod:`nrp.synth.synthesis`).
         verify_seeds: the verified program must also succeed perturbed by seeds ``0 .. N-1``.
+        tolerances: ``(name, seconds)`` pairs overriding the knowledge base's timing tolerances
+            (:class:`nrp.formats.timeline.Tolerances` fields) for the demonstration's NEEM.
     """
 
     all_programs: bool = False
@@ -66,6 +69,7 @@ class SynthesisOptions:
     demo_weight: float = 0.0
     verify: bool = True
     verify_seeds: int = 0
+    tolerances: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
         if self.plan not in PLANS:
@@ -104,8 +108,9 @@ class Outcome:
 def make_program(kb: KnowledgeBase, trace: Trace, scene: Scene, options: SynthesisOptions = SynthesisOptions()
                  ) -> Outcome:
     """Synthesize ``trace``'s program for ``scene`` with ``options`` (see the module docstring)."""
+    tolerances = default_tolerances(kb, **dict(options.tolerances)) if options.tolerances else None
     result = synthesize(kb, trace, scene, all_programs=options.all_programs, max_candidates=options.max_candidates,
-                        verify=options.verify, verify_seeds=tuple(range(options.verify_seeds)))
+                        verify=options.verify, verify_seeds=tuple(range(options.verify_seeds)), tolerances=tolerances)
     outcome = Outcome(list(result.programs), result.report, options)
     if options.plan == "dgpmp2" and outcome.programs:
         from nrp.shadow.planned_motion import hand_paths, plan_program

@@ -60,7 +60,8 @@ levels(Level, Seen, [Level|Levels]) :-
 %   `relaxation(DemoType, Via, Steps)`: Object was found as an instance of
 %   Via, Steps levels above DemoType (0: no relaxation). Most specific first;
 %   within a level by IRI; each object once. Relaxation stops before the
-%   generic classes (dul:PhysicalObject and above), and features
+%   generic classes (dul:DesignedArtifact, dul:PhysicalObject and above: an
+%   object is never relaxed onto a thing of another kind), and features
 %   (soma:RelevantPart individuals) are never designated.
 %
 %   @error existence_error(rdf_prefix, Prefix) if DemoType's prefix is unknown.
@@ -78,10 +79,14 @@ designate(Graph, DemoType, Reqs, Object, relaxation(Type, Via, Steps)) :-
                instance_of(Object, Via),
                maplist(meets(Object), Reqs) )).
 
-%   Relaxing to these would match anything: stop before them.
+%   Relaxing to these would match anything: stop before them. That
+%   includes dul:DesignedArtifact, whose subclasses are the kinds of things
+%   a task handles (products, pegs and hooks, containers, furniture,
+%   placement surfaces): relaxing across them would map a product onto a
+%   bar or a board, or a bar onto a basket.
 generic_class(C) :-
     member(G, [dul:'Entity', dul:'Object', dul:'PhysicalObject', dul:'PhysicalArtifact',
-               dul:'PhysicalBody', dul:'Agent', owl:'Thing']),
+               dul:'DesignedArtifact', dul:'PhysicalBody', dul:'Agent', owl:'Thing']),
     rdf_global_id(G, C), !.
 
 scene_individuals(Graph, Individuals) :-

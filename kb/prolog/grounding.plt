@@ -71,39 +71,38 @@ test(exact_type_needs_no_relaxation) :-
     kb_iri(shop:'ShelfMountingBar', Bar),
     Ds == ['ShelfMountingBar_0'-Bar-0].
 
-%   Relaxing keeps what the task needs: a tip (only the bar has one, three
-%   levels up from a hanging dummy), a container (only the basket, for a
-%   demonstrated table), a hole (never the bar or the table).
-test(required_tip_kept) :-
+%   Relaxing keeps what the task needs (a hole: never the bar or the table)
+%   and never crosses from one kind of thing to another (the subclasses of
+%   dul:DesignedArtifact): a hanging dummy that needs a tip is not relaxed
+%   onto the bar, a table that must contain is not relaxed onto the basket.
+test(required_tip_not_found_across_kinds) :-
     designations(shop:'HangingDummy', [feature(nrp:'Tip')], Ds),
-    kb_iri(dul:'DesignedArtifact', Artifact),
-    Ds == ['ShelfMountingBar_0'-Artifact-3].
+    Ds == [].
 
-test(required_container_kept) :-
+test(required_container_not_found_across_kinds) :-
     designations(shop:'Table', [type(soma:'DesignedContainer')], Ds),
-    kb_iri(dul:'DesignedArtifact', Artifact),
-    Ds == ['ShoppingBasket_0'-Artifact-2].
+    Ds == [].
 
 test(required_hole_kept) :-
     designations(shop:'CerealBox', [feature(nrp:'Hole')], Ds),
     kb_iri(shop:'Product', Product),
     Ds == ['HealingSalve_0'-Product-2].
 
+%   Without requirements a cereal box becomes the lab's one product, never
+%   the pedestal, the bar, the shelf, the basket or the table.
 test(relaxation_without_requirements) :-
     designations(shop:'CerealBox', [], Ds),
-    kb_iri(shop:'Product', Product), kb_iri(dul:'DesignedArtifact', Artifact),
-    Ds == ['HealingSalve_0'-Product-2, 'Pedestal_0'-Artifact-3, 'ShelfMountingBar_0'-Artifact-3,
-           'Shelf_0'-Artifact-3, 'ShoppingBasket_0'-Artifact-3, 'Table_0'-Artifact-3].
+    kb_iri(shop:'Product', Product),
+    Ds == ['HealingSalve_0'-Product-2].
 
 test(any_type_and_not_type) :-
     designations(shop:'Table',
                  [any_type([nrp:'PlacementSurface', soma:'DesignedContainer', soma:'DesignedFurniture', nrp:'Peg'])],
                  Carriers),
     maplist([L-_-_, L]>>true, Carriers, Locals),
-    Locals == ['Table_0', 'Pedestal_0', 'Shelf_0', 'ShelfMountingBar_0', 'ShoppingBasket_0'],
+    Locals == ['Table_0', 'Pedestal_0', 'Shelf_0'],          % furniture, as the table is
     designations(shop:'Table', [not_type(soma:'DesignedFurniture')], NotFurniture),
-    maplist([L2-_-_, L2]>>true, NotFurniture, Locals2),
-    Locals2 == ['HealingSalve_0', 'ShelfMountingBar_0', 'ShoppingBasket_0'].
+    NotFurniture == [].
 
 %   Features (holes, tips, grasp points) are parts of objects, never objects
 %   themselves.
@@ -140,10 +139,9 @@ test(assign_objects_order) :-
                                   [p-a(PO, _), g-a(GO, _)]),
                    lab(P, PO), lab(G, GO) ),
             Pairs),
-    length(Pairs, 24),                          % 6 products x 4 effectors
+    length(Pairs, 4),                           % the one product x 4 effectors
     Pairs = [ 'HealingSalve_0'-'Robotiq2F85_0', 'HealingSalve_0'-'Robotiq2F85_0_LeftFinger',
-              'HealingSalve_0'-'Robotiq2F85_0_RightFinger', 'HealingSalve_0'-'UR5e_0',
-              'Pedestal_0'-'Robotiq2F85_0' | _ ],
+              'HealingSalve_0'-'Robotiq2F85_0_RightFinger', 'HealingSalve_0'-'UR5e_0' ],
     once(assign_objects('scene/lab', [d(from, shop:'Table', []), d(onto, shop:'Table', [])],
                         [from-a(T, _), onto-a(T2, _)])),
     T == T2.
