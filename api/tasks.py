@@ -49,7 +49,7 @@ def warm_up(ctx: TaskContext) -> None:
     demonstration with the project's recorder and synthesize it for every scene, so that
     everything a synthesis touches (imports, scenes, kinematics, the knowledge base's
     predicates) has been used once. Takes a few seconds, while the worker starts."""
-    from nrp.api.pipeline import make_program
+    from nrp.api.pipeline import SynthesisOptions, make_program
     from nrp.formats.trace_reader import load_trace
     from nrp.sim.demo.record import record
     from nrp.sim.scene import list_scenes
@@ -59,7 +59,8 @@ def warm_up(ctx: TaskContext) -> None:
                        known_class=neem.known_class_checker(ctx.kb))
     try:
         for name in list_scenes():
-            make_program(ctx.kb, trace, _scene(ctx, name))
+            # without the physics verification, which would take as long as the program runs
+            make_program(ctx.kb, trace, _scene(ctx, name), SynthesisOptions(verify=False))
             _forget_demonstrations(ctx.kb)
     finally:
         _forget_demonstrations(ctx.kb)
