@@ -39,6 +39,7 @@ Usage::
 
 from __future__ import annotations
 
+import json
 import re
 import time
 from dataclasses import asdict, dataclass, field
@@ -85,6 +86,8 @@ class SynthesisReport:
     attempts: list[Attempt] = field(default_factory=list)
     failure: str | None = None
     timings: dict[str, float] = field(default_factory=dict)
+    #: with verification: task runs in the physics, and runs answered from earlier ones
+    physics_runs: tuple[int, int] = (0, 0)
 
     @property
     def grounded_candidates(self) -> int:
@@ -115,6 +118,8 @@ class SynthesisReport:
             if a.reason:
                 lines.append(f"      why: {a.reason}")
         lines.append("  time: " + ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in self.timings.items()))
+        if any(self.physics_runs):
+            lines.append(f"  physics: {self.physics_runs[0]} task runs, {self.physics_runs[1]} more answered by them")
         return "\n".join(lines)
 
 
@@ -139,18 +144,34 @@ class _Physics:
         self.ctl = Controller(scene, record=False)
         self.start = checkpoint(self.ctl)
         self.time = 0.0          # wall time spent in the physics (s)
+        self.runs = self.reused = 0
+        # (checkpoint, skills) -> outcome: the physics is deterministic, so the same skills from
+        # the same state end the same way; candidates sharing their first tasks run them once.
+        # The checkpoints are kept alive by the key's owner list, so their ids stay unique.
+        self._done: dict[tuple, tuple[Checkpoint | None, str]] = {}
+        self._keep: list[Checkpoint] = [self.start]
 
     def run(self, cp: Checkpoint, task: TaskCandidate, motions) -> tuple[Checkpoint | None, str]:
         """Run one task's motions from ``cp``; the checkpoint after them, or None and why."""
+        prov = Provenance(expand(task.type), (task.action,), (), ())
+        skills = [m.to_skill(prov) for m in motions]
+        key = (id(cp), json.dumps([sk.to_json() for sk in skills], sort_keys=True))
+        if key in self._done:
+            self.reused += 1
+            return self._done[key]
         t = time.perf_counter()
         restore(self.ctl, cp)
-        prov = Provenance(expand(task.type), (task.action,), (), ())
-        ok, results = run_skills(self.ctl, [m.to_skill(prov) for m in motions])
+        ok, results = run_skills(self.ctl, skills)
+        self.runs += 1
         self.time += time.perf_counter() - t
         if not ok:
             last = results[-1]
-            return None, f"{task.type} ({task.action}): in the physics: {last.skill} failed: {last.reason}"
-        return checkpoint(self.ctl), ""
+            out = None, f"{task.type} ({task.action}): in the physics: {last.skill} failed: {last.reason}"
+        else:
+            out = checkpoint(self.ctl), ""
+            self._keep.append(out[0])
+        self._done[key] = out
+        return out
 
     def sync(self, world: World) -> World:
         """The kinematic world as the physics has it now: joints, and the held object's grip."""
@@ -233,6 +254,7 @@ def synthesize(kb: KnowledgeBase, trace: Trace, scene: Scene, *,
     report.timings = {"neem": t2 - t1, "abstraction": t3 - t2, "grounding": t4 - t3 - physics_time}
     if physics is not None:
         report.timings["physics"] = physics_time
+        report.physics_runs = (physics.runs, physics.reused)
     report.timings["total"] = t4 - t0
     return SynthesisResult(programs, report)
 

@@ -99,9 +99,12 @@ def test_eval_on_three_demos(kb, lab, tmp_path):
         assert r.executions >= r.grounded and 0 <= r.task_successes <= r.executions
     by = {r.scenario: r for r in rows}
     assert by["hang"].candidates > 2          # the uncapped count, not the cap
-    assert all(r.task_successes >= 1 for r in rows), [r.failures for r in rows]
+    assert by["hang"].task_successes >= 1 and by["place"].task_successes >= 1, [r.failures for r in rows]
+    # in the lab the product starts in the basket: unhanging "into the basket" holds before the run
+    assert by["unhang"].task_successes == 0
+    assert any("goal holds before the run" in f for f in by["unhang"].failures), by["unhang"].failures
     [summary] = summarize(rows)
-    assert summary["demos"] == 3 and 0 < summary["plan_success"] <= 1 and 0 < summary["task_success"] <= 1
+    assert summary["demos"] == 3 and 0 < summary["plan_success"] <= 1 and 0 < summary["task_success"] < 1
     assert "healingsalve" in table(rows)
     write_csv(rows, tmp_path / "eval.csv")
     plot(rows, tmp_path / "eval.png")

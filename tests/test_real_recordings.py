@@ -96,6 +96,9 @@ def test_realistic_hang_synthesizes_a_program_verified_in_the_physics(kb, superm
     result = synthesize(kb, demo, supermarket, verify=True)
     assert result.program is not None, result.report.text()
     assert "physics" in result.report.timings
+    runs, reused = result.report.physics_runs
+    assert runs >= len(result.program.subprograms)           # every task ran in the physics
+    assert f"{runs} task runs" in result.report.text()
     ok = [a for a in result.report.attempts if a.ok]
     assert ok and ok[-1].reason.startswith("verified in the physics")
     goal = goal_for(result.program, supermarket)

@@ -170,9 +170,10 @@ def test_synth_command(tmp_path):
 
 @pytest.fixture(scope="module")
 def hang_all(kb, scenes):
-    """Every program of the first six candidates of a hanging demo in the lab."""
+    """Every program of the first twelve candidates of a hanging demo in the lab (breadth first:
+    they include making contact with the bar, then releasing or placing, and putting down)."""
     return synthesize(kb, read_demonstration(kb, DEMOS / "hang_healingsalve_00.json"), scenes["lab"],
-                      all_programs=True, max_candidates=6)
+                      all_programs=True, max_candidates=12)
 
 
 def _touches_bar(sub) -> bool:
@@ -194,5 +195,10 @@ def test_letting_go_at_a_bar_it_does_not_hang_on_is_rejected(hang_all):
 def test_contact_moves_must_reach_what_they_touch(hang_all):
     # a touch or put-down whose contact move would end in the air is refused in grounding
     reasons = [a.reason for a in hang_all.report.attempts if not a.ok]
-    assert any(r.endswith("ShoppingBasket_0 to touch within 50 mm") for r in reasons)
     assert any(r.endswith("ShelfMountingBar_0 to touch within 50 mm") for r in reasons)
+
+
+def test_a_bar_is_never_relaxed_onto_another_kind_of_thing(hang_all):
+    # the demonstrated bar stands for the lab's bar only: never the basket, the table or the salve
+    for attempt in hang_all.report.attempts:
+        assert attempt.assignment.get("ShelfMountingBar_2", "ShelfMountingBar_0") == "ShelfMountingBar_0"
