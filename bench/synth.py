@@ -107,6 +107,33 @@ def _synth(job):
     return row
 
 
+def summarize(rows: list[dict]) -> None:
+    """Print the table per kind, scenario and scene, and the failures."""
+    print()
+    print(f"{'kind':9s} {'scenario':9s} {'scene':12s} {'ok/n':>8s} {'rate':>6s} {'vacuous':>7s} "
+          f"{'t med':>6s} {'t max':>6s}   stages median (s): neem abstr ground physics")
+    groups = defaultdict(list)
+    for r in rows:
+        groups[(r["kind"], r["scenario"], r["scene"])].append(r)
+        groups[(r["kind"], "all", r["scene"])].append(r)
+    for key in sorted(groups):
+        rs = groups[key]
+        counted = [r for r in rs if r["status"] != "goal holds before the run"]
+        ok = sum(r["status"] == "ok" for r in counted)
+        times = [r["timings"]["total"] for r in rs if r["status"] == "ok"]
+        med = statistics.median(times) if times else float("nan")
+        mx = max(times) if times else float("nan")
+        stages = [statistics.median([r["timings"].get(s, 0.0) for r in rs if r["status"] == "ok"] or [float("nan")])
+                  for s in ("neem", "abstraction", "grounding", "physics")]
+        rate = ok / len(counted) if counted else float("nan")
+        print(f"{key[0]:9s} {key[1]:9s} {key[2]:12s} {ok:>3d}/{len(counted):<4d} {rate:6.0%} {len(rs) - len(counted):>7d} "
+              f"{med:6.1f} {mx:6.1f}   " + " ".join(f"{s:5.2f}" for s in stages))
+    print("\nfailures:")
+    for r in rows:
+        if r["status"] not in ("ok",):
+            print(f"  {r['kind']} {r['demo']} {r['scene']}: {r['status']}: {r['reason']}")
+
+
 def _scenario(path: Path) -> str:
     return path.stem.split("_")[0]
 
@@ -119,8 +146,15 @@ def main() -> None:
     parser.add_argument("--bundled", action="store_true", help="also the clean demos of examples/demos/")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default=str(ROOT / "out/bench_synth"))
+    parser.add_argument("--report", action="store_true",
+                        help="only print the table of the rows OUT/rows.jsonl holds (e.g. of an interrupted run)")
     args = parser.parse_args()
     out = Path(args.out)
+    if args.report:
+        rows = [json.loads(line) for line in (out / "rows.jsonl").read_text().splitlines() if line.strip()]
+        summarize(rows)
+        print(f"\n{len(rows)} syntheses (from {out / 'rows.jsonl'})")
+        return
     (out / "traces").mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     jobs = []
@@ -151,29 +185,7 @@ def main() -> None:
             st = row.get("timings", {})
             print(f"{row['kind']:9s} {row['demo']:44s} {row['scene']:12s} {row['status']:26s} "
                   f"{st.get('total', 0):6.1f} s  {row['reason'][:120]}", flush=True)
-    print()
-    print(f"{'kind':9s} {'scenario':9s} {'scene':12s} {'ok/n':>8s} {'rate':>6s} {'vacuous':>7s} "
-          f"{'t med':>6s} {'t max':>6s}   stages median (s): neem abstr ground physics")
-    groups = defaultdict(list)
-    for r in rows:
-        groups[(r["kind"], r["scenario"], r["scene"])].append(r)
-        groups[(r["kind"], "all", r["scene"])].append(r)
-    for key in sorted(groups):
-        rs = groups[key]
-        counted = [r for r in rs if r["status"] != "goal holds before the run"]
-        ok = sum(r["status"] == "ok" for r in counted)
-        times = [r["timings"]["total"] for r in rs if r["status"] == "ok"]
-        med = statistics.median(times) if times else float("nan")
-        mx = max(times) if times else float("nan")
-        stages = [statistics.median([r["timings"].get(s, 0.0) for r in rs if r["status"] == "ok"] or [float("nan")])
-                  for s in ("neem", "abstraction", "grounding", "physics")]
-        rate = ok / len(counted) if counted else float("nan")
-        print(f"{key[0]:9s} {key[1]:9s} {key[2]:12s} {ok:>3d}/{len(counted):<4d} {rate:6.0%} {len(rs) - len(counted):>7d} "
-              f"{med:6.1f} {mx:6.1f}   " + " ".join(f"{s:5.2f}" for s in stages))
-    print("\nfailures:")
-    for r in rows:
-        if r["status"] not in ("ok",):
-            print(f"  {r['kind']} {r['demo']} {r['scene']}: {r['status']}: {r['reason']}")
+    summarize(rows)
     print(f"\n{len(rows)} syntheses in {time.perf_counter() - t0:.0f} s ({args.workers} workers; "
           f"machine: {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f})")
 
