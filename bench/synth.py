@@ -13,7 +13,7 @@ that succeeds in the physics, the time to the first verified program (median, ma
 stages (NEEM, abstraction, grounding, physics), and every failure with its reason. A
 recording whose program's goal already holds in the reset scene (unhanging in the lab, whose
 product starts in the basket) is reported as "goal holds before the run", not as a success,
-and that row is left out of the rates. Rows are written to ``OUT/rows.jsonl`` as they finish.
+and that row is left out of the rates. Rows are appended to ``OUT/rows.jsonl`` as they finish.
 About 1 min per recording and scene on a loaded 2-core machine.
 """
 
@@ -23,6 +23,7 @@ import argparse
 import json
 import multiprocessing as mp
 import os
+import signal
 import statistics
 import time
 from collections import defaultdict
@@ -69,19 +70,35 @@ def _init(scenes):
         _SCENES[name] = load_scene(_KB, name)
 
 
+class _TimeLimit(Exception):
+    pass
+
+
+def _alarm(signum, frame):
+    raise _TimeLimit
+
+
 def _synth(job):
-    path, scene_name, kind, scenario = job
+    path, scene_name, kind, scenario, limit = job
     scene = _SCENES[scene_name]
     row = {"demo": Path(path).stem, "scene": scene_name, "kind": kind, "scenario": scenario}
     t = time.perf_counter()
+    signal.signal(signal.SIGALRM, _alarm)
+    signal.alarm(int(limit) if limit else 0)
     try:
         trace = read_demonstration(_KB, path)
         unperturb(scene)
         scene.reset()
         result = synthesize(_KB, trace, scene, verify=True)
+    except _TimeLimit:
+        row.update(status="over the time limit", reason=f"no verified program within {limit} s",
+                   wall=time.perf_counter() - t)
+        return row
     except Exception as exc:            # a bench row, not a crash: the reason is the figure
         row.update(status="error", reason=f"{type(exc).__name__}: {exc}", wall=time.perf_counter() - t)
         return row
+    finally:
+        signal.alarm(0)
     row["wall"] = time.perf_counter() - t
     row["timings"] = result.report.timings
     row["candidates"] = result.report.candidates
@@ -145,6 +162,8 @@ def main() -> None:
     parser.add_argument("--scenes", nargs="+", default=["lab", "supermarket"])
     parser.add_argument("--bundled", action="store_true", help="also the clean demos of examples/demos/")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--limit", type=float, default=0, metavar="S",
+                        help="give up a synthesis after S seconds (row 'over the time limit'; default 0: none)")
     parser.add_argument("--out", default=str(ROOT / "out/bench_synth"))
     parser.add_argument("--report", action="store_true",
                         help="only print the table of the rows OUT/rows.jsonl holds (e.g. of an interrupted run)")
@@ -168,16 +187,16 @@ def main() -> None:
                 continue
             recorded.append(seed)
             for scene in args.scenes:
-                jobs.append((path, scene, "realistic", profile_for(seed).scenario))
+                jobs.append((path, scene, "realistic", profile_for(seed).scenario, args.limit))
     t_rec = time.perf_counter() - t0
     print(f"recorded {len(recorded)} of {args.seeds} realistic seeds in {t_rec:.0f} s", flush=True)
     if args.bundled:
         for path in sorted((ROOT / "examples/demos").glob("*.json")):
             for scene in args.scenes:
-                jobs.append((str(path), scene, "bundled", _scenario(path)))
+                jobs.append((str(path), scene, "bundled", _scenario(path), args.limit))
     rows = []
     with ctx.Pool(args.workers, initializer=_init, initargs=(args.scenes,)) as pool, \
-            open(out / "rows.jsonl", "w", encoding="utf-8") as log:
+            open(out / "rows.jsonl", "a", encoding="utf-8") as log:
         for row in pool.imap_unordered(_synth, jobs):
             rows.append(row)
             log.write(json.dumps(row) + "\n")
