@@ -37,9 +37,9 @@ condition failed there.
 :- use_module(conditions, [scope_situation/3, diagnosing/3, relation_holds/2]).
 :- use_module(tasks, [task_type/1, satisfies_pre/5, satisfies_run/5, satisfies_post/5]).
 :- use_module(library(semweb/rdf11), [rdf/3, rdf/4, rdf_list/2]).
-:- use_module(library(lists), [member/2, append/2, append/3, nth1/3, last/2]).
+:- use_module(library(lists), [member/2, append/2, append/3, nth0/3, nth1/3, last/2]).
 :- use_module(library(sort), [predsort/3]).
-:- use_module(library(apply), [maplist/3]).
+:- use_module(library(apply), [maplist/3, maplist/4]).
 :- use_module(library(pairs), [pairs_values/2]).
 :- use_module(library(ordsets), [ord_symdiff/3, ord_union/3]).
 :- use_module(library(aggregate), [aggregate_all/3]).
