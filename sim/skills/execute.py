@@ -34,7 +34,10 @@ from __future__ import annotations
 import copy
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import mujoco
+import numpy as np
 
 from nrp.formats.trajectories import load_trajectories, save_trajectories
 from nrp.sim.control import Controller
@@ -43,9 +46,8 @@ from nrp.sim.skills.goals import GoalCheck, check_goal
 from nrp.sim.skills.outcome import SkillResult
 from nrp.sim.skills.perturb import Perturbation, perturb, unperturb
 
-import mujoco
-
-__all__ = ["ExecutionReport", "Prefix", "load_trajectories", "run_prefix", "run_program", "save_trajectories"]
+__all__ = ["Checkpoint", "ExecutionReport", "Prefix", "checkpoint", "load_trajectories", "restore", "run_prefix",
+           "run_program", "run_skills", "save_trajectories"]
 
 
 @dataclass
@@ -232,3 +234,48 @@ def _resume(program, scene, prefix: Prefix, record: bool, goal, settle: float) -
     if failed is None:
         failed = _run_skills(ctl, skills[prefix.count:], results, paths)
     return _report(ctl, scene, goal, settle, results, paths, failed, prefix.start_time, wall, prefix.perturbation)
+
+
+# ------------------------------------------------------------------ checkpoints
+#: The controller's own state besides the physics (what a skill may change).
+_CONTROLLER_STATE = ("q_cmd", "held", "steps", "_bias_force", "_bias_torque", "_bias_rot", "_bias_com", "_filtered")
+
+
+@dataclass
+class Checkpoint:
+    """The physics and controller state at one moment, to go back to (:func:`restore`)."""
+
+    data: mujoco.MjData
+    controller: dict[str, Any]
+    grip: tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def checkpoint(ctl: Controller) -> Checkpoint:
+    """The state of ``ctl`` and its physics now: the physics data, the controller's commands
+    and force-sensor bias, and the gripper servo (which ``grasp`` tunes in the model)::
+
+        cp = checkpoint(ctl); run_skills(ctl, skills); restore(ctl, cp)   # as if nothing ran
+    """
+    m, a = ctl.model, ctl.grip_act
+    return Checkpoint(copy.copy(ctl.data), {k: copy.deepcopy(getattr(ctl, k)) for k in _CONTROLLER_STATE},
+                      (m.actuator_gainprm[a].copy(), m.actuator_biasprm[a].copy(), m.actuator_forcerange[a].copy()))
+
+
+def restore(ctl: Controller, cp: Checkpoint) -> None:
+    """Put ``ctl`` and its physics back to the checkpoint ``cp``."""
+    m, a = ctl.model, ctl.grip_act
+    mujoco.mj_copyData(ctl.data, m, cp.data)
+    for k, v in cp.controller.items():
+        setattr(ctl, k, copy.deepcopy(v))
+    m.actuator_gainprm[a], m.actuator_biasprm[a], m.actuator_forcerange[a] = cp.grip
+
+
+def run_skills(ctl: Controller, skills: Iterable) -> tuple[bool, list[SkillResult]]:
+    """Run ``skills`` (:class:`~nrp.formats.program.Skill`) on ``ctl`` from its current state,
+    stopping at the first that fails; ``(all succeeded, results)``."""
+    results = []
+    for skill in skills:
+        results.append(execute_skill(ctl, skill))
+        if not results[-1].success:
+            return False, results
+    return True, results
