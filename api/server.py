@@ -608,7 +608,7 @@ def create_app(data_dir: str | Path | None = None, *, workers: int = 2, token: s
             return await _close_loop(state, body)
         parent = await _program(state, body.program, place="body.program")
         params = body.model_dump(include={"program", "objective", "iterations", "starts", "freeze", "lr", "seed",
-                                           "verify"})
+                                           "verify", "models"})
 
         def finish(output: dict[str, Any]) -> tuple[Any, dict | None]:
             summary = {k: output[k] for k in ("spi", "accepted", "reason", "verification")}

@@ -24,7 +24,9 @@ in ``kb/ontologies/nrp.ttl``):
    one state;
 2. *lag*: state changes less than ``lag`` apart are one event: a run of changes whose
    span is within ``lag`` is moved to its first time (the event's onset); a state that thereby lasts no
-   time is dropped (noise shorter than the tolerance).
+   time is dropped (noise shorter than the tolerance). The end of a grasp (a release) ends its
+   run: the changes after it (the hand leaving the object) are a later event, so the release
+   stays an action of its own however soon the hand leaves.
 
 Each effective state remembers the trace states it stands for (``sources``); the NEEM
 keeps the originals and links them (:mod:`nrp.synth.neem`). With
@@ -206,13 +208,19 @@ def bridge_states(states: list[State], tol: Tolerances, duration: float) -> list
     return sorted(result, key=lambda e: order[e.sources[0]])
 
 
-def _snap_map(times: list[float], lag: float) -> dict[float, float]:
+def _snap_map(times: list[float], lag: float, barriers: frozenset[float] = frozenset()) -> dict[float, float]:
     """Each time to the first of its run (the event's onset): runs of times whose span is
-    within ``lag``."""
+    within ``lag``. A time in ``barriers`` ends its run: what follows it is a later event.
+
+    >>> _snap_map([1.0, 1.03, 1.2, 1.25], 0.1) == {1.0: 1.0, 1.03: 1.0, 1.2: 1.2, 1.25: 1.2}
+    True
+    >>> _snap_map([1.0, 1.03, 1.06], 0.1, barriers=frozenset({1.03})) == {1.0: 1.0, 1.03: 1.0, 1.06: 1.06}
+    True
+    """
     out: dict[float, float] = {}
     run: list[float] = []
     for t in sorted(set(times)):
-        if run and t - run[0] > lag + 1e-9:
+        if run and (t - run[0] > lag + 1e-9 or run[-1] in barriers):
             out.update({x: run[0] for x in run})
             run = []
         run.append(t)
@@ -234,7 +242,8 @@ def effective_states(trace: Trace, tol: Tolerances) -> list[EffectiveState]:
     if tol.lag <= 0:
         return bridged
     inner = [t for e in bridged for t in (e.state.start, e.state.end) if t is not None and 0 < t < duration]
-    snap = _snap_map(inner, tol.lag)
+    releases = frozenset(e.state.end for e in bridged if e.state.type == "grasp" and e.state.end is not None)
+    snap = _snap_map(inner, tol.lag, releases)      # a release is an event of its own: the hand then leaves
     out = []
     for e in bridged:
         s = e.state

@@ -48,6 +48,12 @@ def traces(tmp_path_factory):
     return folder
 
 
+def nrp(*argv: str) -> subprocess.CompletedProcess:
+    """``nrp ARGV`` in a process of its own, as a user runs it (its --ray starts a Ray instance of its own)."""
+    return subprocess.run([sys.executable, "-m", "nrp.api.cli", *argv], capture_output=True, text=True, cwd=ROOT,
+                          timeout=1800)
+
+
 def programs(out: Path) -> dict[str, str]:
     return {p.parent.name: p.read_text() for p in sorted(out.glob("*/program.json"))}
 
@@ -122,13 +128,11 @@ def test_a_cluster_is_joined_by_its_address(tmp_path):
         subprocess.run([ray_bin, "stop", "--force"], capture_output=True, env=env, timeout=300)
 
 
-def test_eval_on_ray_rows_equal_the_local_ones_and_a_bad_demo_stops_nothing(cluster, traces, tmp_path, capsys,
-                                                                          clean_kb):
+def test_eval_on_ray_rows_equal_the_local_ones_and_a_bad_demo_stops_nothing(traces, tmp_path, clean_kb):
     """`nrp eval --ray`: one task per demonstration; a bad one is named after the others ran, the
     others are kept, and the rerun without it resumes from them; rows equal the in-process ones."""
     from dataclasses import asdict
 
-    from nrp.api.cli import main
     from nrp.sim.scene import load_scene
     from nrp.synth.evaluate import Checkpoint, evaluate_demo
 
@@ -137,14 +141,16 @@ def test_eval_on_ray_rows_equal_the_local_ones_and_a_bad_demo_stops_nothing(clus
     for name in PICKED[:2] + ["bad_supporter.json"]:
         shutil.copy(traces / name, folder / name)
     out = tmp_path / "eval"
-    assert main(["eval", str(folder), "--scene", "lab", "-o", str(out), "--ray"]) == 2
-    err = capsys.readouterr().err
+    failed = nrp("eval", str(folder), "--scene", "lab", "-o", str(out), "--ray")
+    assert failed.returncode == 2, failed.stderr
+    err = failed.stderr
     assert "1 of 3 demonstrations failed" in err and "bad_supporter.json" in err and "Shelf_9" in err
     (folder / "bad_supporter.json").unlink()
     kept = Checkpoint(out / "eval.partial.json", folder, {}).path.read_text()
     assert all(name in kept for name in PICKED[:2])
-    assert main(["eval", str(folder), "--scene", "lab", "-o", str(out), "--ray"]) == 0
-    assert "resuming: 2 of 2 demos done" in capsys.readouterr().out
+    again = nrp("eval", str(folder), "--scene", "lab", "-o", str(out), "--ray")
+    assert again.returncode == 0, again.stderr
+    assert "resuming: 2 of 2 demos done" in again.stdout
     remote = {row["demo"]: row for row in csv.DictReader((out / "eval.csv").open())}
     local = asdict(evaluate_demo(clean_kb, folder / PICKED[0], load_scene(clean_kb, "lab")))
     counts = ["demo", "variant", "scenario", "candidates", "considered", "grounded", "executions", "task_successes",
@@ -153,18 +159,18 @@ def test_eval_on_ray_rows_equal_the_local_ones_and_a_bad_demo_stops_nothing(clus
     assert remote[PICKED[0]]["failures"] == " | ".join(local["failures"])
 
 
-def test_shadow_collect_on_ray_gives_the_executions_of_one_process(cluster, tmp_path):
+def test_shadow_collect_on_ray_gives_the_executions_of_one_process(tmp_path):
     """`nrp shadow collect --scene lab --ray`: one Ray task per execution, the same executions
     (seeds, sampled values, outcomes, trajectories) as in this process."""
     import numpy as np
 
-    from nrp.api.cli import main
     from nrp.shadow.scene_runs import load_scene_executions
 
     program = str(ROOT / "tests" / "data" / "sim" / "lab_hang.json")
     argv = ["shadow", "collect", program, "--scene", "lab", "-n", "3", "--vary", "hang/thread"]
-    assert main(argv + ["-o", str(tmp_path / "local.npz")]) == 0
-    assert main(argv + ["-o", str(tmp_path / "ray.npz"), "--ray", "--workers", "2"]) == 0
+    for run in (nrp(*argv, "-o", str(tmp_path / "local.npz")),
+                nrp(*argv, "-o", str(tmp_path / "ray.npz"), "--ray", "--workers", "2")):
+        assert run.returncode == 0, run.stderr
     local, remote = (load_scene_executions(tmp_path / f"{n}.npz") for n in ("local", "ray"))
     assert [(r.seed, r.values, r.task_success) for r in remote] == [(r.seed, r.values, r.task_success) for r in local]
     for a, b in zip(local, remote):

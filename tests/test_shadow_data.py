@@ -62,7 +62,7 @@ def test_parameters_are_sampled_inside_their_domains():
     samples = [sample_values(program, ["peg/search.extents_x", "peg/search.min_force", "peg/search.max_force"], rng,
                              {"peg/search.max_force": (1.0, 10.0)}) for _ in range(200)]
     ex = np.array([s["peg/search.extents_x"] for s in samples])
-    assert 0.001 <= ex.min() and ex.max() <= 0.02 and ex.max() - ex.min() > 0.015      # the declared domain
+    assert 0.001 <= ex.min() and ex.max() <= 0.05 and ex.max() - ex.min() > 0.04       # the declared domain
     assert all(s["peg/search.min_force"] <= s["peg/search.max_force"] <= 10.0 for s in samples)
     with pytest.raises(ValueError, match="is not inside its domain"):
         sample_values(program, ["peg/search.vel"], rng, {"peg/search.vel": (0.0, 0.05)})

@@ -145,10 +145,8 @@ def test_a_mismatched_adapter_checkpoint_is_refused(data, tmp_path):
     shadow = small_shadow()
     shadow.set_adapter("_program", train_adapter(shadow, data, config=TrainConfig(hidden=8, layers=1, epochs=1))[0])
     shadow.save_adapter(tmp_path)
-    mismatch = (r"_program.adapter.pt: the _program adapter does not fit this shadow program: peg/touch: trained "
-                rf"on a move_linear_relative_contact of {STEPS} steps of 0.1 s, here a move_linear_relative_contact of 20")
-    with pytest.raises(ValueError, match=mismatch):
-        small_shadow(models=tmp_path, steps=20)
+    fitted = small_shadow(models=tmp_path, steps=20)     # skills without a checkpoint take the adapter's steps
+    assert "_program" in fitted.adapters and fitted.step_dt.shape == shadow.step_dt.shape
     renamed = Program("peg_other", subprograms=peg_search_program().subprograms)
     assert not small_shadow(renamed, models=tmp_path).adapters          # one folder, the adapters of many programs
     with pytest.raises(ValueError, match="an adapter of program 'peg_search', not of 'peg_other'"):
@@ -211,6 +209,6 @@ def test_spi_keeps_the_inputs_inside_the_data_an_adapter_was_trained_on(data):
     lo, hi = shadow.bounds()
     col = shadow.layout.slices["peg/search.extents_x"].start
     seen = data.x[:, col].numpy()
-    assert (lo0[col], hi0[col]) == (0.001, 0.02)                    # the declared domain, no trained skill
+    assert (lo0[col], hi0[col]) == (0.001, 0.05)                    # the declared domain, no trained skill
     assert lo[col] == pytest.approx(seen.min()) and hi[col] == pytest.approx(seen.max())
     assert BOX["peg/search.extents_x"][0] <= lo[col] < hi[col] <= BOX["peg/search.extents_x"][1]

@@ -172,6 +172,7 @@ def test_a_shadow_program_can_plan_its_move_to_point_with_the_planner(cell):
 
 
 def test_the_demonstration_factor_pulls_planned_motions_toward_the_hand_path(kb):
+    from nrp.formats.timeline import Tolerances
     from nrp.formats.trace_reader import read_trace
     from nrp.shadow.planned_motion import fit_ends, hand_paths
     from nrp.sim.scene import load_scene
@@ -180,7 +181,8 @@ def test_the_demonstration_factor_pulls_planned_motions_toward_the_hand_path(kb)
 
     demo = "examples/demos/place_healingsalve_00.json"
     scene = load_scene(kb, "lab")
-    program = synthesize(kb, read_demonstration(kb, demo), scene).program
+    # the recorder's states line up to the frame: read them as they are (no timing tolerance)
+    program = synthesize(kb, read_demonstration(kb, demo), scene, tolerances=Tolerances()).program
     paths = hand_paths(program, read_trace(demo))
     assert "placing/above" in paths and paths["placing/above"].shape[1] == 3 and len(paths["placing/above"]) > 20
     world = World(scene)

@@ -371,21 +371,25 @@ def test_the_workbench_page_walks_through_the_five_steps(server, api):
             page.keyboard.press("Enter")
             page.wait_for_selector("#spi-history .main-svg")
             status = page.locator("#spi-status").inner_text()
-            optimised = re.search(r"Optimised program (p-[0-9a-f]{32})", status).group(1)
-            assert api.get(f"/v1/jobs/{status.split('job ')[-1].rstrip(').')}").json()["params"]["models"] == trained
+            job = api.get("/v1/jobs", params={"limit": 1}).json()["jobs"][0]
+            assert job["kind"] == "optimize" and job["params"]["models"] == trained
             changed = page.locator("#spi-view table.grid").nth(1).locator("tbody tr").all_inner_texts()
             assert changed and all(r.startswith("insert_hole_onto_peg/search.") for r in changed), changed
+            stored = re.search(r"Optimised program (p-[0-9a-f]{32})", status)
+            # verified by executing both in the scene: stored, or refused with the reason shown (never silently)
+            assert stored or ("did worse than its input" in status and job["error"]["type"] == "refused"), status
             page.reload()                                     # the job and its result survive a reload
             page.wait_for_selector("#spi-history .main-svg")
-            assert optimised in page.locator("#spi-status").inner_text()
-            page.wait_for_timeout(500)
-            page.focus("#reexecute")
-            page.keyboard.press("Enter")
-            page.wait_for_selector("#cmp-force .main-svg")
-            compared = page.locator("#reexec-view").inner_text()
-            left, right = (page.locator("#reexec-view table.grid").nth(i).bounding_box() for i in (0, 1))
-            assert left["x"] + left["width"] <= right["x"], (left, right)     # before and after side by side, apart
-            assert "before" in compared and "after" in compared and "insert_hole_onto_peg/search" in compared
+            assert (stored.group(1) if stored else "did worse") in page.locator("#spi-status").inner_text()
+            if stored:
+                page.wait_for_timeout(500)
+                page.focus("#reexecute")
+                page.keyboard.press("Enter")
+                page.wait_for_selector("#cmp-force .main-svg")
+                compared = page.locator("#reexec-view").inner_text()
+                left, right = (page.locator("#reexec-view table.grid").nth(i).bounding_box() for i in (0, 1))
+                assert left["x"] + left["width"] <= right["x"], (left, right)     # before and after side by side
+                assert "before" in compared and "after" in compared and "insert_hole_onto_peg/search" in compared
             page.screenshot(path=str(SHOTS / "5-optimise.png"), full_page=True)
 
             # --- an uploaded demonstration that no task sequence explains: the failing condition per task type

@@ -363,11 +363,11 @@ function request() {
     const value = (k) => Number(section.querySelector(`#spi-${k}`).value);
     return { program: state.program, freeze: all.filter((p) => !chosen.includes(p)),
       objective: weights.map(([k, w]) => (w === 1 ? k : `${w}*${k}`)).join("+") || "fail",
-      iterations: value("iterations"), starts: value("starts"), lr: value("lr"), seed: value("seed"), models };
+      iterations: value("iterations"), starts: value("starts"), lr: value("lr"), seed: value("seed"), models, verify: 3 };
   }
   const critical = section.querySelector("#critical-skill").value;
   return { program: state.program, freeze: all.filter((p) => p !== critical), objective: section.querySelector("#objective").value,
-    iterations: 100, starts: 8, lr: 0.01, seed: 0, models };
+    iterations: 100, starts: 8, lr: 0.01, seed: 0, models, verify: 3 };
 }
 
 async function startOptimisation() {
@@ -392,11 +392,14 @@ async function followOptimisation(jobId) {
   try {
     const job = await followJob(jobId, (j) => bar.update(j), signal);
     if (!job) return;
-    if (job.state !== "done") {
+    const refused = job.state === "failed" && job.error && job.error.type === "refused" && job.result && job.result.spi;
+    if (job.state !== "done" && !refused) {
       clear(status, message("error", `The optimisation ${job.state}: ${job.error ? job.error.message : job.message}`));
       return;
     }
-    clear(status, message("ok", `Optimised program ${job.result.program} stored (job ${jobId}).`));
+    clear(status, refused
+      ? message("error", `Executed in the scene, the optimised program did worse than its input, so it was not stored: ${job.error.message}`)
+      : message("ok", `Optimised program ${job.result.program} stored (job ${jobId}).`));
     spiResult(view, job);
   } catch (e) {
     clear(status, errorMessage(e, "optimisation"));
@@ -433,7 +436,8 @@ function spiResult(view, job) {
     el("div", { class: "two" }, el("div", { id: "spi-predicted-z" }), el("div", { id: "spi-predicted-f" })),
     el("h4", {}, "Before and after, executed in the scene"),
     el("p", { class: "hint" }, "The prediction is only as good as the shadow skills: execute both programs in the physics to check."),
-    el("button", { type: "button", id: "reexecute", onclick: () => reexecute(job) }, "Execute both"),
+    job.result.program ? el("button", { type: "button", id: "reexecute", onclick: () => reexecute(job) }, "Execute both")
+      : message("info", "Not stored: nrp executed both on 3 seeded worlds of the scene (see above)."),
     el("div", { id: "reexec-view" }));
   plot(document.getElementById("spi-history"), [{ type: "scatter", mode: "lines", name: "best objective",
     x: spi.history.map((_, i) => i), y: spi.history, line: { color: color(0) },
