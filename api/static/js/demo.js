@@ -38,12 +38,28 @@ export function mount(node) {
     status,
     el("div", { id: "demo-view" }));
   upload.addEventListener("change", () => upload.files[0] && uploadFile(upload.files[0]));
-  api("/v1/examples").then(({ examples: list }) => {
-    clear(examples, list.map((e) => el("option", { value: e.name }, `${e.name}${e.group === "special" ? " (special)" : ""}`)));
-    const preferred = list.find((e) => e.name === "hang_healingsalve_00");
-    if (preferred) examples.value = preferred.name;
-  }).catch((e) => status.append(errorMessage(e, "bundled demonstrations")));
+  loadExamples(examples, status);
   refreshStored();
+}
+
+// The bundled demonstrations into the select; a failed answer (the service still starting, a
+// dropped connection) is asked again a few times before the error is shown.
+async function loadExamples(examples, status, attempts = 5) {
+  for (let attempt = 1; ; attempt++) {
+    try {
+      const { examples: list } = await api("/v1/examples");
+      clear(examples, list.map((e) => el("option", { value: e.name }, `${e.name}${e.group === "special" ? " (special)" : ""}`)));
+      const preferred = list.find((e) => e.name === "hang_healingsalve_00");
+      if (preferred) examples.value = preferred.name;
+      return;
+    } catch (e) {
+      if (attempt >= attempts || (e.status && e.status < 500 && e.status !== 429)) {
+        status.append(errorMessage(e, "bundled demonstrations"));
+        return;
+      }
+      await new Promise((resolve) => setTimeout(resolve, 1000 * attempt));
+    }
+  }
 }
 
 async function refreshStored() {
