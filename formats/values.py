@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import math
 import numbers
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -117,30 +117,30 @@ def _vector3(value: Any, unit: str) -> tuple[float, ...]:
     return _floats(value, 3, "a vector3 [x, y, z]")
 
 
-def _path(value: Any, unit: str) -> tuple[tuple[float, ...], ...]:
+def _sequence(value: Any, unit: str, *, expected: str, unit_rule: str, want: str,
+              item: Callable[[Any], tuple[float, ...]]) -> tuple[tuple[float, ...], ...]:
+    """At least 2 items in ``want`` units, each read by ``item`` (errors name its index)."""
     items = None if isinstance(value, (str, bytes)) or not isinstance(value, Iterable) else list(value)
     if items is None or len(items) < 2:
-        raise ProgramError("", f"expected a path: at least 2 joint waypoints of 6 numbers, got {show(value)}")
-    if unit != "rad":
-        raise ProgramError("", f"a path's joint positions are in 'rad', got unit {unit!r}")
-    waypoints = []
-    for index, item in enumerate(items):
+        raise ProgramError("", f"expected {expected}, got {show(value)}")
+    if unit != want:
+        raise ProgramError("", f"{unit_rule} {want!r}, got unit {unit!r}")
+    out = []
+    for index, entry in enumerate(items):
         with at(f"[{index}]"):
-            waypoints.append(_floats(item, 6, "a joint waypoint [q1, ..., q6]"))
-    return tuple(waypoints)
+            out.append(item(entry))
+    return tuple(out)
+
+
+def _path(value: Any, unit: str) -> tuple[tuple[float, ...], ...]:
+    return _sequence(value, unit, expected="a path: at least 2 joint waypoints of 6 numbers",
+                     unit_rule="a path's joint positions are in", want="rad",
+                     item=lambda v: _floats(v, 6, "a joint waypoint [q1, ..., q6]"))
 
 
 def _poses(value: Any, unit: str) -> tuple[tuple[float, ...], ...]:
-    items = None if isinstance(value, (str, bytes)) or not isinstance(value, Iterable) else list(value)
-    if items is None or len(items) < 2:
-        raise ProgramError("", f"expected poses: at least 2 poses of 7 numbers, got {show(value)}")
-    if unit != "m":
-        raise ProgramError("", f"a path of poses is in 'm', got unit {unit!r}")
-    poses = []
-    for index, item in enumerate(items):
-        with at(f"[{index}]"):
-            poses.append(_pose(item, unit))
-    return tuple(poses)
+    return _sequence(value, unit, expected="poses: at least 2 poses of 7 numbers", unit_rule="a path of poses is in",
+                     want="m", item=lambda v: _pose(v, unit))
 
 
 def _scalar(value: Any, unit: str) -> float:
