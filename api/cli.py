@@ -470,6 +470,17 @@ def _boxes(items: Sequence[str]) -> dict[str, tuple[float, float]]:
     return boxes
 
 
+def _resumed(checkpoint, n: int) -> dict:
+    """The executions a :class:`nrp.shadow.collect.Checkpoint` kept of ``n`` (said when any)."""
+    try:
+        done = checkpoint.load()
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if done:
+        print(f"resuming: {len(done)} of {n} executions done in {checkpoint.folder}")
+    return done
+
+
 def cmd_shadow_collect(args: argparse.Namespace) -> int:
     """``nrp shadow collect``: executions are saved as they finish in ``OUTPUT.partial/``
     (:class:`nrp.shadow.collect.Checkpoint`); after Ctrl-C the same command resumes from there.
@@ -498,12 +509,7 @@ def cmd_shadow_collect(args: argparse.Namespace) -> int:
     checkpoint = Checkpoint(out.with_name(out.name + ".partial"), {
         "program": program.to_json(), "n": args.n, "seed": args.seed, "vary": vary, "box": box,
         "hole_mean": list(holes.mean), "hole_sigma": list(holes.sigma)}, program)
-    try:
-        done = checkpoint.load()
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    if done:
-        print(f"resuming: {len(done)} of {args.n} executions done in {checkpoint.folder}")
+    done = _resumed(checkpoint, args.n)
     bar, advance = _progress_bar("executions", args.n)
     try:
         with bar:
@@ -569,12 +575,7 @@ def _collect_in_scene(args: argparse.Namespace) -> int:
                     "program": program.to_json(), "scene": args.scene, "n": n, "seed": args.seed, "stream": stream,
                     "vary": vary, "box": box, "variation": variation.to_json()}, program,
                     save=lambda p, runs: save_scene_executions(p, runs, program), load=load_scene_executions)
-                try:
-                    done = checkpoint.load()
-                except ValueError as exc:
-                    raise UsageError(str(exc)) from None
-                if done:
-                    print(f"resuming: {len(done)} of {n} executions done in {checkpoint.folder}")
+                done = _resumed(checkpoint, n)
                 bar, advance = _progress_bar("executions" if stream == 0 else "held-out executions", n)
                 try:
                     with bar:
