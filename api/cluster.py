@@ -108,7 +108,6 @@ class _Task:
     kwargs: dict[str, Any]
     future: Future = field(default_factory=Future)
     attempts: int = 0
-    state: str = "queued"
 
 
 class RayPool:
@@ -205,7 +204,6 @@ class RayPool:
             while pending and not self._idle.empty():     # start tasks on idle actors
                 task, i = pending.pop(0), self._idle.get()
                 task.attempts += 1
-                task.state = "running"
                 self._running[self._actors[i].run.remote(task.func, task.kwargs)] = (task, i)
             if not self._running:
                 continue
@@ -220,24 +218,19 @@ class RayPool:
                         ray.exceptions.NodeDiedError) as exc:
                     self._replace(i)
                     if task.attempts <= self.retries:
-                        task.state = "queued"
                         pending.insert(0, task)          # run again, first
                     else:
-                        task.state = "failed"
                         task.future.set_exception(WorkerCrashed(
                             f"the Ray worker running the task died {task.attempts} times: {exc}"))
                     continue
                 except Exception as exc:                 # e.g. the result could not be unpickled
                     self._idle.put(i)
-                    task.state = "failed"
                     task.future.set_exception(TaskFailed(type(exc).__name__, str(exc)))
                     continue
                 self._idle.put(i)
                 if message[0] == "done":
-                    task.state = "done"
                     task.future.set_result(message[1])
                 else:
-                    task.state = "failed"
                     task.future.set_exception(TaskFailed(*message[1:]))
 
     def _replace(self, i: int) -> None:
