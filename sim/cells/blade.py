@@ -67,27 +67,24 @@ class Defect:
     length: float = 0.0
     angle: float = 0.0
 
+    def _r2(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Squared distance (m²) of world ``x``, ``y`` from the defect: from its centre, or for a
+        scratch from the segment of ``length`` along ``angle``."""
+        dx, dy = x - self.center[0], y - self.center[1]
+        if self.kind != "scratch":
+            return dx ** 2 + dy ** 2
+        c, s = math.cos(self.angle), math.sin(self.angle)
+        along, across = dx * c + dy * s, -dx * s + dy * c
+        along = np.maximum(np.abs(along) - self.length / 2, 0.0)
+        return along ** 2 + across ** 2
+
     def offset(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Height change (m, negative into the surface for a dent) at world ``x``, ``y``."""
-        dx, dy = x - self.center[0], y - self.center[1]
-        if self.kind == "scratch":
-            c, s = math.cos(self.angle), math.sin(self.angle)
-            along, across = dx * c + dy * s, -dx * s + dy * c
-            along = np.maximum(np.abs(along) - self.length / 2, 0.0)
-            r2 = along ** 2 + across ** 2
-        else:
-            r2 = dx ** 2 + dy ** 2
-        return -self.depth * np.exp(-r2 / (2 * (self.radius / 2) ** 2))
+        return -self.depth * np.exp(-self._r2(x, y) / (2 * (self.radius / 2) ** 2))
 
     def contains(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Whether world ``x``, ``y`` lie in the defect's region (within its radius)."""
-        dx, dy = x - self.center[0], y - self.center[1]
-        if self.kind == "scratch":
-            c, s = math.cos(self.angle), math.sin(self.angle)
-            along, across = dx * c + dy * s, -dx * s + dy * c
-            along = np.maximum(np.abs(along) - self.length / 2, 0.0)
-            return along ** 2 + across ** 2 <= self.radius ** 2
-        return dx ** 2 + dy ** 2 <= self.radius ** 2
+        return self._r2(x, y) <= self.radius ** 2
 
 
 class BladeSurface:
