@@ -3,9 +3,8 @@
     MUJOCO_GL=osmesa .venv/bin/python bench/lifelong.py [--out out/lifelong] [--envs 40] [--per-env 16]
         [--executions 150] [--seeds 3] [--refit-every 5] [--eval 60] [--targets 3] [--sizes 32,64,128]
 
-(designed for under 60 min on 2 cores -- an estimate from the reduced run, not measured end to end;
-``--quick``, 24 x 12 source executions, 80 executions x 3 seeds, 2 targets, took about 17 min with
-the 2 cores shared at load 8.)
+(the defaults: 45 min wall on the 2 cores shared at load 11-14, 16 min of CPU; ``--quick``, 24 x 12
+source executions, 80 executions x 3 seeds, 2 targets, about 17 min at load 8.)
 A grasped peg touches a plate 5 mm above the nominal hole -- straight down or diagonally, the
 touch's ``direction`` shifting where it lands by up to 5 mm -- then searches with a spiral. The
 hole follows :class:`nrp.shadow.lifelong.DriftProcess`: a constant drift plus jumps (probability

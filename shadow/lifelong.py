@@ -265,6 +265,9 @@ class LoopSettings:
 
     ``buffer`` the ring buffer's size; ``min_buffer`` executions before the first finetuning;
     ``refit_every`` executions between finetunings (1: after every execution, as in the seed);
+    ``refit_on_failure`` also finetune and re-optimise right after a failed execution (off by
+    default: in bench/lifelong.py's full run it did not lower the failure rate, 0.105 against
+    0.102 over 3 seeds, for about twice the refits);
     ``refits`` how many refits at most (``None``: forever; 1 is "SPI optimised once");
     ``vary`` the parameters SPI may change (the others are frozen); ``scatter`` the exploration:
     each execution's parameters are the optimum plus Gaussian noise of that share of the box
@@ -278,6 +281,7 @@ class LoopSettings:
     buffer: int = 64
     min_buffer: int = 32
     refit_every: int = 5
+    refit_on_failure: bool = False
     refits: int | None = None
     vary: tuple[str, ...] = tuple(BOX)
     scatter: float = 0.03
@@ -299,6 +303,8 @@ class LoopSettings:
         for name in ("buffer", "min_buffer", "refit_every", "epochs", "iterations", "starts"):
             if not isinstance(getattr(out, name), int) or getattr(out, name) < 1:
                 raise InputError(f"settings.{name}", f"expected an integer >= 1, got {getattr(out, name)!r}")
+        if not isinstance(out.refit_on_failure, bool):
+            raise InputError("settings.refit_on_failure", f"expected true or false, got {out.refit_on_failure!r}")
         if out.min_buffer > out.buffer:
             raise InputError("settings.min_buffer", f"{out.min_buffer} exceeds the buffer size {out.buffer}")
         if not (0 <= out.scatter <= 0.5) or not out.lr > 0 or not out.spi_lr > 0:
@@ -413,12 +419,16 @@ class LifelongLoop:
         return self._pretrained
 
     def due(self) -> bool:
-        """Whether the next :meth:`record` finetunes and re-optimises."""
-        s, n = self.settings, len(self.buffer)
-        if n < s.min_buffer or (s.refits is not None and len(self.state["refits"]) >= s.refits):
+        """Whether the next :meth:`record` finetunes and re-optimises whatever its outcome (with
+        ``refit_on_failure`` a failed execution also does)."""
+        if not self._may_refit():
             return False
         last = self.state["last_refit"]
-        return last is None or self.executions - last >= s.refit_every
+        return last is None or self.executions - last >= self.settings.refit_every
+
+    def _may_refit(self) -> bool:
+        s = self.settings
+        return len(self.buffer) >= s.min_buffer and (s.refits is None or len(self.state["refits"]) < s.refits)
 
     def record(self, run: Execution) -> Record:
         """Add execution ``run`` (of the program with :meth:`next_values`' parameters) to the
@@ -428,7 +438,7 @@ class LifelongLoop:
         self.state["executions"] = index + 1
         self._save()
         rec = Record(index, task_success(run), run.duration, dict(run.values))
-        if self.due():
+        if self.due() or (self.settings.refit_on_failure and not rec.success and self._may_refit()):
             rec.refit = self.refit()
         return rec
 

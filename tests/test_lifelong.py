@@ -124,6 +124,30 @@ def test_the_loop_refits_on_its_buffer_and_continues_after_a_restart(pretrained,
     assert sum(bool(r.refit) for r in run_loop(once, run, 8)) == 1          # "SPI optimised once"
 
 
+def test_a_failed_execution_is_refitted_on_at_once(pretrained, cell, tmp_path):
+    """With ``refit_on_failure`` a failure is learned from before the next execution,
+    not ``refit_every`` executions later; successes keep the schedule."""
+    program = lifelong_program()
+    near, far = np.array([0.001, 0.0]), np.array([0.009, 0.0])       # inside / outside the 5 mm spiral
+
+    def run(p, k):
+        hole = far if k in (5, 7) else near
+        results = execute(cell, p, hole)
+        return Execution({}, hole, results, complete=len(results) == 2)
+
+    settings = LoopSettings(**{**QUICK.__dict__, "refit_every": 10, "refit_on_failure": True, "scatter": 0.0})
+    loop = LifelongLoop.create(tmp_path / "loop", program, pretrained, settings)
+    records = run_loop(loop, run, 9)
+    assert [r.success for r in records][4:8] == [True, False, True, False]
+    assert [bool(r.refit) for r in records] == [False, False, False, True, False, True, False, True, False]
+    assert loop.state["last_refit"] == 8
+    schedule = LifelongLoop.create(tmp_path / "schedule", program, pretrained,
+                                   LoopSettings(**{**settings.__dict__, "refit_on_failure": False}))
+    assert [i for i, r in enumerate(run_loop(schedule, run, 9)) if r.refit] == [3]
+    with pytest.raises(InputError, match="settings.refit_on_failure"):
+        LoopSettings.from_json({"refit_on_failure": "yes"})
+
+
 def test_posted_executions_are_read_back_and_bad_ones_name_the_place(source):
     program = lifelong_program()
     data = execution_to_json(source[0])
