@@ -18,9 +18,9 @@ import mujoco
 import numpy as np
 import torch
 
+from nrp.shadow.kinematics import Kinematics
 from nrp.sim import robot as R
 from nrp.sim.geometry import cylinder_spheres, pose_to_matrix
-from nrp.sim.kinematics import Kinematics
 
 __all__ = ["DOF", "ArmModel", "ArmState"]
 

@@ -27,15 +27,15 @@ from typing import Callable
 import torch
 from torch import Tensor
 
+from nrp.shadow.rotations import quaternion_angle
 from nrp.shadow.tensors import EOS, FORCE, GRIPPER, POS, QUAT, SUCCESS, WIDTH, WRENCH
-from nrp.sim.rotations import quaternion_angle
 
 __all__ = ["OBJECTIVES", "Objective", "parse_objective", "quaternion_distance"]
 
 
 def quaternion_distance(q1: Tensor, q2: Tensor) -> Tensor:
     """Eq. 3.8, ``acos(2 <q1, q2>^2 - 1)`` of (..., 4) unit quaternions, computed as
-    :func:`nrp.sim.rotations.quaternion_angle` does (exactly 0 for equal rotations, finite gradients)::
+    :func:`nrp.shadow.rotations.quaternion_angle` does (exactly 0 for equal rotations, finite gradients)::
 
         quaternion_distance(theta[:, 1:, QUAT], theta[:, :-1, QUAT])     # (B, L-1) rad
     """

@@ -37,11 +37,11 @@ import torch
 from nrp.formats.timeline import timeline
 from nrp.formats.trajectories import COLUMNS
 from nrp.shadow.arm import ArmModel, _geom_spheres
+from nrp.shadow.kinematics import matrix_to_pose7
 from nrp.shadow.planner import Planner, PlannerConfig, PlanResult, interpolate, sample, straight_line
 from nrp.shadow.sdf import SignedDistanceField, scene_sdf
 from nrp.sim import robot as R
 from nrp.sim.control import Controller
-from nrp.sim.kinematics import matrix_to_pose7
 from nrp.sim.skills import execute_skill
 
 __all__ = ["MotionPlan", "PlannedMotion", "PlannedMotionOutput", "fit_ends", "hand_paths", "held_spheres",

@@ -66,8 +66,8 @@ from typing import NamedTuple
 import torch
 
 from nrp.shadow.arm import DOF, ArmModel
+from nrp.shadow.kinematics import one_thread
 from nrp.shadow.sdf import SignedDistanceField
-from nrp.sim.kinematics import one_thread
 
 __all__ = ["FactorErrors", "PlanResult", "Planner", "PlannerConfig",
            "interpolate", "retarget", "sample", "solve_block_tridiagonal", "straight_line", "to_matrix"]

@@ -10,7 +10,7 @@ Primitive planners (all batched over ``B``, differentiable in their tensor argum
   length, and :func:`along` to resample any sampled path at arc-length positions;
 * :func:`linear` (straight line + slerp), :func:`circular` (arc about an axis) and
   :func:`joint_space` (joint interpolation through the differentiable FK of
-  :class:`nrp.sim.kinematics.Kinematics`).
+  :class:`nrp.shadow.kinematics.Kinematics`).
 
 :data:`PRIORS` maps each skill type of :data:`nrp.formats.skill_types.SKILL_TYPES` to its prior
 ``prior(params, start, steps, dt) -> (B, L, 22)``: ``params`` maps parameter names to
@@ -34,9 +34,9 @@ from typing import Callable, Mapping
 import torch
 from torch import Tensor
 
+from nrp.shadow.kinematics import matrix_to_pose7, pose7_to_matrix, shared_kinematics
+from nrp.shadow.rotations import quaternion_angle, sinc
 from nrp.shadow.tensors import GRIPPER, JOINTS, POS, QUAT, WIDTH
-from nrp.sim.kinematics import matrix_to_pose7, pose7_to_matrix, shared_kinematics
-from nrp.sim.rotations import quaternion_angle, sinc
 
 __all__ = ["PRIORS", "ROT_LENGTH", "along", "archimedean_spiral", "assemble", "circular", "joint_space", "linear",
            "mount_of", "quat_mul", "quat_rotate", "slerp", "trapezoid_progress"]
@@ -77,7 +77,7 @@ def slerp(q0: Tensor, q1: Tensor, u: Tensor) -> Tensor:
     """Spherical interpolation from ``q0`` (B, 4) to ``q1`` (B, 4) at fractions ``u`` (B, L): (B, L, 4).
 
     The angle between the quaternions is ``2 atan2(|q1 - q0|, |q1 + q0|)`` (no ``acos``) and the
-    weights ``sin(a phi) / sin(phi) = a sinc(a phi) / sinc(phi)`` (:func:`nrp.sim.rotations.sinc`), so
+    weights ``sin(a phi) / sin(phi) = a sinc(a phi) / sinc(phi)`` (:func:`nrp.shadow.rotations.sinc`), so
     values and gradients are exact and finite for equal quaternions too::
 
         q = slerp(q0, q1, torch.linspace(0, 1, 5)[None])        # (1, 5, 4), q[:, 0] = q0, q[:, -1] = q1

@@ -36,9 +36,9 @@ import torch
 
 from nrp.formats.program import Program, diff
 from nrp.formats.program_text import to_text
+from nrp.shadow.kinematics import one_thread
 from nrp.shadow.objectives import Objective, parse_objective
 from nrp.shadow.program import ShadowProgram, default_models_dir
-from nrp.sim.kinematics import one_thread
 
 __all__ = ["ONE_THREAD_STARTS", "SPIResult", "invert", "optimize", "prune"]
 

@@ -33,9 +33,9 @@ from typing import Callable
 
 import torch
 
+from nrp.shadow.kinematics import one_thread
 from nrp.shadow.planned_motion import plan_program
 from nrp.shadow.planner import FactorErrors, Planner, PlannerConfig, PlanResult, retarget, straight_line
-from nrp.sim.kinematics import one_thread
 
 __all__ = ["SPIDPResult", "motion_constraint_cost", "optimize_trajectories", "spi_dp"]
 

@@ -46,10 +46,10 @@ import torch
 
 from nrp.shadow.adapters import Adaptation, MinMax, NeuralAdapter, trajectory_loss
 from nrp.shadow.datasets import ProgramDataset, SkillDataset
+from nrp.shadow.kinematics import torch_threads
 from nrp.shadow.program import PROGRAM, ShadowProgram
 from nrp.shadow.skills import ShadowSkill
 from nrp.shadow.tensors import EOS, POS, STATE, SUCCESS
-from nrp.sim.kinematics import torch_threads
 
 __all__ = ["TrainConfig", "adapter_priors", "evaluate", "evaluate_adapter", "finetune_adapter", "precompute_priors",
            "train_adapter", "train_skill"]

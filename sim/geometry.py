@@ -15,7 +15,7 @@ everywhere in nrp's formats); a bare *quaternion* here is MuJoCo's ``[w, x, y, z
 >>> round(quat_angle(q, quat_mul(q, axis_angle_quat([1, 0, 0], 0.3))), 6)
 0.3
 
-Differentiable (torch) rotations are :mod:`nrp.sim.rotations`.
+Differentiable (torch) rotations are :mod:`nrp.shadow.rotations`.
 """
 
 from __future__ import annotations

@@ -1,16 +1,13 @@
-"""Batched UR5e kinematics (FK, Jacobian, multi-seed IK) with pytorch-kinematics.
+"""Batched UR5e kinematics in numpy: FK, geometric Jacobian, multi-seed IK.
 
-The pytorch-kinematics chain is built from the very model the simulator
-uses (:func:`nrp.sim.robot.robot_spec`: the UR5e of ``sim/robots/ur5e.xml`` with
-the gripper of ``sim/robots/gripper_2f85.xml``, compiled by MuJoCo), so the
-geometry has one source of truth.  :func:`chain_from_mjmodel` does what
-``pk.build_chain_from_mjcf`` does, in float64 (see there why).
-
-Performance note: on a busy 2-core CPU torch's intra-op thread pool makes
-these small batched ops 10-100x slower (a batch of eight 6x6 solves: 1.3 ms
-with 2 threads while the other core is busy, 18 us with one).  FK, Jacobian
-and IK therefore run single-threaded for batches of up to
-:data:`SMALL_BATCH` rows (:func:`one_thread`), whatever the process setting.
+The serial chain is read from the very model the simulator uses
+(:func:`nrp.sim.robot.robot_spec`: the UR5e of ``sim/robots/ur5e.xml`` with the gripper of
+``sim/robots/gripper_2f85.xml``, compiled by MuJoCo), so the geometry has one source of
+truth: :class:`Chain` folds the fixed body and site offsets between the six hinge joints
+into seven constant transforms, and the FK of a batch is six Rodrigues rotations composed
+with them (float64). No torch: grounding, the physics' skills and the scene builder use
+this; the differentiable (torch) FK of the shadow skills and the planner is
+:mod:`nrp.shadow.kinematics`, whose IK is this one.
 
 Conventions
 -----------
@@ -34,65 +31,52 @@ targets still unsolved are re-sampled every ``restart_every`` iterations
 (keeping the best).  Among the seeds that reach the tolerances the one
 closest to the reference ``q0`` (after shifting revolute joints by multiples
 of 2 pi inside the limits) is chosen and polished with a few Newton steps.
-Measured on random reachable targets (8 seeds): 100 % success (3072/3072),
-errors < 1e-11 m; pytorch-kinematics' ``PseudoInverseIK`` (``method="pk"``,
-kept for comparison, see ``bench/kinematics.py``) reached 99.87 % and was
-several times slower because it iterates the whole batch.
+Measured on random reachable targets (8 seeds): 100 % success, errors < 1e-11 m
+(``bench/kinematics.py``, which also compares pytorch-kinematics' ``PseudoInverseIK``).
+The random start configurations come from :class:`UniformStream`, the stream of
+``torch.rand`` with a seeded CPU generator, which this IK drew from when it ran in torch:
+the same seeds, so the same answers (tests/test_kinematics.py checks both).
+
+    kin = shared_kinematics()
+    T = kin.fk(q)                          # (B, 4, 4) TCP poses of q (B, 6)
+    res = kin.ik(T, seeds=8, q0=q_near)    # IKResult: q (B, 6), success (B,), errors
 """
 from __future__ import annotations
 
-import contextlib
 import functools
 import math
-from typing import Callable, Iterator, NamedTuple, Optional, TypeVar
+from typing import NamedTuple, Optional
 
 import mujoco
 import numpy as np
-import pytorch_kinematics as pk
-import torch
-from pytorch_kinematics.transforms import rotation_conversions as rc
 
 from nrp.sim import robot as R
-from nrp.sim.rotations import matrix_to_quaternion, matrix_to_rotvec
+from nrp.sim.geometry import pose_to_matrix
 
-__all__ = ["IKResult", "Kinematics", "shared_kinematics", "one_thread", "pose7_to_matrix", "matrix_to_pose7", "pose_error"]
+__all__ = ["Chain", "IKResult", "Kinematics", "UniformStream", "pose_error", "shared_kinematics"]
 
-#: Batches of up to this many rows run on one torch thread (see the module docs).
-SMALL_BATCH = 512
-
-_F = TypeVar("_F", bound=Callable)
+_EYE3 = np.eye(3)
 
 
-@contextlib.contextmanager
-def torch_threads(n: int) -> Iterator[None]:
-    """Run torch on ``n`` intra-op threads inside the block, then restore the setting."""
-    before = torch.get_num_threads()
-    if n == before:
-        yield
-        return
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
+class UniformStream:
+    """Uniform doubles in [0, 1) from MT19937 seeded with ``init_genrand(seed)``, each from 53
+    bits of two consecutive 32-bit outputs (high word first): the stream of
+    ``torch.rand(..., dtype=torch.float64, generator=torch.Generator().manual_seed(seed))``.
 
+    >>> UniformStream(0).random((1, 3)).round(6).tolist()
+    [[0.970053, 0.70782, 0.459383]]
+    """
 
-def one_thread() -> contextlib.AbstractContextManager[None]:
-    """:func:`torch_threads` (1): small batches of small operations run faster without the thread pool."""
-    return torch_threads(1)
+    def __init__(self, seed: int = 0):
+        self._bits = np.random.MT19937(0)
+        self._bits.state = np.random.RandomState(int(seed)).get_state(legacy=False)
 
-
-def _small_batches_on_one_thread(method: _F) -> _F:
-    """Decorator: call ``method(self, x, ...)`` under :func:`one_thread` when ``x`` has at
-    most :data:`SMALL_BATCH` rows (a single pose or configuration counts as one)."""
-    @functools.wraps(method)
-    def wrapper(self, x, *args, **kwargs):
-        rows = int(np.prod(np.shape(x)[:-2 if np.ndim(x) >= 2 and np.shape(x)[-2:] == (4, 4) else -1]))
-        if rows > SMALL_BATCH:
-            return method(self, x, *args, **kwargs)
-        with one_thread():
-            return method(self, x, *args, **kwargs)
-    return wrapper  # type: ignore[return-value]
+    def random(self, shape: int | tuple[int, ...]) -> np.ndarray:
+        """An array of ``shape`` of the next uniform doubles (row-major order)."""
+        n = int(np.prod(shape))
+        words = self._bits.random_raw(2 * n).reshape(n, 2)
+        bits = ((words[:, 0] << np.uint64(32)) | words[:, 1]) & np.uint64((1 << 53) - 1)
+        return (bits.astype(np.float64) * (1.0 / (1 << 53))).reshape(shape)
 
 
 class IKResult(NamedTuple):
@@ -104,208 +88,218 @@ class IKResult(NamedTuple):
     rot_err: (B,)   rotation error angle (rad)
     """
 
-    q: torch.Tensor
-    success: torch.Tensor
-    pos_err: torch.Tensor
-    rot_err: torch.Tensor
+    q: np.ndarray
+    success: np.ndarray
+    pos_err: np.ndarray
+    rot_err: np.ndarray
 
 
-# ---------------------------------------------------------------- pose utils
-def pose7_to_matrix(pose: torch.Tensor) -> torch.Tensor:
-    """(B, 7) ``[x, y, z, qx, qy, qz, qw]`` -> (B, 4, 4)."""
-    pose = torch.as_tensor(pose)
-    quat_wxyz = rc.xyzw_to_wxyz(pose[..., 3:7])
-    quat_wxyz = quat_wxyz / quat_wxyz.norm(dim=-1, keepdim=True)
-    T = torch.zeros(pose.shape[:-1] + (4, 4), dtype=pose.dtype, device=pose.device)
-    T[..., :3, :3] = rc.quaternion_to_matrix(quat_wxyz)
-    T[..., :3, 3] = pose[..., :3]
-    T[..., 3, 3] = 1.0
-    return T
+# ---------------------------------------------------------------- pose error
+def _rotvec(Rm: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations -> (N, 3) rotation vectors (angle in [0, pi]): Shepperd's quaternion
+    (the largest of the four ``4 q_i^2`` chosen, ``w >= 0``), then ``2 atan2(|v|, w) v / |v|``
+    with its series where ``|v| << w``."""
+    m00, m01, m02 = Rm[:, 0, 0], Rm[:, 0, 1], Rm[:, 0, 2]
+    m10, m11, m12 = Rm[:, 1, 0], Rm[:, 1, 1], Rm[:, 1, 2]
+    m20, m21, m22 = Rm[:, 2, 0], Rm[:, 2, 1], Rm[:, 2, 2]
+    t = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
+    a, b, c = m21 - m12, m02 - m20, m10 - m01          # row i of this (N, 4, 4) is 4 q_i q
+    d, e, f = m10 + m01, m02 + m20, m12 + m21
+    rows = np.stack([np.stack([t[:, 0], a, b, c], -1), np.stack([a, t[:, 1], d, e], -1),
+                     np.stack([b, d, t[:, 2], f], -1), np.stack([c, e, f, t[:, 3]], -1)], -2)
+    best = np.argmax(t, axis=-1)
+    n = np.arange(len(t))
+    q = rows[n, best] / (2 * np.sqrt(t[n, best]))[:, None]
+    q = np.where(q[:, :1] < 0, -q, q)
+    w, v = q[:, :1], q[:, 1:]
+    s2 = (v * v).sum(-1, keepdims=True)
+    small = s2 < (1e-4 * w) ** 2                           # atan(x)/x = 1 - x^2/3 + x^4/5 there
+    s = np.sqrt(np.where(small, 1.0, s2))
+    w_series = np.where(small, w, 1.0)
+    x2 = np.where(small, s2, 0.0) / (w_series * w_series)
+    return 2 * v * np.where(small, (1 - x2 / 3 + x2 * x2 / 5) / w_series, np.arctan2(s, w) / s)
 
 
-def matrix_to_pose7(T: torch.Tensor) -> torch.Tensor:
-    """(B, 4, 4) -> (B, 7) ``[x, y, z, qx, qy, qz, qw]`` (qw >= 0).
+def pose_error(T_target: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """(N, 6) error ``[p_t - p, rotvec(R_t R^T)]`` of poses (N, 4, 4) in the mount frame.
 
-    Gradient-safe at every orientation, axis-aligned ones included (Shepperd's method,
-    :func:`nrp.sim.rotations.matrix_to_quaternion`)::
-
-        T = torch.eye(4, dtype=torch.float64).requires_grad_(True)
-        matrix_to_pose7(T)[6].backward()          # T.grad is finite
-    """
-    T = torch.as_tensor(T)
-    q = matrix_to_quaternion(T[..., :3, :3])
-    return torch.cat([T[..., :3, 3], rc.wxyz_to_xyzw(q)], dim=-1)
-
-
-def pose_error(T_target: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
-    """(N, 6) error ``[p_t - p, rotvec(R_t R^T)]`` in the mount frame.
-
-    Matches the Jacobian convention: for small errors ``err ~ J dq``.  The rotation vector is
-    :func:`nrp.sim.rotations.matrix_to_rotvec` (finite gradients at 0 and 180 degrees)::
+    Matches the Jacobian convention: for small errors ``err ~ J dq``::
 
         err = pose_error(kin.fk(q_goal), kin.fk(q))       # (N, 6)
     """
-    dp = T_target[..., :3, 3] - T[..., :3, 3]
-    dr = matrix_to_rotvec(T_target[..., :3, :3] @ T[..., :3, :3].transpose(-1, -2))
-    return torch.cat([dp, dr], dim=-1)
+    dp = T_target[:, :3, 3] - T[:, :3, 3]
+    return np.concatenate([dp, _rotvec(T_target[:, :3, :3] @ np.swapaxes(T[:, :3, :3], -1, -2))], axis=-1)
 
 
 # ---------------------------------------------------------------- chain
-_JOINT_TYPES = {int(mujoco.mjtJoint.mjJNT_HINGE): "revolute", int(mujoco.mjtJoint.mjJNT_SLIDE): "prismatic"}
+def _offset(pos, quat) -> np.ndarray:
+    """(4, 4) transform of a MuJoCo position and ``[w, x, y, z]`` quaternion."""
+    T = np.eye(4)
+    mat = np.zeros(9)
+    mujoco.mju_quat2Mat(mat, np.asarray(quat, dtype=float))
+    T[:3, :3] = mat.reshape(3, 3)
+    T[:3, 3] = pos
+    return T
 
 
-def chain_from_mjmodel(m: mujoco.MjModel, dtype: torch.dtype = torch.float64, device="cpu") -> pk.Chain:
-    """pytorch-kinematics ``Chain`` of a compiled MuJoCo model (root = world).
+class Chain:
+    """The serial chain from a compiled model's root (the mount) to one of its sites.
 
-    Same construction as ``pk.build_chain_from_mjcf`` (bodies -> frames with
-    their joint, sites -> fixed child frames), but reading the compiled model
-    directly and creating every offset in ``dtype``: pk 0.10's builder
-    creates the offsets in float32 (~3e-8 m FK error) and its XML input
-    would go through ``MjSpec.to_xml``'s 6-digit number formatting.
+    ``offsets`` (J + 1, 4, 4): the constant transforms between the joints (root to the first
+    joint, ..., the last joint to the site), ``axes`` (J, 3) the unit joint axes in their
+    joint's frame, ``names`` the joints and ``lower`` / ``upper`` (J,) their limits. A hinge
+    at ``jnt_pos`` p turns about the axis through p, as in MuJoCo:
+    ``Trans(p) Rot(axis, q) Trans(-p)``, the translations folded into the offsets.
     """
-    def tf3(quat, pos):
-        return pk.Transform3d(rot=torch.as_tensor(np.array(quat), dtype=dtype),
-                              pos=torch.as_tensor(np.array(pos), dtype=dtype), dtype=dtype, device=device)
 
-    def recurse(parent_frame, parent_id):
-        for bid in range(1, m.nbody):
-            if m.body_parentid[bid] != parent_id:
-                continue
-            body = m.body(bid)
-            if m.body_jntnum[bid] > 1:
-                raise ValueError(f"body {body.name!r} has more than one joint")
-            if m.body_jntnum[bid] == 1:
-                jid = m.body_jntadr[bid]
-                jtype = _JOINT_TYPES[int(m.jnt_type[jid])]
-                joint = pk.frame.Joint(
-                    m.joint(jid).name, offset=tf3([1, 0, 0, 0], m.jnt_pos[jid]),
-                    axis=torch.as_tensor(m.jnt_axis[jid].copy(), dtype=dtype), joint_type=jtype,
-                    limits=(float(m.jnt_range[jid][0]), float(m.jnt_range[jid][1])),
-                    dtype=dtype, device=device)
-            else:
-                joint = pk.frame.Joint(body.name + "_fixed_joint", dtype=dtype, device=device)
-            frame = pk.frame.Frame(name=body.name, joint=joint,
-                                   link=pk.frame.Link(body.name, offset=tf3(m.body_quat[bid], m.body_pos[bid])))
-            parent_frame.children = parent_frame.children + [frame]
-            recurse(frame, bid)
-        for sid in range(m.nsite):
-            if m.site_bodyid[sid] == parent_id:
-                name = m.site(sid).name
-                frame = pk.frame.Frame(name=name, joint=pk.frame.Joint(name + "_fixed_joint", dtype=dtype,
-                                                                           device=device),
-                                       link=pk.frame.Link(name, offset=tf3(m.site_quat[sid], m.site_pos[sid])))
-                parent_frame.children = parent_frame.children + [frame]
+    def __init__(self, m: mujoco.MjModel, site: str):
+        sid = m.site(site).id
+        path, b = [], int(m.site_bodyid[sid])
+        while b != 0:
+            path.append(b)
+            b = int(m.body_parentid[b])
+        offsets, axes, names, limits = [], [], [], []
+        fixed = np.eye(4)
+        for b in reversed(path):
+            fixed = fixed @ _offset(m.body_pos[b], m.body_quat[b])
+            if m.body_jntnum[b] > 1:
+                raise ValueError(f"body {m.body(b).name!r} has more than one joint")
+            if m.body_jntnum[b] == 1:
+                j = int(m.body_jntadr[b])
+                if m.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
+                    raise ValueError(f"joint {m.joint(j).name!r} of the chain to {site!r} is not a hinge")
+                offsets.append(fixed @ _offset(m.jnt_pos[j], [1.0, 0.0, 0.0, 0.0]))
+                fixed = _offset(-m.jnt_pos[j], [1.0, 0.0, 0.0, 0.0])
+                axes.append(m.jnt_axis[j] / np.linalg.norm(m.jnt_axis[j]))
+                names.append(m.joint(j).name)
+                limits.append(m.jnt_range[j])
+        offsets.append(fixed @ _offset(m.site_pos[sid], m.site_quat[sid]))
+        self.offsets = np.array(offsets)
+        self.axes = np.array(axes)
+        self.names = tuple(names)
+        self.lower, self.upper = np.array(limits, dtype=float).reshape(-1, 2).T.copy()
+        # Rot(a, q) = cos q I + sin q [a]x + (1 - cos q) a a^T
+        self._skew = np.array([[[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]] for a in self.axes])
+        self._outer = np.einsum("ji,jk->jik", self.axes, self.axes)
 
-    root = pk.frame.Frame("world", link=pk.frame.Link("world"),
-                          joint=pk.frame.Joint(dtype=dtype, device=device))
-    recurse(root, 0)
-    return pk.Chain(root, dtype=dtype, device=device)
+    def forward(self, q: np.ndarray, jacobian: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+        """``(T (N, 4, 4) site poses, J (N, 6, J) geometric Jacobians or None)`` of q (N, J)."""
+        n = q.shape[0]
+        c, s = np.cos(q), np.sin(q)
+        Rw = np.broadcast_to(self.offsets[0, :3, :3], (n, 3, 3))
+        p = np.broadcast_to(self.offsets[0, :3, 3], (n, 3))
+        joints = len(self.axes)
+        if jacobian:
+            z, o = np.empty((n, joints, 3)), np.empty((n, joints, 3))
+        for i in range(joints):
+            if jacobian:
+                z[:, i] = Rw @ self.axes[i]
+                o[:, i] = p
+            turn = (c[:, i, None, None] * _EYE3 + s[:, i, None, None] * self._skew[i]
+                    + (1.0 - c[:, i])[:, None, None] * self._outer[i])
+            Rw = Rw @ turn
+            A = self.offsets[i + 1]
+            p = p + Rw @ A[:3, 3]
+            Rw = Rw @ A[:3, :3]
+        T = np.zeros((n, 4, 4))
+        T[:, :3, :3] = Rw
+        T[:, :3, 3] = p
+        T[:, 3, 3] = 1.0
+        if not jacobian:
+            return T, None
+        J = np.concatenate([np.cross(z, p[:, None] - o), z], axis=-1).transpose(0, 2, 1)
+        return T, J
 
 
 # ---------------------------------------------------------------- kinematics
 @functools.lru_cache(maxsize=1)
 def shared_kinematics() -> "Kinematics":
-    """The process's one :class:`Kinematics` (float64, with the gripper); building the chain takes
-    a moment, so the simulator's skills, grounding and the shadow priors all use this one."""
+    """The process's one :class:`Kinematics` (with the gripper), for the simulator's skills,
+    grounding and the shadow priors."""
     return Kinematics()
 
 
 class Kinematics:
-    """Batched kinematics of the nrp UR5e (+ gripper) model.
+    """Batched kinematics of the nrp UR5e (+ gripper) model, numpy float64.
 
     Args:
-        dtype: torch dtype (float64 recommended for IK precision).
-        device: torch device.
         gripper: chain to the gripper ``tcp`` (True) or to the bare flange.
         end_site: end-effector site name (default ``tcp``; ``flange`` and
             ``ft_sensor`` also work).
+
+    Configurations are (B, 6) or (6,) (B = 1), targets (B, 4, 4), (4, 4), (B, 7) or (7,);
+    every answer is batched.
     """
 
-    def __init__(self, dtype: torch.dtype = torch.float64, device="cpu", gripper: bool = True,
-                 end_site: str = R.TCP_SITE):
-        self.dtype = dtype
-        self.device = torch.device(device)
+    def __init__(self, gripper: bool = True, end_site: str = R.TCP_SITE):
         self.model = R.robot_spec(gripper=gripper).compile()  # robot alone, world = mount
-        full = chain_from_mjmodel(self.model, dtype=dtype, device=self.device)
-        self.chain = pk.SerialChain(full, end_site, dtype=dtype, device=self.device)
-        names = tuple(self.chain.get_joint_parameter_names())
-        if names != R.ARM_JOINT_NAMES:
-            raise RuntimeError(f"unexpected chain joints {names}")
-        self.joint_names = names
-        self._eef = self.chain._serial_eef_frame_idx
-        low, high = self.chain.get_joint_limits()  # limits read from the MJCF
-        self.lower = torch.as_tensor(low, dtype=dtype, device=self.device)
-        self.upper = torch.as_tensor(high, dtype=dtype, device=self.device)
-        self.home = torch.as_tensor(R.HOME_Q, dtype=dtype, device=self.device)
+        self.chain = Chain(self.model, end_site)
+        if self.chain.names != R.ARM_JOINT_NAMES:
+            raise RuntimeError(f"unexpected chain joints {self.chain.names}")
+        self.joint_names = self.chain.names
+        self.lower, self.upper = self.chain.lower, self.chain.upper  # limits read from the MJCF
+        self.home = np.asarray(R.HOME_Q, dtype=float)
 
     # ---------------------------------------------------------------- helpers
-    def _q(self, q) -> torch.Tensor:
-        q = torch.as_tensor(q, dtype=self.dtype, device=self.device)
+    @staticmethod
+    def _q(q) -> np.ndarray:
+        q = np.asarray(q, dtype=float)
         if q.ndim == 1:
-            q = q.unsqueeze(0)
+            q = q[None]
         if q.ndim != 2 or q.shape[1] != 6:
             raise ValueError(f"q must have shape (B, 6); got {tuple(q.shape)}")
         return q
 
-    def _target(self, target) -> torch.Tensor:
-        t = torch.as_tensor(target, dtype=self.dtype, device=self.device)
+    @staticmethod
+    def _target(target) -> np.ndarray:
+        t = np.asarray(target, dtype=float)
         if t.shape[-2:] == (4, 4):
             return t.reshape(-1, 4, 4)
         if t.shape[-1] == 7:
-            return pose7_to_matrix(t.reshape(-1, 7))
+            return np.array([pose_to_matrix(p) for p in t.reshape(-1, 7)]).reshape(-1, 4, 4)
         raise ValueError(f"target must be (B, 4, 4) or (B, 7); got {tuple(t.shape)}")
 
-    def within_limits(self, q, tol: float = 1e-9) -> torch.Tensor:
+    def within_limits(self, q, tol: float = 1e-9) -> np.ndarray:
         """(B,) bool: q (B, 6) inside the joint limits."""
         q = self._q(q)
-        return ((q >= self.lower - tol) & (q <= self.upper + tol)).all(dim=-1)
+        return ((q >= self.lower - tol) & (q <= self.upper + tol)).all(axis=-1)
 
     # ---------------------------------------------------------------- FK / J
-    @_small_batches_on_one_thread
-    def fk(self, q) -> torch.Tensor:
+    def fk(self, q) -> np.ndarray:
         """TCP pose. q: (B, 6) -> (B, 4, 4) in the mount frame."""
-        return self.chain.forward_kinematics_tensor(self._q(q))[self._eef]
+        return self.chain.forward(self._q(q))[0]
 
-    @_small_batches_on_one_thread
-    def fk_pose7(self, q) -> torch.Tensor:
-        """TCP pose. q: (B, 6) -> (B, 7) ``[x, y, z, qx, qy, qz, qw]``."""
-        return matrix_to_pose7(self.fk(q))
-
-    @_small_batches_on_one_thread
-    def jacobian(self, q) -> torch.Tensor:
+    def jacobian(self, q) -> np.ndarray:
         """Geometric Jacobian of the TCP. q: (B, 6) -> (B, 6, 6), rows [v; w]."""
-        return self.chain.jacobian_tensor(self._q(q))
+        return self.chain.forward(self._q(q), jacobian=True)[1]
 
-    @_small_batches_on_one_thread
-    def fk_and_jacobian(self, q) -> tuple[torch.Tensor, torch.Tensor]:
+    def fk_and_jacobian(self, q) -> tuple[np.ndarray, np.ndarray]:
         """q: (B, 6) -> ((B, 4, 4) TCP pose, (B, 6, 6) Jacobian), one FK pass."""
-        J, T = self.chain.jacobian_tensor(self._q(q), ret_eef_pose=True)
-        return T, J
+        return self.chain.forward(self._q(q), jacobian=True)
 
     # ---------------------------------------------------------------- IK
-    def sample_q(self, n: int, generator: Optional[torch.Generator] = None) -> torch.Tensor:
+    def sample_q(self, n: int, rng: UniformStream | np.random.Generator | None = None) -> np.ndarray:
         """(n, 6) uniform random configurations inside the limits, each joint
         restricted to [-pi, pi] (every pose is reachable within that box)."""
-        lo = torch.clamp(self.lower, min=-math.pi)
-        hi = torch.clamp(self.upper, max=math.pi)
-        u = torch.rand(n, 6, generator=generator, dtype=self.dtype).to(self.device)
+        lo = np.maximum(self.lower, -math.pi)
+        hi = np.minimum(self.upper, math.pi)
+        u = (rng if rng is not None else np.random.default_rng()).random((n, 6))
         return lo + u * (hi - lo)
 
-    def wrap_to_reference(self, q: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+    def wrap_to_reference(self, q: np.ndarray, ref: np.ndarray) -> np.ndarray:
         """Shift each revolute joint of q (N, 6) by k*2pi (k in -2..2) to be as
         close as possible to ref (N, 6) while staying inside the limits."""
-        best = q.clone()
-        best_d = torch.full_like(q, float("inf"))
+        best = np.array(q, dtype=float)
+        best_d = np.full_like(best, np.inf)
         for k in (-2, -1, 0, 1, 2):
             cand = q + 2 * math.pi * k
             ok = (cand >= self.lower - 1e-9) & (cand <= self.upper + 1e-9)
-            d = torch.where(ok, (cand - ref).abs(), torch.full_like(q, float("inf")))
+            d = np.where(ok, np.abs(cand - ref), np.inf)
             better = d < best_d
-            best = torch.where(better, cand, best)
-            best_d = torch.where(better, d, best_d)
+            best = np.where(better, cand, best)
+            best_d = np.where(better, d, best_d)
         return best
 
-    @_small_batches_on_one_thread
     def ik(
         self,
         target,
@@ -314,7 +308,6 @@ class Kinematics:
         max_iters: int = 100,
         pos_tol: float = 1e-4,
         rot_tol: float = 1e-3,
-        method: str = "dls",
         seed: int = 0,
         damping: float = 1e-5,
         lm_damping: float = 0.05,
@@ -332,8 +325,7 @@ class Kinematics:
             max_iters: iteration cap.
             pos_tol, rot_tol: success tolerances (m, rad).  Seeds keep iterating
                 until 100x tighter, so returned errors are usually far smaller.
-            method: ``"dls"`` (default) or ``"pk"`` (PseudoInverseIK).
-            seed: RNG seed for the random start configurations.
+            seed: RNG seed for the random start configurations (:class:`UniformStream`).
             damping: constant DLS damping lambda (rad-scale).
             lm_damping: error-proportional damping, lambda^2 += lm * |err|^2.
             max_step: max joint step per iteration (rad, inf-norm).
@@ -347,41 +339,31 @@ class Kinematics:
         T_t = self._target(target)
         B = T_t.shape[0]
         S = max(int(seeds), 1)
-        if q0 is None:
-            ref = self.home.expand(B, 6)
-        else:
-            ref = self._q(q0).expand(B, 6)
-        ref = torch.clamp(ref, self.lower, self.upper)
-        gen = torch.Generator().manual_seed(seed)
-        init = torch.empty(B, S, 6, dtype=self.dtype, device=self.device)
+        ref = np.broadcast_to(self.home if q0 is None else self._q(q0), (B, 6))
+        ref = np.clip(ref, self.lower, self.upper)
+        gen = UniformStream(seed)
+        init = np.empty((B, S, 6))
         init[:, 0] = ref
         if S > 1:
             init[:, 1:] = self.sample_q(B * (S - 1), gen).reshape(B, S - 1, 6)
 
-        if method == "dls":
-            q = self._dls(T_t, init.reshape(B * S, 6), S, max_iters, pos_tol * 1e-2, rot_tol * 1e-2,
-                          damping, lm_damping, max_step, restart_every=restart_every, gen=gen)
-        elif method == "pk":
-            q = self._pk_ik(T_t, init, max_iters, pos_tol * 1e-2, rot_tol * 1e-2)
-        else:
-            raise ValueError(f"unknown IK method {method!r}")
-        q = torch.clamp(q, self.lower, self.upper)
+        q = self._dls(T_t, init.reshape(B * S, 6), S, max_iters, pos_tol * 1e-2, rot_tol * 1e-2,
+                      damping, lm_damping, max_step, restart_every=restart_every, gen=gen)
+        q = np.clip(q, self.lower, self.upper)
 
         # evaluate all seeds, pick per target
-        err = pose_error(T_t.repeat_interleave(S, 0), self.fk(q))
-        pe = err[:, :3].norm(dim=-1).reshape(B, S)
-        re = err[:, 3:].norm(dim=-1).reshape(B, S)
+        err = pose_error(np.repeat(T_t, S, axis=0), self.fk(q))
+        pe = np.linalg.norm(err[:, :3], axis=-1).reshape(B, S)
+        re = np.linalg.norm(err[:, 3:], axis=-1).reshape(B, S)
         ok = (pe < pos_tol) & (re < rot_tol)
-        q = self.wrap_to_reference(q, ref.repeat_interleave(S, 0)).reshape(B, S, 6)
-        dist = (q - ref.unsqueeze(1)).abs().sum(-1)
-        score = torch.where(ok, dist, 1e6 + pe / pos_tol + re / rot_tol)
-        best = score.argmin(dim=1)
-        idx = torch.arange(B, device=self.device)
-        q = q[idx, best]
+        q = self.wrap_to_reference(q, np.repeat(ref, S, axis=0)).reshape(B, S, 6)
+        dist = np.abs(q - ref[:, None]).sum(-1)
+        score = np.where(ok, dist, 1e6 + pe / pos_tol + re / rot_tol)
+        q = q[np.arange(B), score.argmin(axis=1)]
         # polish the chosen solutions (a few Newton steps: ~1e-4 -> ~1e-10)
         q = self._dls(T_t, q, 1, 10, 1e-11, 1e-11, damping, lm_damping, max_step)
         err = pose_error(T_t, self.fk(q))
-        pe, re = err[:, :3].norm(dim=-1), err[:, 3:].norm(dim=-1)
+        pe, re = np.linalg.norm(err[:, :3], axis=-1), np.linalg.norm(err[:, 3:], axis=-1)
         return IKResult(q=q, success=(pe < pos_tol) & (re < rot_tol), pos_err=pe, rot_err=re)
 
     def ik_solutions(self, target, q_ref, extra: int = 4, seed: int = 0) -> list[np.ndarray]:
@@ -398,19 +380,19 @@ class Kinematics:
         ref = np.asarray(q_ref, dtype=float).reshape(6)
         rng = np.random.default_rng(seed)
         q0s = np.vstack([ref, R.HOME_Q, rng.uniform(-math.pi, math.pi, (extra, 6))])
-        res = self.ik(T.expand(len(q0s), 4, 4), seeds=8, q0=torch.as_tensor(q0s, dtype=self.dtype), max_iters=100)
+        res = self.ik(np.broadcast_to(T, (len(q0s), 4, 4)), seeds=8, q0=q0s, max_iters=100)
         ok = res.success
         if not bool(ok.any()):
             return []
-        wrapped = self.wrap_to_reference(res.q[ok], torch.as_tensor(ref, dtype=self.dtype).expand(int(ok.sum()), 6))
+        wrapped = self.wrap_to_reference(res.q[ok], np.broadcast_to(ref, (int(ok.sum()), 6)))
         found: list[np.ndarray] = []
-        for q in wrapped.numpy():
+        for q in wrapped:
             if not any(np.max(np.abs(q - f)) < 1e-2 for f in found):
                 found.append(q)
         return sorted(found, key=lambda q: float(np.abs(q - ref).sum()))
 
     def _dls(self, T_t, q, S, max_iters, pos_stop, rot_stop, damping, lm_damping, max_step,
-             restart_every: int = 0, gen: Optional[torch.Generator] = None):
+             restart_every: int = 0, gen: Optional[UniformStream] = None) -> np.ndarray:
         """Batched DLS on q (B*S, 6), S seeds per target T_t (B, 4, 4).
 
         Only targets without a converged seed are iterated (active set).  With
@@ -418,52 +400,36 @@ class Kinematics:
         unsolved targets are re-sampled, except the best one (and seed 0).
         """
         B = T_t.shape[0]
-        q = q.clone()
-        eye = torch.eye(6, dtype=self.dtype, device=self.device)
-        seed_ix = torch.arange(S, device=self.device)
-        active = torch.arange(B, device=self.device)  # unsolved targets
+        q = np.array(q, dtype=float)
+        eye = np.eye(6)
+        seed_ix = np.arange(S)
+        active = np.arange(B)  # unsolved targets
         for it in range(max_iters):
             rows = (active[:, None] * S + seed_ix).reshape(-1)
             qa = q[rows]
-            J, T = self.chain.jacobian_tensor(qa, ret_eef_pose=True)
-            e = pose_error(T_t[active].repeat_interleave(S, 0), T)  # (n*S, 6)
-            pe, re = e[:, :3].norm(dim=-1), e[:, 3:].norm(dim=-1)
+            T, J = self.chain.forward(qa, jacobian=True)
+            e = pose_error(np.repeat(T_t[active], S, axis=0), T)  # (n*S, 6)
+            pe, re = np.linalg.norm(e[:, :3], axis=-1), np.linalg.norm(e[:, 3:], axis=-1)
             done = (pe < pos_stop) & (re < rot_stop)
-            solved = done.reshape(-1, S).any(dim=1)
+            solved = done.reshape(-1, S).any(axis=1)
             lam2 = damping ** 2 + lm_damping * (e * e).sum(-1)
-            A = J @ J.transpose(1, 2) + lam2[:, None, None] * eye
-            dq = (J.transpose(1, 2) @ torch.linalg.solve(A, e.unsqueeze(-1))).squeeze(-1)
-            scale = torch.clamp(max_step / dq.abs().amax(dim=-1).clamp_min(1e-12), max=1.0)
-            dq = dq * (scale * (~done))[:, None]
-            q[rows] = torch.clamp(qa + dq, self.lower, self.upper)
+            Jt = J.transpose(0, 2, 1)
+            A = J @ Jt + lam2[:, None, None] * eye
+            dq = (Jt @ np.linalg.solve(A, e[:, :, None]))[:, :, 0]
+            scale = np.minimum(max_step / np.maximum(np.abs(dq).max(axis=-1), 1e-12), 1.0)
+            dq = dq * (scale * ~done)[:, None]
+            q[rows] = np.clip(qa + dq, self.lower, self.upper)
             if restart_every and S > 2 and (it + 1) % restart_every == 0 and it + 1 < max_iters:
                 unsolved = ~solved
                 if unsolved.any():
                     cost = (pe / pos_stop + re / rot_stop).reshape(-1, S)
-                    keep = torch.zeros_like(cost, dtype=torch.bool)
+                    keep = np.zeros(cost.shape, dtype=bool)
                     keep[:, 0] = True
-                    keep[torch.arange(cost.shape[0]), cost.argmin(dim=1)] = True
-                    redo = (~keep) & unsolved[:, None]
+                    keep[np.arange(cost.shape[0]), cost.argmin(axis=1)] = True
+                    redo = ~keep & unsolved[:, None]
                     redo_rows = rows.reshape(-1, S)[redo]
-                    q[redo_rows] = self.sample_q(redo_rows.numel(), gen)
+                    q[redo_rows] = self.sample_q(redo_rows.size, gen)
             active = active[~solved]
-            if active.numel() == 0:
+            if active.size == 0:
                 break
         return q
-
-    def _pk_ik(self, T_t, init, max_iters, pos_stop, rot_stop):
-        B, S, _ = init.shape
-        solver = pk.PseudoInverseIK(
-            self.chain,
-            pos_tolerance=pos_stop,
-            rot_tolerance=rot_stop,
-            retry_configs=init[0],
-            joint_limits=torch.stack([self.lower, self.upper], dim=1),
-            max_iterations=max_iters,
-            early_stopping_any_converged=True,
-            early_stopping_no_improvement=None,
-            enforce_joint_limits=True,
-        )
-        solver.initial_config = init  # per-target seeds (B, S, 6)
-        sol = solver.solve(pk.Transform3d(matrix=T_t, dtype=self.dtype, device=self.device))
-        return sol.solutions.reshape(B * S, 6)

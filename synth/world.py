@@ -22,7 +22,6 @@ from typing import Any, Callable
 
 import mujoco
 import numpy as np
-import torch
 
 from nrp.formats.errors import NrpError
 from nrp.sim import robot as R
@@ -62,8 +61,8 @@ def _memo_ik(question: str, target: np.ndarray, ref: np.ndarray, seeds: int, ans
 def _solve_ik(target: np.ndarray, ref: np.ndarray, seeds: int) -> tuple[bool, np.ndarray]:
     """``(success, q (6,))`` for a mount-frame TCP target (4, 4) nearest ``ref`` (6,), memoised."""
     def answer() -> tuple[bool, np.ndarray]:
-        res = shared_kinematics().ik(torch.as_tensor(target)[None], seeds=seeds, q0=torch.as_tensor(ref)[None])
-        return bool(res.success[0]), res.q[0].numpy()
+        res = shared_kinematics().ik(target, seeds=seeds, q0=ref)
+        return bool(res.success[0]), res.q[0]
 
     ok, q = _memo_ik("nearest", target, ref, seeds, answer)
     return ok, q.copy()
@@ -116,7 +115,7 @@ class World:
     def tcp_matrix(self, q: np.ndarray | None = None) -> np.ndarray:
         """(4, 4) world pose of the TCP at ``q`` (default: the current configuration)."""
         q = self.q if q is None else q
-        T = shared_kinematics().fk(torch.as_tensor(q)[None])[0].numpy()
+        T = shared_kinematics().fk(q)[0]
         return self._mount @ T
 
     def tcp_pose(self) -> np.ndarray:
@@ -274,8 +273,8 @@ class World:
             Ts[k, :3, :3] = slerp_matrix(start[:3, :3], goal[:3, :3], u)
         q_goal = self.solve(goal, self.q, seeds=2)
         guesses = self.q + us[:, None] * (q_goal - self.q)
-        res = shared_kinematics().ik(torch.as_tensor(self._mount_inv @ Ts), seeds=1, q0=torch.as_tensor(guesses))
-        waypoints = res.q.numpy()
+        res = shared_kinematics().ik(self._mount_inv @ Ts, seeds=1, q0=guesses)
+        waypoints = res.q
         if not bool(res.success.all()) or not self._continuous(waypoints):
             waypoints, q = [], self.q
             for T in Ts:

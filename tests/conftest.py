@@ -29,7 +29,7 @@ def require_shared(path: Path) -> Path:
 def _torch_on_one_thread():
     """Torch on one intra-op thread for the whole run: on the shared 2-core CPU the small
     batched ops of kinematics, shadow skills and the planner are many times faster so."""
-    from nrp.sim.kinematics import one_thread
+    from nrp.shadow.kinematics import one_thread
 
     with one_thread():
         yield

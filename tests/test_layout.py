@@ -20,9 +20,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 FLOORS = {"formats": 0, "kb": 1, "sim": 2, "synth": 3, "shadow": 4, "api": 5}
 #: Function-local imports of nrp modules outside api/, and why each waits.
-LAZY = {
-    ("sim/skills/joint.py", "nrp.sim.kinematics"): "torch loads when a motion first needs IK, not with the simulator",
-}
+LAZY: dict[tuple[str, str], str] = {}
 #: What formats/ may import besides the standard library.
 FORMATS_DEPENDENCIES = {"numpy", "jsonschema"}
 

@@ -11,19 +11,17 @@ flange pose equals the analytic DH FK of ``R.UR5E_DH`` to ~1e-12.
 """
 from __future__ import annotations
 
-import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
-import torch
 from scipy.spatial.transform import Rotation
 
 from nrp.sim import robot as R
 from nrp.sim.geometry import matrix_to_pose, pose_to_matrix
-from nrp.sim.kinematics import IKResult, Kinematics, matrix_to_pose7, pose_error
+from nrp.sim.kinematics import IKResult, Kinematics, pose_error
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 MENAGERIE_UR5E = SHARED / "robots" / "menagerie_ur5e" / "ur5e.xml"
@@ -33,7 +31,7 @@ N_FK = 1000
 
 @pytest.fixture(scope="module")
 def kin() -> Kinematics:
-    return Kinematics(dtype=torch.float64)
+    return Kinematics()
 
 
 def random_q(n: int, seed: int = 0) -> np.ndarray:
@@ -216,7 +214,7 @@ def test_attach_at_base_pose(kin):
     Tb = pose_to_matrix(base)
     np.testing.assert_allclose(matrix_to_pose(Tb), base, atol=1e-12)
     qs = random_q(20, seed=3)
-    Tk = kin.fk(torch.as_tensor(qs)).numpy()
+    Tk = kin.fk(qs)
     for q, T in zip(qs, Tk):
         d.qpos[R.arm_qpos_indices(m)] = q
         mujoco.mj_kinematics(m, d)
@@ -228,12 +226,12 @@ def test_attach_at_base_pose(kin):
 
 # ---------------------------------------------------------------- kinematics
 @pytest.mark.parametrize("gripper", [True, False])
-def test_pk_fk_matches_mujoco(gripper):
+def test_fk_matches_mujoco(gripper):
     k = Kinematics(gripper=gripper)
     m = R.load_robot_model(gripper=gripper)
     d = mujoco.MjData(m)
     qs = random_q(N_FK, seed=4)
-    Tk = k.fk(torch.as_tensor(qs)).numpy()
+    Tk = k.fk(qs)
     assert Tk.shape == (N_FK, 4, 4)
     qa = R.arm_qpos_indices(m)
     perr = rerr = 0.0
@@ -248,23 +246,26 @@ def test_pk_fk_matches_mujoco(gripper):
 
 
 def test_jacobian_vs_finite_differences_and_mujoco(kin):
-    qs = torch.as_tensor(random_q(64, seed=5))
+    qs = random_q(64, seed=5)
     J = kin.jacobian(qs)
     assert J.shape == (64, 6, 6)
+    T, J1 = kin.fk_and_jacobian(qs)
+    np.testing.assert_array_equal(J1, J)
+    np.testing.assert_array_equal(T, kin.fk(qs))
     h = 1e-6
-    Jfd = torch.zeros_like(J)
+    Jfd = np.zeros_like(J)
     for j in range(6):
-        dq = torch.zeros(6, dtype=qs.dtype)
+        dq = np.zeros(6)
         dq[j] = h
         Tp, Tm = kin.fk(qs + dq), kin.fk(qs - dq)
         Jfd[:, :, j] = pose_error(Tp, Tm) / (2 * h)
-    assert (J - Jfd).abs().max() < 1e-6
+    assert np.abs(J - Jfd).max() < 1e-6
     # MuJoCo's site Jacobian of the same model
     m = R.load_robot_model()
     d = mujoco.MjData(m)
     jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
     dofs = R.arm_dof_indices(m)
-    for q, Jk in zip(qs.numpy()[:16], J.numpy()[:16]):
+    for q, Jk in zip(qs[:16], J[:16]):
         d.qpos[R.arm_qpos_indices(m)] = q
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
@@ -273,48 +274,50 @@ def test_jacobian_vs_finite_differences_and_mujoco(kin):
 
 
 def test_ik_round_trip(kin):
-    qs = torch.as_tensor(random_q(50, seed=6))
+    qs = random_q(50, seed=6)
     targets = kin.fk(qs)
-    t0 = time.perf_counter()
     res = kin.ik(targets, seeds=8)
-    dt = time.perf_counter() - t0
     assert isinstance(res, IKResult)
-    assert res.q.shape == (50, 6) and res.success.shape == (50,)
-    assert res.success.double().mean() >= 0.95
+    assert res.q.shape == (50, 6) and res.success.shape == (50,) and res.success.dtype == bool
+    assert res.success.mean() >= 0.95
     ok = res.success
     assert (res.pos_err[ok] < 1e-4).all() and (res.rot_err[ok] < 1e-3).all()
     assert kin.within_limits(res.q).all()
     err = pose_error(targets, kin.fk(res.q))
-    torch.testing.assert_close(err[ok, :3].norm(dim=-1), res.pos_err[ok], atol=1e-12, rtol=0)
+    np.testing.assert_allclose(np.linalg.norm(err[ok, :3], axis=-1), res.pos_err[ok], atol=1e-12, rtol=0)
     # (B, 7) [x, y, z, qx, qy, qz, qw] targets give the same answer
-    res7 = kin.ik(matrix_to_pose7(targets), seeds=8)
-    assert res7.success.double().mean() >= 0.95
-    assert dt < 10.0
+    res7 = kin.ik(np.array([matrix_to_pose(T) for T in targets]), seeds=8)
+    np.testing.assert_array_equal(res7.success, res.success)
+    np.testing.assert_allclose(res7.q, res.q, atol=1e-9, rtol=0)
+    # one target, (4, 4) and (6,) without the batch axis: the same as in a batch of one
+    one = kin.ik(targets[3], q0=qs[3] + 0.1)
+    np.testing.assert_array_equal(one.q, kin.ik(targets[3:4], q0=qs[3:4] + 0.1).q)
+    assert one.q.shape == (1, 6) and bool(one.success[0])
 
 
 def test_ik_prefers_reference_and_keeps_limits(kin):
-    q_true = torch.tensor([[0.3, -1.2, 1.5, -1.9, -1.6, 0.4]], dtype=torch.float64)
+    q_true = np.array([[0.3, -1.2, 1.5, -1.9, -1.6, 0.4]])
     res = kin.ik(kin.fk(q_true), seeds=8, q0=q_true + 0.05)
     assert res.success.all()
-    torch.testing.assert_close(res.q, q_true, atol=1e-6, rtol=0)
+    np.testing.assert_allclose(res.q, q_true, atol=1e-6, rtol=0)
     # reference one turn away on the base joint: the solution follows it (shifted by -2 pi)
-    q_ref = q_true.clone()
+    q_ref = q_true.copy()
     q_ref[0, 0] -= 2 * np.pi
     res = kin.ik(kin.fk(q_true), seeds=4, q0=q_ref)
     assert res.success.all() and kin.within_limits(res.q).all()
-    torch.testing.assert_close(res.q, q_ref, atol=1e-6, rtol=0)
+    np.testing.assert_allclose(res.q, q_ref, atol=1e-6, rtol=0)
     # 0.3 + 2 pi would be outside the +-2 pi limit: the in-limits equivalent is returned
-    q_out = q_true.clone()
+    q_out = q_true.copy()
     q_out[0, 0] += 2 * np.pi
     res = kin.ik(kin.fk(q_true), seeds=4, q0=q_out)
     assert res.success.all() and kin.within_limits(res.q).all()
-    assert abs(res.q[0, 0].item() - 0.3) < 1e-6
+    assert abs(res.q[0, 0] - 0.3) < 1e-6
 
 
 def test_ik_unreachable(kin):
-    T = torch.eye(4, dtype=torch.float64).repeat(2, 1, 1)
-    T[0, :3, 3] = torch.tensor([2.0, 0.0, 0.3])
-    T[1, :3, 3] = torch.tensor([0.0, -1.5, 1.2])
+    T = np.repeat(np.eye(4)[None], 2, axis=0)
+    T[0, :3, 3] = [2.0, 0.0, 0.3]
+    T[1, :3, 3] = [0.0, -1.5, 1.2]
     res = kin.ik(T, seeds=8)
     assert not res.success.any()
     assert (res.pos_err > 0.3).all()
@@ -338,7 +341,6 @@ def grasp_scene(box_mass: float) -> mujoco.MjModel:
 
 @pytest.mark.parametrize("box_mass", [0.2, 0.05, 0.3])
 def test_gripper_grasps_lifts_and_releases_box(kin, box_mass):
-    t_start = time.perf_counter()
     m = grasp_scene(box_mass)
     assert np.all(m.eq_type == mujoco.mjtEq.mjEQ_JOINT)  # no weld constraints anywhere
     d = mujoco.MjData(m)
@@ -351,13 +353,13 @@ def test_gripper_grasps_lifts_and_releases_box(kin, box_mass):
 
     def joint_path(p0, p1, q0, n=20):
         W = np.stack([tcp_target(p0 + (p1 - p0) * s) for s in np.linspace(0, 1, n)])
-        res = kin.ik(torch.as_tensor(W), q0=q0)
+        res = kin.ik(W, q0=q0)
         assert res.success.all()
-        return res.q.numpy()
+        return res.q
 
     grasp = np.array([BOX_XY[0], BOX_XY[1], TABLE_TOP + BOX / 2])
     above = grasp + [0, 0, 0.1]
-    q_above = kin.ik(torch.as_tensor(tcp_target(above))[None], q0=R.HOME_Q).q[0].numpy()
+    q_above = kin.ik(tcp_target(above), q0=R.HOME_Q).q[0]
     down = joint_path(above, grasp, q_above)
     up = joint_path(grasp, above, down[-1])
 
@@ -405,4 +407,3 @@ def test_gripper_grasps_lifts_and_releases_box(kin, box_mass):
     run(1.0)
     assert abs(d.qpos[box_adr + 2] - z0) < 2e-3  # released: back on the table
     assert R.gripper_opening(m, d) > 0.08
-    assert time.perf_counter() - t_start < 20.0

@@ -1,4 +1,4 @@
-"""Gradient-safe rotation conversions (sim.rotations) and the pose helpers built on them.
+"""Gradient-safe rotation conversions (shadow.rotations) and the pose helpers built on them.
 
 The orientations that broke pytorch-kinematics' gradients are the exact, axis-aligned ones (the
 identity, 90 and 180 degrees about an axis, a top-down grasp): their matrices hold exact zeros
@@ -12,11 +12,11 @@ import pytest
 import torch
 from pytorch_kinematics.transforms import rotation_conversions as rc
 
+from nrp.shadow.kinematics import Kinematics, matrix_to_pose7, pose7_to_matrix, pose_error
 from nrp.shadow.objectives import quaternion_distance
 from nrp.shadow.planner import _rot_angle, to_matrix
 from nrp.shadow.priors import linear, slerp
-from nrp.sim.kinematics import Kinematics, matrix_to_pose7, pose7_to_matrix, pose_error
-from nrp.sim.rotations import matrix_to_quaternion, matrix_to_rotvec, quaternion_angle, quaternion_to_rotvec, sinc
+from nrp.shadow.rotations import matrix_to_quaternion, matrix_to_rotvec, quaternion_angle, quaternion_to_rotvec, sinc
 
 F64 = torch.float64
 

@@ -223,19 +223,15 @@ def test_supermarket_hanging_product(clean_kb):
 # ------------------------------------------------------------------ robot
 @pytest.mark.parametrize("name", ["lab", "supermarket"])
 def test_robot_base_pose_matches_kinematics(clean_kb, kin, name):
-    import torch
-
     scene = load_scene(clean_kb, name)
     assert scene.robot == scene.iri("UR5eRobotiq_0")
     base = pose_to_matrix(scene.robot_base_pose)
-    fk = kin.fk(torch.as_tensor(R.HOME_Q)).numpy()[0]
+    fk = kin.fk(R.HOME_Q)[0]
     tcp = R.site_pose(scene.model, scene.data, R.TCP_SITE)
     assert np.allclose(base @ fk, tcp, atol=1e-6)
 
 
 def test_lab_reachability(clean_kb, kin):
-    import torch
-
     scene = load_scene(clean_kb, "lab")
     product, bar = scene.iri("HealingSalve_0"), scene.iri("ShelfMountingBar_0")
     grasp = grasp_tcp_pose(scene, product)
@@ -257,15 +253,15 @@ def test_lab_reachability(clean_kb, kin):
         out = T.copy()
         radial = np.array([T[0, 3], T[1, 3], 0]) / np.linalg.norm(T[:2, 3])
         out[:3, 3] += 0.10 * radial
-        res = kin.ik(torch.as_tensor(np.stack([T, out])), seeds=8)
+        res = kin.ik(np.stack([T, out]), seeds=8)
         assert res.success.all(), (label, res.pos_err, res.rot_err)
         # the solution is the pose in the world
-        world = pose_to_matrix(scene.robot_base_pose) @ kin.fk(res.q[:1]).numpy()[0]
+        world = pose_to_matrix(scene.robot_base_pose) @ kin.fk(res.q[:1])[0]
         assert np.allclose(world[:3, 3], pose[:3], atol=1e-4)
         if label != "grasp":   # at the grasp the fingertips go below the product's middle
             from nrp.sim.scenes.build_scenes import robot_contacts
 
-            assert robot_contacts(scene, res.q[0].numpy()) == [], label
+            assert robot_contacts(scene, res.q[0]) == [], label
 
 
 @pytest.mark.parametrize("name", ["lab", "supermarket"])

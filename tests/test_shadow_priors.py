@@ -124,7 +124,7 @@ def test_linear_and_circular_priors():
 
 
 def test_joint_space_prior_goes_through_the_fk():
-    from nrp.sim.kinematics import Kinematics
+    from nrp.shadow.kinematics import Kinematics
 
     kin = Kinematics()
     q0 = torch.tensor([[0.0, -1.57, 1.57, -1.57, -1.57, 0.0]], dtype=torch.float64)

@@ -492,19 +492,17 @@ def reach_margin(kin, scene, pose_world, step: float = 0.01, max_shift: float = 
     robot's base axis, same orientation) before IK fails: ``(success, q, margin_m)``;
     ``margin_m`` is ``max_shift`` when every shifted pose is still reachable, -1 if the pose
     itself is not."""
-    import torch
-
     T = pose_to_matrix(scene.to_robot(pose_world))
     radial = np.array([T[0, 3], T[1, 3], 0.0])
     radial /= np.linalg.norm(radial)
     shifts = np.arange(0.0, max_shift + 1e-9, step)
     targets = np.repeat(T[None], len(shifts), axis=0)
     targets[:, :3, 3] += shifts[:, None] * radial
-    res = kin.ik(torch.as_tensor(targets), seeds=8)
-    ok = res.success.numpy()
+    res = kin.ik(targets, seeds=8)
+    ok = res.success
     first_fail = int(np.argmin(ok)) if not ok.all() else len(ok)
     margin = float(shifts[first_fail - 1]) if first_fail > 0 else -1.0
-    return bool(ok[0]), res.q[0].numpy(), margin
+    return bool(ok[0]), res.q[0], margin
 
 
 def targets(scene) -> list[tuple[str, np.ndarray]]:
@@ -536,8 +534,6 @@ def report(scene, kin) -> list[str]:
     """Reachability lines for a loaded scene: per target IK success, distance from the mount,
     radial reach margin, smallest joint-limit margin, smallest singular value of the
     Jacobian, and the robot's contacts with the scene at the solution."""
-    import torch
-
     lines = [f"scene {scene.name}: robot mount {np.round(scene.robot_base_pose, 4).tolist()}"]
     lo, hi = R.JOINT_LIMITS_LOWER, R.JOINT_LIMITS_UPPER
     widths = {}
@@ -548,7 +544,7 @@ def report(scene, kin) -> list[str]:
     for label, pose in targets(scene):
         ok, q, margin = reach_margin(kin, scene, pose)
         jl = float(np.min(np.minimum(q - lo, hi - q)))
-        sv = np.linalg.svd(kin.jacobian(torch.as_tensor(q)).numpy()[0], compute_uv=False)
+        sv = np.linalg.svd(kin.jacobian(q)[0], compute_uv=False)
         hits = sorted(set(robot_contacts(scene, q))) if ok else []
         note = ""
         for local, width in widths.items():
@@ -577,10 +573,6 @@ def main(argv: list[str] | None = None) -> int:
         written.append(xml)
         print(f"wrote {xml} and {ttl.name}")
     if args.check:
-        import torch
-
-
-        torch.set_num_threads(1)
         kin = Kinematics()
         with KnowledgeBase() as kb:
             for xml in written:

@@ -11,32 +11,16 @@ import numpy as np
 from nrp.sim import robot as R
 from nrp.sim.control import Controller, Trapezoid, trapezoid
 from nrp.sim.geometry import rotation_error
+from nrp.sim.kinematics import shared_kinematics
 from nrp.sim.skills.outcome import (JOINT_ACC, JOINT_VEL, POS_TOL, ROT_TOL, SkillResult, arrived, control_period, fail,
                                     run_skill)
 
 
-def _kinematics():
-    """The shared kinematics, imported when a motion first needs it (torch loads then, not
-    when the simulator does)."""
-    from nrp.sim.kinematics import shared_kinematics
-
-    return shared_kinematics()
-
-
 def _batched_ik(ctl: Controller, targets: np.ndarray, q0s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """IK of world TCP targets (B, 4, 4) from references (B, 6): ``(q (B, 6), success (B,))``."""
-    import torch
-
-    kin = _kinematics()
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        mount = np.linalg.inv(ctl.mount)
-        local = torch.as_tensor(np.einsum("ij,bjk->bik", mount, targets))
-        res = kin.ik(local, seeds=8, q0=torch.as_tensor(q0s), max_iters=100)
-    finally:
-        torch.set_num_threads(threads)
-    return res.q.numpy().astype(float), res.success.numpy().astype(bool)
+    local = np.einsum("ij,bjk->bik", np.linalg.inv(ctl.mount), targets)
+    res = shared_kinematics().ik(local, seeds=8, q0=q0s, max_iters=100)
+    return res.q, res.success
 
 
 def _wrap_near(q: np.ndarray, ref: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
@@ -58,7 +42,7 @@ def _ik_candidates(ctl: Controller, T_goal: np.ndarray, extra: int = 4) -> list[
     polished on the physics model."""
     q_now = ctl.q_cmd.copy()
     found: list[np.ndarray] = []
-    for q in _kinematics().ik_solutions(np.linalg.inv(ctl.mount) @ T_goal, q_now, extra):
+    for q in shared_kinematics().ik_solutions(np.linalg.inv(ctl.mount) @ T_goal, q_now, extra):
         q, converged = ctl.solve_ik(T_goal, q)
         if converged and not any(np.max(np.abs(q - f)) < 1e-2 for f in found):
             found.append(q)

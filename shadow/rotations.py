@@ -24,7 +24,7 @@ Quaternions are scalar-first ``[w, x, y, z]`` as in pytorch-kinematics, whose st
 values (``standardize_quaternion``: ``w >= 0``) these match to rounding::
 
     import torch
-    from nrp.sim.rotations import matrix_to_quaternion, matrix_to_rotvec
+    from nrp.shadow.rotations import matrix_to_quaternion, matrix_to_rotvec
     R = torch.eye(3, dtype=torch.float64).requires_grad_(True)
     q = matrix_to_quaternion(R)             # tensor([1., 0., 0., 0.])
     q[0].backward()                         # R.grad == eye(3) / 8: finite (pk's gradient here is NaN)
