@@ -161,11 +161,15 @@ def rotvec_matrix(v: np.ndarray) -> np.ndarray:
 
 
 def slerp_matrix(Ra: np.ndarray, Rb: np.ndarray, u: float) -> np.ndarray:
-    """The rotation ``u`` (0..1) of the way from ``Ra`` to ``Rb`` (3, 3), along the shorter arc."""
-    from scipy.spatial.transform import Rotation, Slerp
+    """The rotation ``u`` (0..1) of the way from ``Ra`` to ``Rb`` (3, 3), along the shorter arc:
+    ``exp(u log(Rb Ra^T)) Ra`` (MuJoCo's quaternion routines; scipy's ``Slerp`` gives the same to
+    ~1e-15 but its import alone takes 0.5-0.9 s).
 
-    rots = Rotation.from_matrix(np.stack([Ra, Rb]))
-    return Slerp([0.0, 1.0], rots)([u]).as_matrix()[0]
+    >>> Rz = quat_to_matrix(axis_angle_quat([0, 0, 1], np.pi / 2))
+    >>> np.round(slerp_matrix(np.eye(3), Rz, 0.5), 6).tolist()[0]          # 45 degrees about z
+    [0.707107, -0.707107, 0.0]
+    """
+    return rotvec_matrix(u * rotation_error(Rb, Ra)) @ Ra
 
 
 # ------------------------------------------------------------------ shapes
