@@ -57,9 +57,14 @@ from typing import Callable
 import mujoco
 import numpy as np
 
+try:                                   # the gufunc np.linalg.solve calls, without its per-call set-up (same results)
+    from numpy.linalg._umath_linalg import solve1 as _solve1
+except ImportError:                    # pragma: no cover - a numpy without it
+    _solve1 = None
+
 from nrp.formats.trajectories import COLUMNS
 from nrp.sim import robot as R
-from nrp.sim.geometry import descends, matrix_to_pose, robot_bodies, rotation_error
+from nrp.sim.geometry import descends, robot_bodies
 
 __all__ = ["Contact", "Controller", "Trapezoid", "trapezoid"]
 
@@ -78,7 +83,27 @@ FINGER_GEOMS = ("left_pad", "right_pad", "left_finger_link", "right_finger_link"
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product of two 3-vectors (``np.cross`` is slow for single vectors)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
+def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.linalg.solve(A, b)`` for a well-conditioned (damped) square ``A`` and a vector ``b``:
+    the same LAPACK call and result, without the wrapper's set-up."""
+    return _solve1(A, b, signature="dd->d") if _solve1 is not None else np.linalg.solve(A, b)
+
+
+def _index(ids: np.ndarray) -> slice | np.ndarray:
+    """Consecutive indices as a slice (views instead of fancy-index copies), others as they are.
+
+    >>> _index(np.array([3, 4, 5])), _index(np.array([0, 2]))
+    (slice(3, 6, None), array([0, 2]))
+    """
+    ids = np.asarray(ids, int)
+    if len(ids) and np.array_equal(ids, np.arange(ids[0], ids[0] + len(ids))):
+        return slice(int(ids[0]), int(ids[0]) + len(ids))
+    return ids
 
 
 @dataclass(frozen=True)
@@ -222,16 +247,28 @@ class Controller:
         self.tool_bodies = frozenset(b for b in range(m.nbody) if descends(m, b, gripper))
         self.scratch = mujoco.MjData(m)
         self._jp, self._jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        # the control tick's working set: index slices, addresses and preallocated buffers
+        self._qs, self._vs, self._us = _index(self.arm_qpos), _index(self.arm_dof), _index(self.arm_act)
+        self._grip_qpos = tuple(int(m.joint(n).qposadr[0]) for n in R.GRIPPER_JOINT_NAMES)
+        self._grip_dof = tuple(int(m.joint(n).dofadr[0]) for n in R.GRIPPER_JOINT_NAMES)
+        self._J = np.empty((6, 6))
+        self._JJ = np.empty((6, 6))
+        self._e = np.empty(6)
+        self._R = np.empty((3, 3))
+        self._quat = np.empty(4)
+        self._damped: dict[float, np.ndarray] = {}
         mujoco.mj_forward(m, d)
         self.mount = _mount_from_base(m, d)
         self.q_cmd = d.ctrl[self.arm_act].copy()
         self.held: int | None = None
         self.steps = 0                 # physics steps taken by this controller
-        self._rows: list[np.ndarray] = []
+        self._rows = np.zeros((0, len(COLUMNS)))    # the skill's trajectory so far: its first _nrows rows
+        self._nrows = 0
         self._recording = False
         self._bias_force = np.zeros(3)  # sensor frame, at tare
         self._bias_torque = np.zeros(3)
         self._bias_rot = np.eye(3)      # world rotation of the sensor at tare
+        self._bias_world = np.zeros(3)  # the bias force in the world frame (_bias_rot @ _bias_force)
         self._bias_com = np.zeros(3)    # lever of the bias force (sensor frame)
         self._filtered = np.zeros(6)
         self.tare()
@@ -245,23 +282,41 @@ class Controller:
 
     def q(self) -> np.ndarray:
         """(6,) measured arm joint positions."""
-        return self.data.qpos[self.arm_qpos].copy()
+        return self.data.qpos[self._qs].copy()
 
     def qdot(self) -> np.ndarray:
         """(6,) measured arm joint velocities."""
-        return self.data.qvel[self.arm_dof].copy()
+        return self.data.qvel[self._vs].copy()
 
     def tcp_matrix(self) -> np.ndarray:
         """(4, 4) world pose of the TCP (measured)."""
-        return R.site_pose(self.model, self.data, R.TCP_SITE)
+        d, sid = self.data, self.tcp_site
+        T = np.eye(4)
+        T[:3, :3] = d.site_xmat[sid].reshape(3, 3)
+        T[:3, 3] = d.site_xpos[sid]
+        return T
+
+    def tcp_position(self) -> np.ndarray:
+        """(3,) world position of the TCP (measured)."""
+        return self.data.site_xpos[self.tcp_site].copy()
 
     def tcp_pose(self) -> np.ndarray:
         """(7,) world pose of the TCP (measured)."""
-        return matrix_to_pose(self.tcp_matrix())
+        out = np.empty(7)
+        self._tcp_pose_into(out)
+        return out
+
+    def _tcp_pose_into(self, out: np.ndarray) -> None:
+        d, sid, quat = self.data, self.tcp_site, self._quat
+        out[:3] = d.site_xpos[sid]
+        mujoco.mju_mat2Quat(quat, d.site_xmat[sid])
+        out[3:6] = quat[1:]
+        out[6] = quat[0]
 
     def gripper_opening(self) -> float:
         """Pad-to-pad opening (m)."""
-        return float(R.gripper_opening(self.model, self.data))
+        qpos = self.data.qpos
+        return float(R.GRIPPER_MAX_OPENING - qpos[self._grip_qpos[0]] - qpos[self._grip_qpos[1]])
 
     def raw_wrench(self) -> np.ndarray:
         """(6,) the F/T sensor's reading (force the wrist exerts on the tool, torque about the
@@ -275,28 +330,44 @@ class Controller:
 
     def _bias(self) -> np.ndarray:
         """(6,) the tare bias now: the tare-time weight, rotated with the sensor."""
-        f = self._sensor_rot().T @ (self._bias_rot @ self._bias_force)
+        f = self._sensor_rot().T @ self._bias_world
         return np.concatenate([f, _cross(self._bias_com, f) + self._bias_torque])
 
-    def _tared(self) -> np.ndarray:
-        """(6,) wrench the tool exerts on the environment, at the TCP, TCP frame (unfiltered)."""
-        w = self.raw_wrench() - self._bias()
-        d = self.data
-        Rs, Rt = self._sensor_rot(), d.site_xmat[self.tcp_site].reshape(3, 3)
-        r = Rs.T @ (d.site_xpos[self.tcp_site] - d.site_xpos[self.ft_site])   # TCP in the sensor frame
-        f, tau = w[:3], w[3:] - _cross(r, w[:3])
+    def _tared(self, out: np.ndarray | None = None) -> np.ndarray:
+        """(6,) wrench the tool exerts on the environment, at the TCP, TCP frame (unfiltered),
+        into ``out`` if given: ``[rel (f - f_b); rel (t - (c x f_b + t_b) - r x (f - f_b))]`` with the
+        sensor's reading ``f, t``, the bias ``f_b`` (the tare-time weight rotated into the sensor
+        frame), the tool's centre of mass ``c``, the TCP ``r`` (sensor frame) and ``rel`` the
+        rotation from the sensor to the TCP frame (one control tick's cost, so written out)."""
+        d, sd, fa, ta = self.data, self.data.sensordata, self.force_adr, self.torque_adr
+        xmat, xpos = d.site_xmat, d.site_xpos
+        Rs = xmat[self.ft_site].reshape(3, 3)
+        Rt = xmat[self.tcp_site].reshape(3, 3)
+        fb = Rs.T @ self._bias_world                           # the bias force, sensor frame
+        f = sd[fa:fa + 3] - fb
+        tb = _cross(self._bias_com, fb) + self._bias_torque
+        r = Rs.T @ (xpos[self.tcp_site] - xpos[self.ft_site])   # TCP in the sensor frame
+        tau = (sd[ta:ta + 3] - tb) - _cross(r, f)
         rel = Rt.T @ Rs
-        return np.concatenate([rel @ f, rel @ tau])
+        if out is None:
+            out = np.empty(6)
+        np.matmul(rel, f, out=out[:3])
+        np.matmul(rel, tau, out=out[3:])
+        return out
 
     def wrench(self, filtered: bool = True) -> np.ndarray:
         """(6,) tared wrench the tool exerts on the environment ``[fx, fy, fz, tx, ty, tz]`` at the
         TCP in the TCP frame (N, Nm); low-pass filtered unless ``filtered=False``."""
         return self._filtered.copy() if filtered else self._tared()
 
+    def force_z(self) -> float:
+        """The filtered ``fz`` of :meth:`wrench` (what the pressing skills read every tick)."""
+        return float(self._filtered[2])
+
     def world_force(self, filtered: bool = True) -> np.ndarray:
         """(3,) the force of :meth:`wrench` in the world frame."""
         Rt = self.data.site_xmat[self.tcp_site].reshape(3, 3)
-        return Rt @ self.wrench(filtered)[:3]
+        return Rt @ (self._filtered[:3] if filtered else self._tared()[:3])
 
     def tool_contacts(self) -> list[Contact]:
         """Contacts of the tool (gripper and held object) with anything else, now."""
@@ -320,6 +391,7 @@ class Controller:
         w = self.raw_wrench()
         self._bias_force = w[:3].copy()
         self._bias_rot = self._sensor_rot().copy()
+        self._bias_world = self._bias_rot @ self._bias_force
         self._bias_com = self._tool_com()
         self._bias_torque = w[3:] - _cross(self._bias_com, self._bias_force)   # residual offset
         self._filtered = self._tared()
@@ -337,28 +409,58 @@ class Controller:
     # ------------------------------------------------------------------ stepping and recording
 
     def step(self, n: int = 1) -> None:
-        """Advance the physics ``n`` steps (recording on the sampling grid, filtering the wrench)."""
+        """Advance the physics ``n`` steps (recording on the sampling grid, filtering the wrench).
+
+        The physics runs in MuJoCo's own loop (``mj_step(m, d, k)``) from one control tick (a
+        multiple of :attr:`control_steps`, where the wrench filter takes a sample) to the next;
+        recording instants are ticks too (``record_every`` is a multiple of ``control_steps``)."""
         m, d = self.model, self.data
         every = self.control_steps
-        alpha = every * self.dt / (self.filter_tau + every * self.dt)
-        for _ in range(n):
-            mujoco.mj_step(m, d)
-            self.steps += 1
+        while n > 0:
+            k = min(every - self.steps % every, n)
+            mujoco.mj_step(m, d, k)
+            self.steps += k
+            n -= k
             if self.steps % every == 0:
-                self._filtered += alpha * (self._tared() - self._filtered)
-            if self._recording and self.steps % self.record_every == 0:
-                self._rows.append(self._row())
+                self._tick()
+
+    def _tick(self) -> None:
+        """A control tick's bookkeeping after the physics stepped: one sample of the tared wrench
+        into the low-pass filter and, on the sampling grid, into the recorded rows."""
+        every = self.control_steps
+        alpha = every * self.dt / (self.filter_tau + every * self.dt)
+        if self._recording and self.steps % self.record_every == 0:
+            row = self._next_row()
+            tared = self._row_into(row)
+        else:
+            tared = self._tared()
+        f = self._filtered
+        f += alpha * (tared - f)
 
     def hold(self, seconds: float) -> None:
         """Keep the current targets for ``seconds`` (rounded up to control ticks)."""
         self.step(self.control_steps * max(1, int(math.ceil(seconds / (self.control_steps * self.dt) - 1e-9))))
 
+    def _next_row(self) -> np.ndarray:
+        """The next free row of the trajectory buffer (doubled when full)."""
+        if self._nrows == len(self._rows):
+            grown = np.zeros((max(64, 2 * len(self._rows)), len(COLUMNS)))
+            grown[:self._nrows] = self._rows[:self._nrows]
+            self._rows = grown
+        self._nrows += 1
+        return self._rows[self._nrows - 1]
+
+    def _row_into(self, row: np.ndarray) -> np.ndarray:
+        """Write the state now into a row of :data:`COLUMNS` (tokens left as they are); returns
+        its wrench part (the tared wrench)."""
+        self._tcp_pose_into(row[2:9])
+        row[9:15] = self.data.qpos[self._qs]
+        row[15] = self.gripper_opening()
+        return self._tared(row[16:22])
+
     def _row(self) -> np.ndarray:
         row = np.zeros(len(COLUMNS))
-        row[2:9] = self.tcp_pose()
-        row[9:15] = self.data.qpos[self.arm_qpos]
-        row[15] = self.gripper_opening()
-        row[16:22] = self._tared()
+        self._row_into(row)
         return row
 
     def align(self) -> None:
@@ -370,7 +472,9 @@ class Controller:
     def begin_record(self) -> None:
         """Start a skill's trajectory: align to the sampling grid and record the first row."""
         self.align()
-        self._rows = [self._row()]
+        self._rows = np.zeros((256, len(COLUMNS)))
+        self._nrows = 0
+        self._row_into(self._next_row())
         self._recording = self.recording_enabled
 
     def end_record(self, success: bool) -> np.ndarray:
@@ -379,21 +483,23 @@ class Controller:
         was = self._recording
         self.align()                   # the step reaching the grid records the last row
         self._recording = False
+        rows, n = self._rows, self._nrows
+        self._rows, self._nrows = np.zeros((0, len(COLUMNS))), 0
         if not was:
             return np.zeros((0, len(COLUMNS)))
-        rows = np.array(self._rows)
+        rows = rows[:n].copy()
         rows[:, 1] = float(success)
         rows[-1, 0] = 1.0
-        self._rows = []
         return rows
 
     # ------------------------------------------------------------------ arm commands
 
     def set_arm_target(self, q: np.ndarray, qdot: np.ndarray | None = None) -> None:
         """Command joint targets (6,) (and their velocity (6,), for the feed-forward)."""
-        self.q_cmd = np.clip(np.asarray(q, float), self.q_lower, self.q_upper)
-        ctrl = self.q_cmd if qdot is None else self.q_cmd + self.feedforward * np.asarray(qdot, float)
-        self.data.ctrl[self.arm_act] = ctrl
+        q_cmd = np.maximum(q, self.q_lower)                      # np.clip, without its dispatch
+        np.minimum(q_cmd, self.q_upper, out=q_cmd)
+        self.q_cmd = q_cmd
+        self.data.ctrl[self._us] = q_cmd if qdot is None else q_cmd + self.feedforward * qdot
 
     def move_joints(self, q_goal: np.ndarray, duration: float, profile: Callable[[float], float] | None = None,
                     stop: Callable[[], bool] | None = None) -> bool:
@@ -404,13 +510,14 @@ class Controller:
         """
         q0 = self.q_cmd.copy()
         q1 = np.asarray(q_goal, float)
+        delta = q1 - q0
         profile = profile or (lambda u: u * u * u * (10 - 15 * u + 6 * u * u))
         tick = self.control_steps * self.dt
         n = max(1, int(math.ceil(duration / tick - 1e-9)))
         prev = 0.0
         for i in range(1, n + 1):
             s = profile(min(1.0, i / n))
-            self.set_arm_target(q0 + s * (q1 - q0), (s - prev) * (q1 - q0) / tick)
+            self.set_arm_target(q0 + s * delta, (s - prev) * delta / tick)
             prev = s
             self.step(self.control_steps)
             if stop is not None and stop():
@@ -432,8 +539,9 @@ class Controller:
         targets) and slower than ``vel_tol`` rad/s, or ``timeout`` s passed; whether it settled."""
         goal = self.q_cmd if q_goal is None else np.asarray(q_goal, float)
         tick = self.control_steps
+        d, qs, vs = self.data, self._qs, self._vs
         for _ in range(int(timeout / (tick * self.dt)) + 1):
-            if np.max(np.abs(self.q() - goal)) < tol and np.max(np.abs(self.qdot())) < vel_tol:
+            if (np.abs(d.qpos[qs] - goal).max() < tol) and np.abs(d.qvel[vs]).max() < vel_tol:
                 return True
             self.step(tick)
         return False
@@ -442,7 +550,7 @@ class Controller:
 
     def _scratch_arm(self, q: np.ndarray, jacobian: bool = False) -> None:
         s = self.scratch
-        s.qpos[self.arm_qpos] = q
+        s.qpos[self._qs] = q
         mujoco.mj_kinematics(self.model, s)
         if jacobian:
             mujoco.mj_comPos(self.model, s)
@@ -457,11 +565,11 @@ class Controller:
         self._scratch_arm(q, jacobian=True)
         return self._site_jacobian()
 
-    def _site_jacobian(self) -> np.ndarray:
+    def _site_jacobian(self, out: np.ndarray | None = None) -> np.ndarray:
         mujoco.mj_jacSite(self.model, self.scratch, self._jp, self._jr, self.tcp_site)
-        J = np.empty((6, 6))
-        J[:3] = self._jp[:, self.arm_dof]
-        J[3:] = self._jr[:, self.arm_dof]
+        J = np.empty((6, 6)) if out is None else out
+        J[:3] = self._jp[:, self._vs]
+        J[3:] = self._jr[:, self._vs]
         return J
 
     def ik_step(self, T_target: np.ndarray, q: np.ndarray, iterations: int = 1, damping: float = 1e-3,
@@ -469,22 +577,37 @@ class Controller:
         """Damped-least-squares differential IK towards ``T_target`` (4, 4) from ``q`` (6,):
         ``(q_new, position error m, rotation error rad)``, the errors measured at the start of
         the last iteration (an upper bound of the errors at ``q_new``)."""
-        q = np.asarray(q, float).copy()
-        s, sid = self.scratch, self.tcp_site
+        q = np.array(q, float)
+        m, s, sid = self.model, self.scratch, self.tcp_site
+        eye = self._damped.get(damping)
+        if eye is None:
+            eye = self._damped[damping] = damping ** 2 * np.eye(6)
+        J, JJ, e, Rerr, quat = self._J, self._JJ, self._e, self._R, self._quat
+        p_target, R_target = T_target[:3, 3], T_target[:3, :3]
         pe = re = 0.0
-        eye = damping ** 2 * np.eye(6)
         for _ in range(iterations):
-            self._scratch_arm(q, jacobian=True)
-            J = self._site_jacobian()
-            e = np.empty(6)
-            e[:3] = T_target[:3, 3] - s.site_xpos[sid]
-            e[3:] = rotation_error(T_target[:3, :3], s.site_xmat[sid].reshape(3, 3))
-            pe, re = float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:]))
-            dq = J.T @ np.linalg.solve(J @ J.T + eye, e)
-            big = float(np.max(np.abs(dq)))
+            s.qpos[self._qs] = q                               # _scratch_arm(q, jacobian=True)
+            mujoco.mj_kinematics(m, s)
+            mujoco.mj_comPos(m, s)
+            self._site_jacobian(J)
+            np.subtract(p_target, s.site_xpos[sid], out=e[:3])
+            # rotation_error(R_target, R_now) into e[3:]
+            np.matmul(R_target, s.site_xmat[sid].reshape(3, 3).T, out=Rerr)
+            mujoco.mju_mat2Quat(quat, Rerr.reshape(9))
+            if quat[0] < 0:
+                np.negative(quat, out=quat)
+            mujoco.mju_quat2Vel(e[3:], quat, 1.0)
+            ep, er = e[:3], e[3:]
+            pe, re = math.sqrt(ep.dot(ep)), math.sqrt(er.dot(er))
+            np.matmul(J, J.T, out=JJ)
+            JJ += eye
+            dq = J.T @ _solve(JJ, e)
+            big = max(map(abs, dq.tolist()))
             if big > max_step:
                 dq *= max_step / big
-            q = np.minimum(np.maximum(q + dq, self.q_lower), self.q_upper)
+            q += dq
+            np.maximum(q, self.q_lower, out=q)
+            np.minimum(q, self.q_upper, out=q)
         return q, pe, re
 
     def solve_ik(self, T_target: np.ndarray, q: np.ndarray, iterations: int = 50, pos_tol: float = 1e-5,
@@ -501,7 +624,7 @@ class Controller:
     def track(self, T_target: np.ndarray, iterations: int = 1) -> tuple[float, float]:
         """One control tick of Cartesian control: joint targets from differential IK towards
         ``T_target`` (4, 4), then :attr:`control_steps` physics steps; the IK errors (m, rad)."""
-        q_prev = self.q_cmd.copy()
+        q_prev = self.q_cmd
         q, pe, re = self.ik_step(T_target, q_prev, iterations=iterations)
         self.set_arm_target(q, (q - q_prev) / (self.control_steps * self.dt))
         self.step(self.control_steps)
@@ -534,10 +657,8 @@ class Controller:
 
     def gripper_speed(self) -> float:
         """Opening speed (m/s, negative while closing)."""
-        m, d = self.model, self.data
-        a = m.joint(R.GRIPPER_JOINT_NAMES[0]).dofadr[0]
-        b = m.joint(R.GRIPPER_JOINT_NAMES[1]).dofadr[0]
-        return float(-(d.qvel[a] + d.qvel[b]))
+        a, b = self._grip_dof
+        return float(-(self.data.qvel[a] + self.data.qvel[b]))
 
     def between_pads(self) -> int | None:
         """The body (id) that both pads (or finger links) touch, if any and not the robot's."""
