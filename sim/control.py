@@ -66,7 +66,7 @@ from nrp.formats.trajectories import COLUMNS
 from nrp.sim import robot as R
 from nrp.sim.geometry import descends, robot_bodies
 
-__all__ = ["Contact", "Controller", "Trapezoid", "trapezoid"]
+__all__ = ["CONTROL_RATE", "Contact", "Controller", "FILTER_STEPS", "Trapezoid", "default_control_steps", "trapezoid"]
 
 #: Contacts shallower than this (m) along a planned path are touching, not colliding.
 PATH_CONTACT_TOLERANCE = 5e-4
@@ -76,6 +76,11 @@ PATH_STEP = 0.005
 
 #: Geoms of the gripper that may touch a held object (its pads and finger links).
 FINGER_GEOMS = ("left_pad", "right_pad", "left_finger_link", "right_finger_link")
+#: Rate (Hz) of the skills' control ticks at most (:func:`default_control_steps`); between ticks
+#: MuJoCo's position servos hold the joint targets (with the velocity feed-forward).
+CONTROL_RATE = 100.0
+#: Physics steps between the samples of the wrench low-pass filter (300 Hz at 600 Hz physics).
+FILTER_STEPS = 2
 
 
 # --------------------------------------------------------------------------- small math
@@ -143,6 +148,18 @@ class Trapezoid:
         return min(self.vel, self.acc * t, self.acc * (self.duration - t))
 
 
+def default_control_steps(dt: float, record_every: int, rate: float | None = None) -> int:
+    """Physics steps per control tick: the largest divisor of the steps per recorded sample
+    whose tick lasts at most ``1 / rate`` s (default :data:`CONTROL_RATE`; at least one step).
+
+    >>> default_control_steps(1 / 600, 12), default_control_steps(0.002, 10)
+    (6, 5)
+    """
+    rate = CONTROL_RATE if rate is None else rate
+    fits = [k for k in range(1, record_every + 1) if record_every % k == 0 and k * dt <= 1.0 / rate + 1e-12]
+    return max(fits, default=1)
+
+
 def trapezoid(length: float, vel: float, acc: float) -> Trapezoid:
     """The fastest trapezoidal (or triangular) profile over ``length`` with speed ``<= vel``
     and acceleration ``<= acc`` (all > 0)."""
@@ -193,7 +210,12 @@ class Controller:
         scene: a :class:`nrp.sim.scene.Scene`, or any object with ``model`` and ``data`` (MuJoCo)
             whose model holds the robot without a name prefix (:func:`nrp.sim.robot.attach_robot`).
         rate: recording rate (Hz); ``1 / (rate * timestep)`` must be a whole number of steps.
-        control_steps: physics steps per control tick of the Cartesian and force controllers.
+        control_steps: physics steps per control tick of the skills (joint targets, Cartesian
+            and force control); it must divide the steps per recorded sample. Default
+            :func:`control_steps`: the longest tick up to ``1 / CONTROL_RATE`` s (6 steps at
+            600 Hz physics, 5 at 500 Hz).
+        filter_steps: physics steps between the samples of the wrench filter (it must divide the
+            steps per recorded sample).
         record: record trajectories (``False``: :meth:`end_record` returns an empty array).
         seed: seed of the skills' sampling (``move_to_region``).
 
@@ -204,8 +226,8 @@ class Controller:
 
     filter_tau = 0.008          # low-pass time constant of the wrench (s)
 
-    def __init__(self, scene, rate: float = 50.0, control_steps: int = 2, record: bool = True,
-                 seed: int = 0) -> None:
+    def __init__(self, scene, rate: float = 50.0, control_steps: int | None = None, record: bool = True,
+                 seed: int = 0, filter_steps: int = FILTER_STEPS) -> None:
         self.scene = scene
         self.seed = int(seed)
         self.model: mujoco.MjModel = scene.model
@@ -216,9 +238,13 @@ class Controller:
         if self.record_every < 1 or abs(self.record_every * rate * self.dt - 1.0) > 1e-6:
             raise ValueError(f"rate {rate} Hz is not a whole number of {self.dt:.6g} s steps")
         self.rate = rate
-        self.control_steps = int(control_steps)
-        if self.record_every % self.control_steps:
-            raise ValueError("control_steps must divide the steps per recorded sample")
+        self.control_steps = default_control_steps(self.dt, self.record_every) if control_steps is None \
+            else int(control_steps)
+        self.filter_steps = int(filter_steps)
+        for name, steps in (("control_steps", self.control_steps), ("filter_steps", self.filter_steps)):
+            if steps < 1 or self.record_every % steps:
+                raise ValueError(f"{name} {steps} must divide the {self.record_every} steps per recorded sample")
+        self.filter_alpha = self.filter_steps * self.dt / (self.filter_tau + self.filter_steps * self.dt)
         self.recording_enabled = record
         self.arm_qpos = R.arm_qpos_indices(m)
         self.arm_dof = R.arm_dof_indices(m)
@@ -270,7 +296,8 @@ class Controller:
         self._bias_rot = np.eye(3)      # world rotation of the sensor at tare
         self._bias_world = np.zeros(3)  # the bias force in the world frame (_bias_rot @ _bias_force)
         self._bias_com = np.zeros(3)    # lever of the bias force (sensor frame)
-        self._filtered = np.zeros(6)
+        self._filter_in = np.zeros(15)  # the low-pass filtered inputs of the wrench (see _sample)
+        self._filter_x = np.zeros(15)   # the sample being taken
         self.tare()
 
     # ------------------------------------------------------------------ state
@@ -328,46 +355,67 @@ class Controller:
     def _sensor_rot(self) -> np.ndarray:
         return self.data.site_xmat[self.ft_site].reshape(3, 3)
 
-    def _bias(self) -> np.ndarray:
-        """(6,) the tare bias now: the tare-time weight, rotated with the sensor."""
-        f = self._sensor_rot().T @ self._bias_world
-        return np.concatenate([f, _cross(self._bias_com, f) + self._bias_torque])
+    def _inputs(self, x: np.ndarray) -> np.ndarray:
+        """Write the wrench's inputs now into ``x`` (15,): the sensor's force and torque and the
+        sensor's world rotation (row-major)."""
+        d, fa, ta = self.data, self.force_adr, self.torque_adr
+        x[0:3] = d.sensordata[fa:fa + 3]
+        x[3:6] = d.sensordata[ta:ta + 3]
+        x[6:15] = d.site_xmat[self.ft_site]
+        return x
 
-    def _tared(self, out: np.ndarray | None = None) -> np.ndarray:
-        """(6,) wrench the tool exerts on the environment, at the TCP, TCP frame (unfiltered),
-        into ``out`` if given: ``[rel (f - f_b); rel (t - (c x f_b + t_b) - r x (f - f_b))]`` with the
-        sensor's reading ``f, t``, the bias ``f_b`` (the tare-time weight rotated into the sensor
-        frame), the tool's centre of mass ``c``, the TCP ``r`` (sensor frame) and ``rel`` the
-        rotation from the sensor to the TCP frame (one control tick's cost, so written out)."""
-        d, sd, fa, ta = self.data, self.data.sensordata, self.force_adr, self.torque_adr
-        xmat, xpos = d.site_xmat, d.site_xpos
-        Rs = xmat[self.ft_site].reshape(3, 3)
-        Rt = xmat[self.tcp_site].reshape(3, 3)
-        fb = Rs.T @ self._bias_world                           # the bias force, sensor frame
-        f = sd[fa:fa + 3] - fb
-        tb = _cross(self._bias_com, fb) + self._bias_torque
-        r = Rs.T @ (xpos[self.tcp_site] - xpos[self.ft_site])   # TCP in the sensor frame
-        tau = (sd[ta:ta + 3] - tb) - _cross(r, f)
-        rel = Rt.T @ Rs
+    def _tared(self, out: np.ndarray | None = None, inputs: np.ndarray | None = None) -> np.ndarray:
+        """(6,) wrench the tool exerts on the environment, at the TCP, TCP frame (unfiltered), into
+        ``out`` if given; of the filtered ``inputs`` (:meth:`_inputs`) if given.
+
+        ``[rel (f - f_b); rel (t - (c x f_b + t_b) - r x (f - f_b))]`` with the sensor's reading
+        ``f, t``, the bias ``f_b = Rs^T w`` (the tare-time weight ``w`` in the sensor frame of
+        rotation ``Rs``), the tool's centre of mass ``c``, the TCP ``r`` (sensor frame) and
+        ``rel`` the rotation from the sensor to the TCP frame. ``r`` and ``rel`` are fixed (the
+        gripper is rigid on the flange), so the wrench is linear in ``f, t, Rs``: the wrench of
+        low-pass filtered inputs is the low-pass filtered wrench. Written out in Python floats
+        (IEEE double arithmetic, the same on every CPU, unlike the kernels BLAS picks for 3 x 3
+        products)."""
+        d = self.data
+        if inputs is None:
+            fa, ta, sd = self.force_adr, self.torque_adr, d.sensordata
+            fx, fy, fz = sd[fa:fa + 3].tolist()
+            tx, ty, tz = sd[ta:ta + 3].tolist()
+            b0, b1, b2, b3, b4, b5, b6, b7, b8 = d.site_xmat[self.ft_site].tolist()
+        else:
+            fx, fy, fz, tx, ty, tz, b0, b1, b2, b3, b4, b5, b6, b7, b8 = inputs.tolist()
+        s0, s1, s2, s3, s4, s5, s6, s7, s8 = d.site_xmat[self.ft_site].tolist()       # Rs, row-major
+        t0, t1, t2, t3, t4, t5, t6, t7, t8 = d.site_xmat[self.tcp_site].tolist()      # Rt
+        wx, wy, wz = self._bias_world.tolist()
+        cx, cy, cz = self._bias_com.tolist()
+        ox, oy, oz = self._bias_torque.tolist()
+        # f_b = Rs^T w (the bias force, sensor frame)
+        bx, by, bz = b0 * wx + b3 * wy + b6 * wz, b1 * wx + b4 * wy + b7 * wz, b2 * wx + b5 * wy + b8 * wz
+        fx, fy, fz = fx - bx, fy - by, fz - bz
+        tx, ty, tz = tx - (cy * bz - cz * by + ox), ty - (cz * bx - cx * bz + oy), tz - (cx * by - cy * bx + oz)
+        # r = Rs^T (p_tcp - p_ft), the TCP in the sensor frame
+        px, py, pz = (d.site_xpos[self.tcp_site] - d.site_xpos[self.ft_site]).tolist()
+        rx, ry, rz = s0 * px + s3 * py + s6 * pz, s1 * px + s4 * py + s7 * pz, s2 * px + s5 * py + s8 * pz
+        tx, ty, tz = tx - (ry * fz - rz * fy), ty - (rz * fx - rx * fz), tz - (rx * fy - ry * fx)
+        # rel = Rt^T Rs
+        r0, r1, r2 = t0 * s0 + t3 * s3 + t6 * s6, t0 * s1 + t3 * s4 + t6 * s7, t0 * s2 + t3 * s5 + t6 * s8
+        r3, r4, r5 = t1 * s0 + t4 * s3 + t7 * s6, t1 * s1 + t4 * s4 + t7 * s7, t1 * s2 + t4 * s5 + t7 * s8
+        r6, r7, r8 = t2 * s0 + t5 * s3 + t8 * s6, t2 * s1 + t5 * s4 + t8 * s7, t2 * s2 + t5 * s5 + t8 * s8
         if out is None:
             out = np.empty(6)
-        np.matmul(rel, f, out=out[:3])
-        np.matmul(rel, tau, out=out[3:])
+        out[:] = (r0 * fx + r1 * fy + r2 * fz, r3 * fx + r4 * fy + r5 * fz, r6 * fx + r7 * fy + r8 * fz,
+                  r0 * tx + r1 * ty + r2 * tz, r3 * tx + r4 * ty + r5 * tz, r6 * tx + r7 * ty + r8 * tz)
         return out
 
     def wrench(self, filtered: bool = True) -> np.ndarray:
         """(6,) tared wrench the tool exerts on the environment ``[fx, fy, fz, tx, ty, tz]`` at the
         TCP in the TCP frame (N, Nm); low-pass filtered unless ``filtered=False``."""
-        return self._filtered.copy() if filtered else self._tared()
-
-    def force_z(self) -> float:
-        """The filtered ``fz`` of :meth:`wrench` (what the pressing skills read every tick)."""
-        return float(self._filtered[2])
+        return self._tared(inputs=self._filter_in) if filtered else self._tared()
 
     def world_force(self, filtered: bool = True) -> np.ndarray:
         """(3,) the force of :meth:`wrench` in the world frame."""
         Rt = self.data.site_xmat[self.tcp_site].reshape(3, 3)
-        return Rt @ (self._filtered[:3] if filtered else self._tared()[:3])
+        return Rt @ self.wrench(filtered)[:3]
 
     def tool_contacts(self) -> list[Contact]:
         """Contacts of the tool (gripper and held object) with anything else, now."""
@@ -394,7 +442,7 @@ class Controller:
         self._bias_world = self._bias_rot @ self._bias_force
         self._bias_com = self._tool_com()
         self._bias_torque = w[3:] - _cross(self._bias_com, self._bias_force)   # residual offset
-        self._filtered = self._tared()
+        self._inputs(self._filter_in)          # the filter starts from the reading now
         return True
 
     def _tool_com(self) -> np.ndarray:
@@ -411,31 +459,29 @@ class Controller:
     def step(self, n: int = 1) -> None:
         """Advance the physics ``n`` steps (recording on the sampling grid, filtering the wrench).
 
-        The physics runs in MuJoCo's own loop (``mj_step(m, d, k)``) from one control tick (a
-        multiple of :attr:`control_steps`, where the wrench filter takes a sample) to the next;
-        recording instants are ticks too (``record_every`` is a multiple of ``control_steps``)."""
+        The physics runs in MuJoCo's own loop (``mj_step(m, d, k)``, the servos holding the joint
+        targets) from one sample of the wrench filter (every :attr:`filter_steps` steps) to the
+        next; recording instants are samples too (``record_every`` is a multiple of them)."""
         m, d = self.model, self.data
-        every = self.control_steps
+        every = self.filter_steps
         while n > 0:
             k = min(every - self.steps % every, n)
             mujoco.mj_step(m, d, k)
             self.steps += k
             n -= k
             if self.steps % every == 0:
-                self._tick()
+                self._sample()
 
-    def _tick(self) -> None:
-        """A control tick's bookkeeping after the physics stepped: one sample of the tared wrench
-        into the low-pass filter and, on the sampling grid, into the recorded rows."""
-        every = self.control_steps
-        alpha = every * self.dt / (self.filter_tau + every * self.dt)
+    def _sample(self) -> None:
+        """One sample of the wrench's inputs into the low-pass filter (first order, time constant
+        :attr:`filter_tau`; the wrench of the filtered inputs is the filtered wrench, see
+        :meth:`_tared`, computed when read) and, on the sampling grid, a recorded row."""
         if self._recording and self.steps % self.record_every == 0:
-            row = self._next_row()
-            tared = self._row_into(row)
-        else:
-            tared = self._tared()
-        f = self._filtered
-        f += alpha * (tared - f)
+            self._row_into(self._next_row())
+        x, f = self._inputs(self._filter_x), self._filter_in
+        x -= f
+        x *= self.filter_alpha
+        f += x
 
     def hold(self, seconds: float) -> None:
         """Keep the current targets for ``seconds`` (rounded up to control ticks)."""
