@@ -148,16 +148,20 @@ class Trapezoid:
         return min(self.vel, self.acc * t, self.acc * (self.duration - t))
 
 
-def default_control_steps(dt: float, record_every: int, rate: float | None = None) -> int:
-    """Physics steps per control tick: the largest divisor of the steps per recorded sample
-    whose tick lasts at most ``1 / rate`` s (default :data:`CONTROL_RATE`; at least one step).
+def default_control_steps(dt: float, record_every: int, filter_steps: int = FILTER_STEPS,
+                          rate: float | None = None) -> int:
+    """Physics steps per control tick: the largest multiple of ``filter_steps`` that divides the
+    steps per recorded sample and lasts at most ``1 / rate`` s (default :data:`CONTROL_RATE`),
+    else ``filter_steps``. At 600 Hz physics (the scenes) 6 steps, 100 Hz; at 500 Hz (the cells
+    of :mod:`nrp.sim.cells`, 10 steps per sample) 2 steps, 250 Hz.
 
     >>> default_control_steps(1 / 600, 12), default_control_steps(0.002, 10)
-    (6, 5)
+    (6, 2)
     """
     rate = CONTROL_RATE if rate is None else rate
-    fits = [k for k in range(1, record_every + 1) if record_every % k == 0 and k * dt <= 1.0 / rate + 1e-12]
-    return max(fits, default=1)
+    fits = [k for k in range(filter_steps, record_every + 1, filter_steps)
+            if record_every % k == 0 and k * dt <= 1.0 / rate + 1e-12]
+    return max(fits, default=filter_steps)
 
 
 def trapezoid(length: float, vel: float, acc: float) -> Trapezoid:
@@ -238,9 +242,9 @@ class Controller:
         if self.record_every < 1 or abs(self.record_every * rate * self.dt - 1.0) > 1e-6:
             raise ValueError(f"rate {rate} Hz is not a whole number of {self.dt:.6g} s steps")
         self.rate = rate
-        self.control_steps = default_control_steps(self.dt, self.record_every) if control_steps is None \
-            else int(control_steps)
         self.filter_steps = int(filter_steps)
+        self.control_steps = default_control_steps(self.dt, self.record_every, self.filter_steps) \
+            if control_steps is None else int(control_steps)
         for name, steps in (("control_steps", self.control_steps), ("filter_steps", self.filter_steps)):
             if steps < 1 or self.record_every % steps:
                 raise ValueError(f"{name} {steps} must divide the {self.record_every} steps per recorded sample")
@@ -271,6 +275,10 @@ class Controller:
         self.pad_geoms = (m.geom(R.GRIPPER_PAD_GEOMS[0]).id, m.geom(R.GRIPPER_PAD_GEOMS[1]).id)
         gripper = m.body(R.GRIPPER_BASE_BODY).id
         self.tool_bodies = frozenset(b for b in range(m.nbody) if descends(m, b, gripper))
+        self._robot_mask = np.zeros(m.nbody, bool)      # the same sets as masks over body ids
+        self._robot_mask[list(self.robot_bodies)] = True
+        self._tool_mask = np.zeros(m.nbody, bool)
+        self._tool_mask[list(self.tool_bodies)] = True
         self.scratch = mujoco.MjData(m)
         self._jp, self._jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
         # the control tick's working set: index slices, addresses and preallocated buffers
@@ -298,6 +306,9 @@ class Controller:
         self._bias_com = np.zeros(3)    # lever of the bias force (sensor frame)
         self._filter_in = np.zeros(15)  # the low-pass filtered inputs of the wrench (see _sample)
         self._filter_x = np.zeros(15)   # the sample being taken
+        self._filter_live = False       # the filter takes samples (see _use_filter)
+        self._filter_read = False       # the filter was read (or a tare asked for) in this skill
+        self._sensor_run = self.torque_adr == self.force_adr + 3   # force and torque adjacent
         self.tare()
 
     # ------------------------------------------------------------------ state
@@ -410,12 +421,41 @@ class Controller:
     def wrench(self, filtered: bool = True) -> np.ndarray:
         """(6,) tared wrench the tool exerts on the environment ``[fx, fy, fz, tx, ty, tz]`` at the
         TCP in the TCP frame (N, Nm); low-pass filtered unless ``filtered=False``."""
-        return self._tared(inputs=self._filter_in) if filtered else self._tared()
+        if not filtered:
+            return self._tared()
+        self._use_filter()
+        return self._tared(inputs=self._filter_in)
 
     def world_force(self, filtered: bool = True) -> np.ndarray:
-        """(3,) the force of :meth:`wrench` in the world frame."""
-        Rt = self.data.site_xmat[self.tcp_site].reshape(3, 3)
-        return Rt @ self.wrench(filtered)[:3]
+        """(3,) the force of :meth:`wrench` in the world frame: ``Rs (f - Rs_f^T w)`` with the
+        sensor's rotation now ``Rs`` and the (filtered) inputs of :meth:`_tared`."""
+        if filtered:
+            self._use_filter()
+            fx, fy, fz, _, _, _, b0, b1, b2, b3, b4, b5, b6, b7, b8 = self._filter_in.tolist()
+        else:
+            d, fa = self.data, self.force_adr
+            fx, fy, fz = d.sensordata[fa:fa + 3].tolist()
+            b0, b1, b2, b3, b4, b5, b6, b7, b8 = d.site_xmat[self.ft_site].tolist()
+        s0, s1, s2, s3, s4, s5, s6, s7, s8 = self.data.site_xmat[self.ft_site].tolist()
+        wx, wy, wz = self._bias_world.tolist()
+        fx -= b0 * wx + b3 * wy + b6 * wz
+        fy -= b1 * wx + b4 * wy + b7 * wz
+        fz -= b2 * wx + b5 * wy + b8 * wz
+        return np.array([s0 * fx + s1 * fy + s2 * fz, s3 * fx + s4 * fy + s5 * fz, s6 * fx + s7 * fy + s8 * fz])
+
+    def _use_filter(self) -> None:
+        """Note that the wrench filter is read in this skill; a filter that was not taking
+        samples starts from the reading now.
+
+        The filter takes samples from the first read (or :meth:`tare`) on, up to the end of the
+        first skill that neither reads it nor tares (:meth:`end_record`): so the skills that
+        exert forces see it as if it had always run (they tare at their start, which restarts
+        it, or follow a skill that kept it running), and joint motions and gripper skills
+        between them skip its cost."""
+        if not self._filter_live:
+            self._inputs(self._filter_in)
+            self._filter_live = True
+        self._filter_read = True
 
     def tool_contacts(self) -> list[Contact]:
         """Contacts of the tool (gripper and held object) with anything else, now."""
@@ -434,6 +474,7 @@ class Controller:
     def tare(self, samples: int = 1) -> bool:
         """Take the current sensor reading as the bias (weight of the gripper and held object),
         if the tool touches nothing; returns whether it tared. Resets the wrench filter."""
+        self._use_filter()
         if self.tool_contacts():
             return False
         w = self.raw_wrench()
@@ -460,12 +501,20 @@ class Controller:
         """Advance the physics ``n`` steps (recording on the sampling grid, filtering the wrench).
 
         The physics runs in MuJoCo's own loop (``mj_step(m, d, k)``, the servos holding the joint
-        targets) from one sample of the wrench filter (every :attr:`filter_steps` steps) to the
-        next; recording instants are samples too (``record_every`` is a multiple of them)."""
+        targets) from one event to the next: a sample of the wrench filter (every
+        :attr:`filter_steps` steps, while it runs, see :meth:`_use_filter`) or a recording
+        instant (``record_every``, a multiple of ``filter_steps``)."""
         m, d = self.model, self.data
-        every = self.filter_steps
+        every, rec = self.filter_steps, self.record_every
         while n > 0:
-            k = min(every - self.steps % every, n)
+            if self._filter_live:
+                k = every - self.steps % every
+            elif self._recording:
+                k = rec - self.steps % rec
+            else:
+                k = n
+            if k > n:
+                k = n
             mujoco.mj_step(m, d, k)
             self.steps += k
             n -= k
@@ -478,7 +527,14 @@ class Controller:
         :meth:`_tared`, computed when read) and, on the sampling grid, a recorded row."""
         if self._recording and self.steps % self.record_every == 0:
             self._row_into(self._next_row())
-        x, f = self._inputs(self._filter_x), self._filter_in
+        if not self._filter_live:
+            return
+        d, x, f = self.data, self._filter_x, self._filter_in
+        if self._sensor_run:
+            x[0:6] = d.sensordata[self.force_adr:self.force_adr + 6]
+            x[6:15] = d.site_xmat[self.ft_site]
+        else:
+            self._inputs(x)
         x -= f
         x *= self.filter_alpha
         f += x
@@ -529,6 +585,9 @@ class Controller:
         was = self._recording
         self.align()                   # the step reaching the grid records the last row
         self._recording = False
+        if not self._filter_read:      # a skill without forces: the filter may rest (_use_filter)
+            self._filter_live = False
+        self._filter_read = False
         rows, n = self._rows, self._nrows
         self._rows, self._nrows = np.zeros((0, len(COLUMNS))), 0
         if not was:
@@ -759,6 +818,10 @@ class Controller:
             adr = m.jnt_qposadr[jnt] if free else None
         found: list[Contact] = []
         start: dict[tuple[int, int], float] = {}
+        ours = self._robot_mask.copy()                 # the robot's bodies and the held object
+        if held is not None:
+            ours[held] = True
+        tool, bodyid = self._tool_mask, m.geom_bodyid
         for i, q in enumerate(path):
             s.qpos[self.arm_qpos] = q
             mujoco.mj_kinematics(m, s)
@@ -770,20 +833,28 @@ class Controller:
                 s.qpos[adr + 3:adr + 7] = quat
                 mujoco.mj_kinematics(m, s)
             mujoco.mj_collision(m, s)
-            for c in s.contact[:s.ncon]:
-                b1, b2 = int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])
-                r1, r2 = b1 in self.robot_bodies or b1 == held, b2 in self.robot_bodies or b2 == held
-                if not r1 and not r2:      # world-world
-                    continue
-                if r1 and r2 and (held in (b1, b2) or (b1 in self.tool_bodies and b2 in self.tool_bodies)):
-                    continue               # the held object with the robot, the gripper with itself
-                key = (min(c.geom1, c.geom2), max(c.geom1, c.geom2))
+            if not s.ncon:
+                continue
+            geom, dist = s.contact.geom, s.contact.dist          # (ncon, 2), (ncon,)
+            b = bodyid[geom]
+            r = ours[b]
+            mine = r[:, 0] & r[:, 1]       # the held object with the robot, the gripper with itself:
+            if held is not None:
+                mine &= (b == held).any(axis=1) | (tool[b[:, 0]] & tool[b[:, 1]])
+            else:
+                mine &= tool[b[:, 0]] & tool[b[:, 1]]
+            keep = (r[:, 0] | r[:, 1]) & ~mine                   # not world-world, not ours
+            if i > 0 and not start:
+                keep &= dist < -tolerance
+            for k in np.flatnonzero(keep).tolist():
+                g1, g2 = int(geom[k, 0]), int(geom[k, 1])
+                key, c_dist = (min(g1, g2), max(g1, g2)), float(dist[k])
                 if i == 0:
-                    start[key] = min(start.get(key, 0.0), float(c.dist))
+                    start[key] = min(start.get(key, 0.0), c_dist)
                     continue
                 limit = start[key] - 0.002 if key in start else -tolerance
-                if c.dist < limit:
-                    found.append(self._contact(c.geom1, c.geom2, c.dist, i))
+                if c_dist < limit:
+                    found.append(self._contact(g1, g2, c_dist, i))
             if found and first_only:
                 return found
         return found

@@ -220,7 +220,7 @@ def insert(ctl: Controller, axis: Sequence[float] = (0.0, 0.0, 1.0), distance: f
         while t < profile.duration + 0.3:
             t += tick
             f = ctl.world_force()
-            magnitude = float(np.linalg.norm(f))
+            magnitude = math.sqrt(f @ f)
             peak = max(peak, magnitude)
             if magnitude > max_force:
                 done = float((ctl.tcp_matrix()[:3, 3] - p_start) @ a)
@@ -228,7 +228,7 @@ def insert(ctl: Controller, axis: Sequence[float] = (0.0, 0.0, 1.0), distance: f
                             force=magnitude, distance=done)
             f_lat = f - (f @ a) * a
             lateral -= gain * f_lat * tick      # yield: move against the force the tool exerts
-            n = float(np.linalg.norm(lateral))
+            n = math.sqrt(lateral @ lateral)
             if n > 0.01:
                 lateral *= 0.01 / n
             ctl.track(_offset(T0, profile.position(t) * a + lateral))

@@ -239,7 +239,7 @@ def _resume(program, scene, prefix: Prefix, record: bool, goal, settle: float) -
 # ------------------------------------------------------------------ checkpoints
 #: The controller's own state besides the physics (what a skill may change).
 _CONTROLLER_STATE = ("q_cmd", "held", "steps", "_bias_force", "_bias_torque", "_bias_rot", "_bias_world", "_bias_com",
-                     "_filter_in")
+                     "_filter_in", "_filter_live", "_filter_read")
 
 
 @dataclass
