@@ -663,7 +663,11 @@ class Controller:
     def fk(self, q: np.ndarray) -> np.ndarray:
         """(4, 4) world TCP pose at arm configuration ``q`` (6,)."""
         self._scratch_arm(q)
-        return R.site_pose(self.model, self.scratch, R.TCP_SITE)
+        s, sid = self.scratch, self.tcp_site
+        T = np.eye(4)
+        T[:3, :3] = s.site_xmat[sid].reshape(3, 3)
+        T[:3, 3] = s.site_xpos[sid]
+        return T
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """(6, 6) world-frame geometric Jacobian of the TCP (rows [v; w]) at ``q`` (6,)."""

@@ -142,8 +142,9 @@ def _checked(scene, product: str, relation: Callable[[mujoco.MjData], GoalCheck]
         scratch = mujoco.MjData(m)
         mujoco.mj_copyData(scratch, m, d)
         start = scratch.xpos[body].copy()
-        for _ in range(int(round(settle / m.opt.timestep))):
-            mujoco.mj_step(m, scratch)
+        steps = int(round(settle / m.opt.timestep))
+        if steps:
+            mujoco.mj_step(m, scratch, steps)
         mujoco.mj_forward(m, scratch)
         moved = float(np.linalg.norm(scratch.xpos[body] - start))
         later = relation(scratch)
