@@ -506,31 +506,34 @@ class Controller:
         instant (``record_every``, a multiple of ``filter_steps``)."""
         m, d = self.model, self.data
         every, rec = self.filter_steps, self.record_every
+        live, recording = self._filter_live, self._recording
+        steps = self.steps
         while n > 0:
-            if self._filter_live:
-                k = every - self.steps % every
-            elif self._recording:
-                k = rec - self.steps % rec
+            if live:
+                k = every - steps % every
+            elif recording:
+                k = rec - steps % rec
             else:
                 k = n
             if k > n:
                 k = n
             mujoco.mj_step(m, d, k)
-            self.steps += k
+            steps += k
+            self.steps = steps
             n -= k
-            if self.steps % every == 0:
-                self._sample()
+            if steps % every == 0:
+                if recording and steps % rec == 0:
+                    self._row_into(self._next_row())
+                if live:
+                    self._sample()
 
     def _sample(self) -> None:
-        """One sample of the wrench's inputs into the low-pass filter (first order, time constant
-        :attr:`filter_tau`; the wrench of the filtered inputs is the filtered wrench, see
-        :meth:`_tared`, computed when read) and, on the sampling grid, a recorded row."""
-        if self._recording and self.steps % self.record_every == 0:
-            self._row_into(self._next_row())
-        if not self._filter_live:
-            return
-        d, x, f = self.data, self._filter_x, self._filter_in
+        """One sample of the wrench's inputs into the low-pass filter: first order, time constant
+        :attr:`filter_tau` (the wrench of the filtered inputs is the filtered wrench, see
+        :meth:`_tared`; it is computed when read)."""
+        x, f = self._filter_x, self._filter_in
         if self._sensor_run:
+            d = self.data
             x[0:6] = d.sensordata[self.force_adr:self.force_adr + 6]
             x[6:15] = d.site_xmat[self.ft_site]
         else:
@@ -604,7 +607,12 @@ class Controller:
         q_cmd = np.maximum(q, self.q_lower)                      # np.clip, without its dispatch
         np.minimum(q_cmd, self.q_upper, out=q_cmd)
         self.q_cmd = q_cmd
-        self.data.ctrl[self._us] = q_cmd if qdot is None else q_cmd + self.feedforward * qdot
+        if qdot is None:
+            self.data.ctrl[self._us] = q_cmd
+        else:
+            ctrl = self.feedforward * qdot
+            ctrl += q_cmd                                        # q_cmd + ff * qdot
+            self.data.ctrl[self._us] = ctrl
 
     def move_joints(self, q_goal: np.ndarray, duration: float, profile: Callable[[float], float] | None = None,
                     stop: Callable[[], bool] | None = None) -> bool:
@@ -826,11 +834,14 @@ class Controller:
         if held is not None:
             ours[held] = True
         tool, bodyid = self._tool_mask, m.geom_bodyid
+        T_tcp, sid = np.eye(4), self.tcp_site
         for i, q in enumerate(path):
             s.qpos[self.arm_qpos] = q
             mujoco.mj_kinematics(m, s)
             if held is not None and free:
-                T = R.site_pose(m, s, R.TCP_SITE) @ rel
+                T_tcp[:3, :3] = s.site_xmat[sid].reshape(3, 3)
+                T_tcp[:3, 3] = s.site_xpos[sid]
+                T = T_tcp @ rel
                 s.qpos[adr:adr + 3] = T[:3, 3]
                 quat = np.zeros(4)
                 mujoco.mju_mat2Quat(quat, np.ascontiguousarray(T[:3, :3]).reshape(9))
