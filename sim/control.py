@@ -19,7 +19,17 @@ Joint-space control
 Cartesian control
     A commanded TCP pose is turned into joint targets by damped-least-squares differential IK on
     a scratch ``MjData`` (MuJoCo's site Jacobian), warm-started from the previous target, once per
-    control tick (:attr:`Controller.control_steps` physics steps, 300 Hz by default).
+    control tick (:attr:`Controller.control_steps` physics steps: at most 1 / :data:`CONTROL_RATE`
+    = 10 ms, so 100 Hz in the 600 Hz scenes and 250 Hz in the 500 Hz cells of
+    :mod:`nrp.sim.cells`, see :func:`default_control_steps`).
+
+Stepping
+    Between control ticks the physics runs in MuJoCo's own loop (``mj_step(m, d, k)``) with the
+    servos holding the targets; Python stops it only for the events: a sample of the wrench
+    filter (every :data:`FILTER_STEPS` steps, while a force skill uses it) and a recorded row.
+    The tick's working set (IK, the tared wrench) lives in preallocated buffers and Python
+    floats, so a tick allocates almost nothing (``bench/simulation.py`` measures execution
+    against bare ``mj_step`` on the same states).
 
 Force / admittance control
     The wrist force-torque sensor (sensors ``ft_force`` / ``ft_torque`` at site ``ft_sensor``) is
