@@ -1,7 +1,7 @@
 """Simulation speed while executing a source program in the MuJoCo physics (sim.execute), against
 bare physics on the same states.
 
-    .venv/bin/python bench/simulation.py [--program tests/data/sim/lab_hang.json] [--runs 3] [--seeds 0 1 2]
+    .venv/bin/python bench/simulation.py [--program tests/data/sim/lab_hang.json] [--runs 5] [--seeds 0 1 2] [--control-steps K]
 
 The headline is the execution's physics steps per second as a fraction of bare ``mj_step`` on the
 **same states**: one instrumented run of the program keeps the physics state (``mj_getState``,
@@ -66,7 +66,7 @@ def execute(program: Program, scene, goal, seed: int | None = None, control_step
     scene.reset()
     if seed is not None:
         perturb(scene, seed)
-    ctl = controller(scene, control_steps=control_steps)
+    ctl = controller(scene, **({} if control_steps is None else {"control_steps": control_steps}))
     report = run_program(program, scene, goal=goal, reset=False, controller=ctl)
     report.wall_time = time.perf_counter() - wall
     return report, ctl
@@ -104,7 +104,7 @@ def bare_seconds(model: mujoco.MjModel, calls) -> tuple[float, int]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--program", type=Path, default=ROOT / "tests" / "data" / "sim" / "lab_hang.json")
-    ap.add_argument("--runs", type=int, default=3, help="timed nominal runs, each paired with a bare replay")
+    ap.add_argument("--runs", type=int, default=5, help="timed nominal runs, each paired with a bare replay")
     ap.add_argument("--seeds", type=int, nargs="*", default=[0, 1, 2], help="perturbation seeds, one run each")
     ap.add_argument("--control-steps", type=int, default=None,
                     help="physics steps per control tick (default: the controller's, sim.control.CONTROL_RATE)")
@@ -116,7 +116,8 @@ def main() -> None:
     with KnowledgeBase() as kb:
         scene = load_scene(kb, program.scene or "lab")
         m = scene.model
-        steps = Controller(scene, control_steps=args.control_steps).control_steps
+        steps = Controller(scene, **({} if args.control_steps is None else {"control_steps": args.control_steps})
+                           ).control_steps
         print(f"scene {scene.name}: timestep {m.opt.timestep:.6g} s, control tick {steps} steps "
               f"({1 / (steps * m.opt.timestep):.0f} Hz)")
         products = scene.of_type("http://w3id.org/nrp/shop#HealingSalve")

@@ -710,13 +710,16 @@ class Controller:
         if eye is None:
             eye = self._damped[damping] = damping ** 2 * np.eye(6)
         J, JJ, e, Rerr, quat = self._J, self._JJ, self._e, self._R, self._quat
+        jp, jr, vs = self._jp, self._jr, self._vs
         p_target, R_target = T_target[:3, 3], T_target[:3, :3]
         pe = re = 0.0
         for _ in range(iterations):
             s.qpos[self._qs] = q                               # _scratch_arm(q, jacobian=True)
             mujoco.mj_kinematics(m, s)
             mujoco.mj_comPos(m, s)
-            self._site_jacobian(J)
+            mujoco.mj_jacSite(m, s, jp, jr, sid)
+            J[:3] = jp[:, vs]
+            J[3:] = jr[:, vs]
             np.subtract(p_target, s.site_xpos[sid], out=e[:3])
             # rotation_error(R_target, R_now) into e[3:]
             np.matmul(R_target, s.site_xmat[sid].reshape(3, 3).T, out=Rerr)
@@ -724,8 +727,8 @@ class Controller:
             if quat[0] < 0:
                 np.negative(quat, out=quat)
             mujoco.mju_quat2Vel(e[3:], quat, 1.0)
-            ep, er = e[:3], e[3:]
-            pe, re = math.sqrt(ep.dot(ep)), math.sqrt(er.dot(er))
+            e0, e1, e2, e3, e4, e5 = e.tolist()
+            pe, re = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2), math.sqrt(e3 * e3 + e4 * e4 + e5 * e5)
             np.matmul(J, J.T, out=JJ)
             JJ += eye
             dq = J.T @ _solve(JJ, e)
