@@ -99,11 +99,15 @@ def move_linear_relative_contact(ctl: Controller, direction: Sequence[float] = (
         profile = trapezoid(max_distance, vel, acc)
         tick, t = control_period(ctl), 0.0
         end = profile.duration + 0.3          # a little time for the arm to catch up at the end
+        T = T0.copy()
+        dx, dy, dz = d.tolist()
         while t < end:
             t += tick
-            T = _offset(T0, profile.position(t) * d)
+            s = profile.position(t)
+            T[:3, 3] = T0[:3, 3] + (s * dx, s * dy, s * dz)
             ctl.track(T)
-            force = float(ctl.world_force() @ d)
+            fx, fy, fz = ctl.world_force().tolist()
+            force = fx * dx + fy * dy + fz * dz
             if force >= force_threshold:
                 travelled = float((ctl.tcp_matrix()[:3, 3] - p_start) @ d)
                 ctl.press(force_threshold * d)       # stop, keeping the threshold force
@@ -214,28 +218,36 @@ def insert(ctl: Controller, axis: Sequence[float] = (0.0, 0.0, 1.0), distance: f
         T0, p_start, a = _relative_start(ctl, axis, "axis")
         profile = trapezoid(distance, vel, acc)
         tick, t = control_period(ctl), 0.0
-        lateral = np.zeros(3)
+        ax, ay, az = a.tolist()
+        ox, oy, oz = T0[:3, 3].tolist()
+        lx = ly = lz = 0.0                      # the lateral offset (world)
         gain = INSERT_GAIN
         peak = 0.0
-        while t < profile.duration + 0.3:
+        T = T0.copy()                           # the commanded pose (T0 moved along the axis and sideways)
+        while t < profile.duration + 0.3:       # one control tick per pass: plain floats, no arrays made
             t += tick
-            f = ctl.world_force()
-            magnitude = math.sqrt(f @ f)
+            fx, fy, fz = ctl.world_force().tolist()
+            magnitude = math.sqrt(fx * fx + fy * fy + fz * fz)
             peak = max(peak, magnitude)
             if magnitude > max_force:
                 done = float((ctl.tcp_matrix()[:3, 3] - p_start) @ a)
                 raise fail(f"force {magnitude:.1f} N exceeds max_force after {done * 1000:.1f} mm",
                             force=magnitude, distance=done)
-            f_lat = f - (f @ a) * a
-            lateral -= gain * f_lat * tick      # yield: move against the force the tool exerts
-            n = math.sqrt(lateral @ lateral)
+            along = fx * ax + fy * ay + fz * az   # yield: move against the lateral force the tool exerts
+            lx -= gain * (fx - along * ax) * tick
+            ly -= gain * (fy - along * ay) * tick
+            lz -= gain * (fz - along * az) * tick
+            n = math.sqrt(lx * lx + ly * ly + lz * lz)
             if n > 0.01:
-                lateral *= 0.01 / n
-            ctl.track(_offset(T0, profile.position(t) * a + lateral))
+                shrink = 0.01 / n
+                lx, ly, lz = lx * shrink, ly * shrink, lz * shrink
+            s = profile.position(t)
+            T[:3, 3] = (ox + (s * ax + lx), oy + (s * ay + ly), oz + (s * az + lz))
+            ctl.track(T)
         done = float((ctl.tcp_matrix()[:3, 3] - p_start) @ a)
         if done < distance - POS_TOL:
             raise fail(f"stopped {1000 * (distance - done):.1f} mm short", distance=done, peak_force=peak)
         raise succeed(f"inserted {done * 1000:.1f} mm (peak force {peak:.1f} N)", distance=done, peak_force=peak,
-                  lateral=float(np.linalg.norm(lateral)))
+                  lateral=math.sqrt(lx * lx + ly * ly + lz * lz))
 
     return run_skill(ctl, "insert", name, params, body)
