@@ -35,6 +35,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from nrp.shadow.gru import gru_sequence
 from nrp.shadow.tensors import EOS, QUAT, STATE, SUCCESS, WIDTH
 
 __all__ = ["TOKEN_GAIN", "Adaptation", "MinMax", "NeuralAdapter", "interpolate_windows", "trajectory_loss",
@@ -113,7 +114,7 @@ class NeuralAdapter(nn.Module):
         self.params, self.hidden, self.layers, self.dropout_rate, self.width = params, hidden, layers, dropout, width
         self.stride = stride
         self.inp = nn.Linear(width + params, hidden)
-        self.grus = nn.ModuleList(nn.GRU(hidden, hidden, batch_first=True) for _ in range(layers))
+        self.grus = nn.ModuleList(nn.GRU(hidden, hidden) for _ in range(layers))     # run by gru_sequence
         self.drop = nn.Dropout(dropout)
         self.out = nn.Linear(hidden, width)
         nn.init.zeros_(self.out.weight)         # start as the prior itself (zero correction)
@@ -130,10 +131,11 @@ class NeuralAdapter(nn.Module):
         window centres: of the token logits in columns EOS and SUCCESS, of the normalised
         states in the rest."""
         B, M, _ = coarse.shape
-        h = F.selu(self.inp(torch.cat([coarse, x[:, None, :].expand(B, M, x.shape[-1])], dim=-1)))   # (B, M, H)
+        seq = torch.cat([coarse.transpose(0, 1), x[None].expand(M, B, x.shape[-1])], dim=-1)   # (M, B, D + P)
+        h = F.selu(self.inp(seq))                                   # (M, B, H): time-major, as the GRUs step
         for gru in self.grus:
-            h = h + self.drop(F.selu(gru(h)[0]))
-        return self.out(h)                                                          # (B, M, D)
+            h = h + self.drop(F.selu(gru_sequence(h, gru)))
+        return self.out(h).transpose(0, 1)                                          # (B, M, D)
 
     def forward(self, prior: Tensor, x: Tensor) -> Tensor:
         """``prior`` (B, L, D) and ``x`` (B, P), both normalised -> (B, L, D): token logits in

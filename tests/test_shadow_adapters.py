@@ -8,6 +8,7 @@ import torch.nn.functional as F
 
 from nrp.shadow.adapters import Adaptation, MinMax, NeuralAdapter, interpolate_windows, window_means
 from nrp.shadow.datasets import SkillDataset
+from nrp.shadow.gru import gru_sequence
 from nrp.shadow.skills import ShadowSkill
 from nrp.shadow.tensors import POS, QUAT, SUCCESS
 from nrp.shadow.train import TrainConfig, evaluate, train_skill
@@ -23,12 +24,18 @@ def randomised(adapter: NeuralAdapter, seed: int = 0) -> NeuralAdapter:
     return adapter.eval()
 
 
+def native_gru(gru: torch.nn.GRU, h: torch.Tensor) -> torch.Tensor:
+    """``torch.nn.GRU``'s own forward over a batch-first (B, L, H) sequence (the adapters step
+    their GRUs with nrp.shadow.gru, time-major)."""
+    return gru(h.transpose(0, 1))[0].transpose(0, 1)
+
+
 def every_step_reference(adapter: NeuralAdapter, prior: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     """The adapter before strides existed: the GRU stack on every step (seed 2.4.1.4)."""
     B, L, _ = prior.shape
     h = F.selu(adapter.inp(torch.cat([prior, x[:, None, :].expand(B, L, x.shape[-1])], dim=-1)))
     for gru in adapter.grus:
-        h = h + adapter.drop(F.selu(gru(h)[0]))
+        h = h + adapter.drop(F.selu(native_gru(gru, h)))
     delta = adapter.out(h)
     return torch.cat([delta[..., :2] + 3.0 * prior[..., :2], prior[..., 2:] + delta[..., 2:]], dim=-1)
 
@@ -40,7 +47,7 @@ def strided_reference(adapter: NeuralAdapter, prior: torch.Tensor, x: torch.Tens
     projected = adapter.inp(torch.cat([prior, x[:, None, :].expand(B, L, x.shape[-1])], dim=-1))    # (B, L, H)
     h = F.selu(window_means(projected, adapter.stride))
     for gru in adapter.grus:
-        h = h + F.selu(gru(h)[0])
+        h = h + F.selu(native_gru(gru, h))
     delta = adapter.out(interpolate_windows(h, L, adapter.stride))
     return torch.cat([delta[..., :2] + 3.0 * prior[..., :2], prior[..., 2:] + delta[..., 2:]], dim=-1)
 
@@ -60,6 +67,32 @@ def spiral_x(n: int, rng: np.random.Generator) -> torch.Tensor:
     x[:, 7] = rng.uniform(0.01, 0.05, n)              # vel
     x[:, 8] = rng.uniform(0.1, 0.5, n)                # acc
     return torch.tensor(x, dtype=torch.float32)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("steps,batch,size,hidden", [(1, 2, 4, 5), (9, 3, 7, 12), (50, 16, 64, 64)])
+def test_gru_sequence_is_torch_gru_forward_and_backward(dtype, steps, batch, size, hidden):
+    """nrp.shadow.gru computes nn.GRU's output, and its written-out backward pass nn.GRU's
+    gradients of the input and of every weight (to rounding: 1e-6 of the largest in float32)."""
+    torch.manual_seed(steps)
+    gru = torch.nn.GRU(size, hidden).to(dtype)
+    x = torch.randn(steps, batch, size, dtype=dtype, requires_grad=True)
+    reference = gru(x)[0]
+    weight = torch.randn_like(reference)                         # a random linear loss of every output
+    expected = torch.autograd.grad((reference * weight).sum(), [x, *gru.parameters()])
+    out = gru_sequence(x, gru)
+    got = torch.autograd.grad((out * weight).sum(), [x, *gru.parameters()])
+    tol = 1e-6 if dtype == torch.float32 else 1e-12
+    assert torch.allclose(out, reference, rtol=tol, atol=tol)
+    for name, a, b in zip(["x", "weight_ih", "weight_hh", "bias_ih", "bias_hh"], got, expected):
+        assert torch.allclose(a, b, rtol=tol, atol=tol * float(b.abs().max().clamp(min=1))), name
+    with torch.no_grad():                                       # the forward-only path, without saved gates
+        assert torch.allclose(gru_sequence(x, gru), reference, rtol=tol, atol=tol)
+    gru.requires_grad_(False)                                   # SPI: frozen weights, the input's gradient only
+    assert torch.allclose(torch.autograd.grad((gru_sequence(x, gru) * weight).sum(), x)[0], expected[0],
+                          rtol=tol, atol=tol * float(expected[0].abs().max().clamp(min=1)))
+    with pytest.raises(ValueError, match="one-layer, unidirectional, time-major"):
+        gru_sequence(x, torch.nn.GRU(size, hidden, batch_first=True))
 
 
 def test_window_means_and_interpolation_cover_every_step():
@@ -87,13 +120,13 @@ def test_strided_adapter_shapes(steps):
         NeuralAdapter(params=9, stride=0)
 
 
-def test_stride_1_is_the_every_step_adapter_exactly():
+def test_stride_1_is_the_every_step_adapter():
     torch.manual_seed(1)
     adapter = randomised(NeuralAdapter(params=9, hidden=16, layers=3, dropout=0.0))
     assert adapter.stride == 1
     prior, x = torch.randn(4, 23, 22), torch.randn(4, 9)
     with torch.no_grad():
-        assert torch.equal(adapter(prior, x), every_step_reference(adapter, prior, x))
+        assert torch.allclose(adapter(prior, x), every_step_reference(adapter, prior, x), rtol=1e-6, atol=1e-6)
         strided = NeuralAdapter(params=9, hidden=16, layers=3, dropout=0.0, stride=5)
         strided.load_state_dict(adapter.state_dict())          # same weights, the stride changes the output
         assert not torch.allclose(strided.eval()(prior, x), adapter(prior, x), atol=1e-4)
@@ -129,9 +162,9 @@ def test_checkpoints_keep_the_stride_and_old_ones_load_as_stride_1(tmp_path):
     before = ShadowSkill.load(tmp_path / "old.pt")
     assert before.adaptation.adapter.stride == 1
     with torch.no_grad():
-        assert torch.equal(before.adaptation.raw(x, prior),
-                           every_step_reference(before.adaptation.adapter, before.adaptation.state_norm(prior),
-                                                before.adaptation.x_norm(x)))
+        assert torch.allclose(before.adaptation.raw(x, prior),
+                              every_step_reference(before.adaptation.adapter, before.adaptation.state_norm(prior),
+                                                   before.adaptation.x_norm(x)), rtol=1e-6, atol=1e-6)
 
 
 def test_training_with_a_stride_lowers_the_loss():
