@@ -1,24 +1,32 @@
-"""Speed of shadow programs: forward pass, SPI iterations, training throughput.
+"""Speed of shadow programs: forward pass against the matmul limit, SPI iterations, training throughput.
 
-    .venv/bin/python bench/shadow_programs.py [--threads 1] [--batch 256] [--steps 500] [--strides 1,10]
+    .venv/bin/python bench/shadow_programs.py [--threads N] [--batch 256] [--steps 500] [--strides 1,10]
+    .venv/bin/python bench/shadow_programs.py --strides 10       # about 1 min on a loaded 2-core machine
 
-Prints, for a spiral-search shadow skill as its prior alone and with neural adapters of two
-sizes (the seed's 4 x 128 GRUs and the 3 x 64 of bench/spi_spiral.py), each at the temporal
-strides of ``--strides`` (1: GRUs on every step; 10: the default of shadow.train.TrainConfig;
-random weights, the speed does not depend on them):
+First the limit, measured in the same run: the GFLOP/s of torch's matmul on ``--threads``
+threads (default: the cores free now, :func:`nrp.api.machine.torch_threads`), the best of a
+large square product and of the adapter's own largest product. Then, for a spiral-search shadow
+skill as its prior alone and with neural adapters of two sizes (the 3 x 64 GRUs of
+bench/spi_spiral.py and the seed's 4 x 128), each at the temporal strides of ``--strides`` (1:
+GRUs on every step; 10: the default of shadow.train.TrainConfig; random weights, the speed does
+not depend on them):
 
-* the forward pass of ``--batch`` spiral searches x ``--steps`` steps, and of ``--batch`` whole
-  touch-and-search programs (30 touch steps, a prior, then the search's ``--steps - 30``:
-  ``--steps`` in all), without gradients (target < 100 ms),
+* the forward pass of ``--batch`` spiral searches x ``--steps`` steps without gradients, the
+  adapter's matmul FLOPs, the time those take at the measured rate (the limit) and the ratio of
+  the forward to it (target: the 3 x 64 adapter at stride 10 within 2x),
+* the forward pass of ``--batch`` whole touch-and-search programs (30 touch steps, then the
+  search's ``--steps - 30``),
 * 200 SPI iterations (16 starts, forward + backward, the touch-and-search program with
-  ``--steps`` search steps; target < 10 s),
+  ``--steps`` search steps; target with the 3 x 64 adapter at stride 10: < 5 s),
 * training throughput (executions per second; batches of 32, forward + backward + AdamW).
 
-Times are the best of ``--repeats`` runs after one warm-up run (torch's one-off imports excluded).
+Times are the best of ``--repeats`` runs after one warm-up run (torch's one-off imports
+excluded); the load average is printed before and after (the machine may be shared).
 """
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -27,27 +35,63 @@ ROOT = Path(__file__).resolve().parents[1]
 import numpy as np
 import torch
 
+from nrp.api.machine import torch_threads
+
+
+#: The clock of every figure: the process's CPU time on one torch thread (the machine may be
+#: shared: time spent waiting for a core is not the program's), else wall time (set in main).
+clock = time.process_time
+
 
 def best_of(fn, repeats: int) -> float:
     fn()
     times = []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = clock()
         fn()
-        times.append(time.perf_counter() - t)
+        times.append(clock() - t)
     return min(times)
+
+
+def matmul_rate(shapes: list[tuple[int, int, int]], repeats: int) -> tuple[float, str]:
+    """The best GFLOP/s of ``torch.mm`` over products (m, k) @ (k, n) of ``shapes``, and which."""
+    best, which = 0.0, ""
+    for m, k, n in shapes:
+        a, b = torch.randn(m, k), torch.randn(k, n)
+        count = max(1, int(2e8 // (2 * m * k * n)))            # about 0.2 GFLOP per timed run
+
+        def run():
+            for _ in range(count):
+                torch.mm(a, b)
+
+        rate = 2 * m * k * n * count / best_of(run, repeats) / 1e9
+        if rate > best:
+            best, which = rate, f"({m} x {k}) @ ({k} x {n})"
+    return best, which
+
+
+def adapter_flops(batch: int, steps: int, hidden: int, layers: int, stride: int, params: int = 9,
+                  width: int = 22) -> float:
+    """Multiply-add FLOPs of a NeuralAdapter's matrix products on ``batch`` x ``steps``: input
+    layer, each GRU's input and hidden projections (3 gates), output layer, on ceil(steps/stride) steps."""
+    m = batch * -(-steps // stride)
+    return 2.0 * m * ((width + params) * hidden + layers * 2 * hidden * 3 * hidden + hidden * width)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=None, help="torch threads (default: the cores free now)")
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--steps", type=int, default=500)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--iterations", type=int, default=200)
     ap.add_argument("--strides", default="1,10", help="comma-separated adapter strides (default 1,10)")
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
+    load_before = os.getloadavg()
+    threads = args.threads or torch_threads()
+    torch.set_num_threads(threads)
+    global clock
+    clock = time.process_time if threads == 1 else time.perf_counter
 
     from nrp.shadow.adapters import Adaptation, MinMax, NeuralAdapter, trajectory_loss
     from nrp.shadow.collect import peg_search_program
@@ -80,7 +124,13 @@ def main() -> None:
     for hidden, layers, name in ((64, 3, "3 x 64"), (128, 4, "4 x 128 (seed)")):
         rows += [(f"adapter {name}, stride {s}", (hidden, layers, s)) for s in strides]
 
-    print(f"torch {torch.__version__}, {args.threads} thread(s), 2-core CPU (shared)")
+    shapes = [(1024, 1024, 1024), (B * -(-L // 10), 64, 192)]      # a large square one, the GRUs' input projection
+    rate, which = matmul_rate(shapes, args.repeats)
+    print(f"torch {torch.__version__}, {threads} thread(s) of {os.cpu_count()} CPUs, load average "
+          f"{load_before[0]:.2f} before; times are {'CPU' if clock is time.process_time else 'wall'} times "
+          f"(SPI also wall)")
+    print(f"matmul: {rate:.1f} GFLOP/s (best of {which}); measured again before each row's forward, "
+          f"whose limit and ratio use that rate")
     from nrp.shadow.params import ParamLayout
 
     layout = ParamLayout.of(program)
@@ -90,11 +140,13 @@ def main() -> None:
     xp[:, search_cols] = x
     s0 = start.clone()
     s0[:, 18] = 5.0
-    print(f"{'spiral shadow skill':<32} {'forward ' + str(B) + 'x' + str(L):>16} {'program ' + str(B) + 'x' + str(L):>16}"
-          f" {'SPI ' + str(args.iterations) + ' it':>12} {'train (exec/s)':>15}")
+    print(f"{'spiral shadow skill':<32} {'forward ' + str(B) + 'x' + str(L):>16} {'GFLOP/s':>8} {'GFLOP':>6} {'limit':>8} "
+          f"{'ratio':>6} {'program ' + str(B) + 'x' + str(L):>16} {'SPI ' + str(args.iterations) + ' it (wall)':>19} "
+          f"{'train (exec/s)':>15}")
     for label, size in rows:
         ad = None if size is None else adaptation(*size, L)
         skill = ShadowSkill("spiral_search_relative", L, 0.1, ad).eval()
+        rate = matmul_rate(shapes, args.repeats)[0]
         with torch.no_grad():
             fwd = best_of(lambda: skill(x, start), args.repeats)
         touch = ShadowSkill("move_linear_relative_contact", 30, 0.1)
@@ -104,10 +156,10 @@ def main() -> None:
         with torch.no_grad():
             fwd_program = best_of(lambda: whole(xp, s0), args.repeats)
         shadow = ShadowProgram(program, {"peg/touch": touch, "peg/search": skill})
-        t = time.perf_counter()
+        t, wall = clock(), time.perf_counter()
         optimize(program, "fail+0.02*cycle", shadow=shadow, iterations=args.iterations, starts=16,
-                 freeze=["peg/touch"], start_state=s0[0], keep_irrelevant=True)
-        spi = time.perf_counter() - t
+                 freeze=["peg/touch"], start_state=s0[0], keep_irrelevant=True)      # on one thread (shadow.spi)
+        spi, spi_wall = clock() - t, time.perf_counter() - wall
         train = float("nan")
         if ad is not None:
             ad.train()
@@ -123,7 +175,13 @@ def main() -> None:
 
             train = 32 / best_of(step, args.repeats)
             ad.eval()
-        print(f"{label:<32} {fwd * 1000:>13.0f} ms {fwd_program * 1000:>13.0f} ms {spi:>10.2f} s {train:>15.1f}")
+        flops = 0.0 if size is None else adapter_flops(B, L, size[0], size[1], size[2])
+        limit = flops / (rate * 1e9)
+        bound = (f"{flops / 1e9:>6.2f} {limit * 1000:>5.0f} ms {fwd / limit:>5.1f}x" if size is not None
+                 else f"{'':>6} {'':>8} {'':>6}")
+        print(f"{label:<32} {fwd * 1000:>13.0f} ms {rate:>8.1f} {bound} {fwd_program * 1000:>13.0f} ms {spi:>7.2f} s ({spi_wall:5.1f} s) "
+              f"{train:>15.1f}", flush=True)
+    print(f"load average {os.getloadavg()[0]:.2f} after")
 
 
 if __name__ == "__main__":

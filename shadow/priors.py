@@ -29,7 +29,7 @@ success token is 1 (a plan assumes it works)::
 from __future__ import annotations
 
 import math
-from typing import Callable, Mapping
+from typing import Any, Callable, Mapping
 
 import torch
 from torch import Tensor
@@ -38,8 +38,9 @@ from nrp.shadow.tensors import GRIPPER, JOINTS, POS, QUAT, WIDTH
 from nrp.sim.kinematics import matrix_to_pose7, pose7_to_matrix, shared_kinematics
 from nrp.sim.rotations import quaternion_angle, sinc
 
-__all__ = ["PRIORS", "ROT_LENGTH", "along", "archimedean_spiral", "assemble", "circular", "joint_space", "linear",
-           "mount_of", "quat_mul", "quat_rotate", "slerp", "trapezoid_progress"]
+__all__ = ["PRIORS", "ROT_LENGTH", "along", "along_spiral", "archimedean_spiral", "assemble", "circular", "joint_space",
+           "linear", "mount_of", "quat_mul", "quat_rotate", "slerp", "spiral_arc", "spiral_points_at",
+           "trapezoid_progress"]
 
 Prior = Callable[[Mapping[str, Tensor], Tensor, int, float], Tensor]
 ROT_LENGTH = 0.1            # metres of path per radian of rotation, as sim.skills.move_linear counts it
@@ -131,6 +132,14 @@ def trapezoid_progress(length: Tensor, vel: Tensor, acc: Tensor, steps: int, dt:
 # --------------------------------------------------------------------------- paths
 
 
+def _spiral_samples(theta_max: Tensor, samples: int | None) -> int:
+    """The sample count of :func:`archimedean_spiral` (its docs)."""
+    if samples is not None:
+        return samples
+    turns = float((theta_max / (2 * math.pi)).max().detach()) if theta_max.numel() else 1.0
+    return int(min(16384, max(256, math.ceil(128 * turns) + 1)))
+
+
 def archimedean_spiral(extents_x: Tensor, extents_y: Tensor, path_increment: Tensor,
                        samples: int | None = None) -> tuple[Tensor, Tensor]:
     """Archimedean spirals in the x-y plane: ``(points (B, N, 2), arc length (B, N))``.
@@ -140,19 +149,89 @@ def archimedean_spiral(extents_x: Tensor, extents_y: Tensor, path_increment: Ten
     ``N`` equal steps of its angle (default: 128 per turn of the spiral with the most turns, at
     least 256, at most 16384), so the loop the seed's Listing 2.1 runs is a fixed-size tensor
     operation that always terminates; gradients flow to all three parameters.
+    (:func:`spiral_search_prior` uses the same spiral through :func:`spiral_arc` and
+    :func:`along_spiral`, which do not build the (B, N, 2) points.)
     """
-    r_max = torch.maximum(extents_x, extents_y) / 2
-    theta_max = 2 * math.pi * r_max / path_increment.clamp(min=_EPS)
-    if samples is None:
-        turns = float((theta_max / (2 * math.pi)).max().detach()) if theta_max.numel() else 1.0
-        samples = int(min(16384, max(256, math.ceil(128 * turns) + 1)))
-    u = torch.linspace(0.0, 1.0, samples, dtype=extents_x.dtype, device=extents_x.device)[None, :]
-    theta = u * theta_max[:, None]
-    points = torch.stack([u * torch.cos(theta) * extents_x[:, None] / 2,
-                          u * torch.sin(theta) * extents_y[:, None] / 2], dim=-1)
+    u, theta_max = _spiral_angles(extents_x, extents_y, path_increment, samples)
+    points = spiral_points_at(u[None, :], theta_max, extents_x, extents_y)
     segment = torch.sqrt(((points[:, 1:] - points[:, :-1]) ** 2).sum(-1) + 1e-18)
     arc = torch.cat([torch.zeros_like(segment[:, :1]), torch.cumsum(segment, dim=1)], dim=1)
     return points, arc
+
+
+def _spiral_angles(extents_x: Tensor, extents_y: Tensor, path_increment: Tensor,
+                   samples: int | None) -> tuple[Tensor, Tensor]:
+    """``(u (N,), theta_max (B,))``: the sampled fractions of the spiral's angle and its largest angle."""
+    r_max = torch.maximum(extents_x, extents_y) / 2
+    theta_max = 2 * math.pi * r_max / path_increment.clamp(min=_EPS)
+    u = torch.linspace(0.0, 1.0, _spiral_samples(theta_max, samples), dtype=extents_x.dtype,
+                       device=extents_x.device)
+    return u, theta_max
+
+
+def spiral_points_at(u: Tensor, theta_max: Tensor, extents_x: Tensor, extents_y: Tensor) -> Tensor:
+    """(B, K, 2) points of :func:`archimedean_spiral`'s spirals at angle fractions ``u`` (B, K) or (1, K)."""
+    theta = u * theta_max[:, None]
+    return torch.stack([u * torch.cos(theta) * extents_x[:, None] / 2,
+                        u * torch.sin(theta) * extents_y[:, None] / 2], dim=-1)
+
+
+class _SpiralArc(torch.autograd.Function):
+    """Arc lengths (B, N) of :func:`archimedean_spiral`'s polylines, with the backward pass
+    written out: the samples' gradient is a reverse cumulative sum and three dot products per
+    spiral, about a third of the full-size passes autograd makes through points and segments."""
+
+    @staticmethod
+    def forward(ctx: Any, u: Tensor, theta_max: Tensor, extents_x: Tensor, extents_y: Tensor) -> Tensor:
+        theta = u[None, :] * theta_max[:, None]
+        cu, su = u * torch.cos(theta), u * torch.sin(theta)                     # (B, N): x and y before scaling
+        px, py = cu * (extents_x[:, None] / 2), su * (extents_y[:, None] / 2)     # halving is exact: the same values
+        dx, dy = px[:, 1:] - px[:, :-1], py[:, 1:] - py[:, :-1]
+        segment = (dx ** 2).add_(dy ** 2).add_(1e-18).sqrt_()
+        arc = torch.cat([torch.zeros_like(segment[:, :1]), torch.cumsum(segment, dim=1)], dim=1)
+        ctx.save_for_backward(u, cu, su, dx, dy, segment, extents_x, extents_y)
+        return arc
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx: Any, d_arc: Tensor) -> tuple[Tensor | None, ...]:
+        u, cu, su, dx, dy, segment, ex, ey = ctx.saved_tensors
+        d_seg = torch.flip(torch.cumsum(torch.flip(d_arc[:, 1:], [1]), dim=1), [1])   # arc_j sums segments i < j
+        qx, qy = d_seg / segment * dx, d_seg / segment * dy                          # dL/d(dx), dL/d(dy)
+
+        def dot(a: Tensor, b: Tensor) -> Tensor:
+            return (a * b).sum(dim=1)               # (bmm as a batched dot product is slower at N ~ 10^4)
+
+        def diff(v: Tensor) -> Tensor:
+            return v[:, 1:] - v[:, :-1]
+
+        d_ex = dot(qx, diff(cu)) / 2                                                # px = cu ex / 2
+        d_ey = dot(qy, diff(su)) / 2
+        # d px / d theta_max = -u su ex / 2, d py / d theta_max = u cu ey / 2
+        d_theta = dot(qy, diff(u * cu)) * ey / 2 - dot(qx, diff(u * su)) * ex / 2
+        return None, d_theta, d_ex, d_ey
+
+
+def spiral_arc(extents_x: Tensor, extents_y: Tensor, path_increment: Tensor,
+               samples: int | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    """``(u (N,), theta_max (B,), arc (B, N))``: :func:`archimedean_spiral`'s samples as angle
+    fractions, the spirals' largest angles and their arc lengths (equal to its ``arc``)."""
+    u, theta_max = _spiral_angles(extents_x, extents_y, path_increment, samples)
+    return u, theta_max, _SpiralArc.apply(u, theta_max, extents_x, extents_y)
+
+
+def along_spiral(u: Tensor, theta_max: Tensor, extents_x: Tensor, extents_y: Tensor, arc: Tensor,
+                 s: Tensor) -> Tensor:
+    """:func:`along` the spirals of :func:`spiral_arc` (points (B, L, 2) at arc lengths ``s`` (B, L)),
+    the two samples around each position evaluated where they are needed, not all N of them."""
+    s = torch.minimum(s.clamp(min=0.0), arc[:, -1:])
+    hi = torch.searchsorted(arc.detach().contiguous(), s.detach().contiguous()).clamp(1, arc.shape[1] - 1)
+    lo = hi - 1
+    a0, a1 = arc.gather(1, lo), arc.gather(1, hi)
+    w = ((s - a0) / (a1 - a0).clamp(min=1e-12)).clamp(0.0, 1.0)[..., None]
+    p0 = spiral_points_at(u[lo], theta_max, extents_x, extents_y)
+    p1 = spiral_points_at(u[hi], theta_max, extents_x, extents_y)
+    return p0 + w * (p1 - p0)
 
 
 def along(points: Tensor, arc: Tensor, s: Tensor) -> Tensor:
@@ -315,13 +394,15 @@ def insert_prior(p: Mapping[str, Tensor], start: Tensor, steps: int, dt: float) 
 def spiral_search_prior(p: Mapping[str, Tensor], start: Tensor, steps: int, dt: float) -> Tensor:
     """The spiral of :func:`archimedean_spiral` in the start's TCP x-y plane, trapezoidal in arc length
     (``vel``, ``acc``), pressing with the force the skill's admittance aims at."""
-    points, arc = archimedean_spiral(p["extents_x"], p["extents_y"], p["path_increment"])
+    ex, ey = p["extents_x"], p["extents_y"]
+    u, theta_max, arc = spiral_arc(ex, ey, p["path_increment"])
     s, eos = trapezoid_progress(arc[:, -1], p["vel"], p["acc"], steps, dt)
-    xy = along(points, arc, s)                                               # (B, L, 2)
+    xy = along_spiral(u, theta_max, ex, ey, arc, s)                          # (B, L, 2)
     q = start[:, QUAT]
     axes = quat_rotate(q[:, None], torch.eye(3, dtype=q.dtype, device=q.device)[:2].expand(len(q), 2, 3))  # TCP x, y (B, 2, 3)
     trajectory = assemble(start, eos)
-    trajectory[..., POS] = start[:, None, POS] + torch.bmm(xy, axes)
+    # xy @ axes as two products: a (B, L, 2) @ (B, 2, 3) bmm is slower than the arithmetic it does
+    trajectory[..., POS] = start[:, None, POS] + (xy[..., :1] * axes[:, None, 0] + xy[..., 1:] * axes[:, None, 1])
     f_goal = torch.minimum(p["min_force"] + 0.25 * (p["max_force"] - p["min_force"]), 1.5 * p["min_force"])
     trajectory[..., 18] = f_goal[:, None]                                    # fz: the force the admittance aims at
     return trajectory

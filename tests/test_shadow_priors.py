@@ -87,6 +87,34 @@ def test_spiral_terminates_at_the_domain_corner_and_has_gradients():
     assert (ex.grad.abs() > 0).all() and (inc.grad.abs() > 0).all()
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_spiral_arc_and_along_spiral_are_archimedean_spiral_and_along(dtype):
+    """The prior's spiral (spiral_arc + along_spiral: no (B, N, 2) points, a written-out
+    backward pass) gives the points of archimedean_spiral + along and their gradients (1e-6)."""
+    rng = np.random.default_rng(3)
+    B = 12
+    ins = [torch.tensor(v, dtype=dtype, requires_grad=True) for v in
+           (rng.uniform(0.001, 0.05, B), rng.uniform(0.001, 0.05, B), rng.uniform(0.0001, 0.005, B),
+            rng.uniform(0.005, 0.1, B), rng.uniform(0.01, 0.5, B))]
+    ex, ey, inc, vel, acc = ins
+    weight = torch.randn(B, 200, 2, dtype=dtype)
+
+    def both(points, arc, at):
+        s, _ = P.trapezoid_progress(arc[:, -1], vel, acc, 200, 0.1)
+        xy = at(points, arc, s)
+        return xy, torch.autograd.grad((xy * weight).sum(), ins)
+
+    points, arc = P.archimedean_spiral(ex, ey, inc)
+    expected, expected_grads = both(points, arc, P.along)
+    u, theta_max, arc2 = P.spiral_arc(ex, ey, inc)
+    assert torch.equal(arc2, arc)
+    got, grads = both(None, arc2, lambda _, a, s: P.along_spiral(u, theta_max, ex, ey, a, s))
+    tol = 1e-6 if dtype == torch.float32 else 1e-12
+    assert torch.allclose(got, expected, rtol=tol, atol=tol * 0.05)         # positions of up to 5 cm
+    for name, a, b in zip(["extents_x", "extents_y", "path_increment", "vel", "acc"], grads, expected_grads):
+        assert torch.allclose(a, b, rtol=tol, atol=tol * float(b.abs().max())), name
+
+
 def test_spiral_search_prior_is_placed_in_the_start_tcp_frame():
     start = start_state()[None]
     p = {"extents_x": t64(0.012), "extents_y": t64(0.006), "path_increment": t64(0.001), "vel": t64(0.01),
