@@ -215,6 +215,41 @@ def trajectory_loss(prediction: Tensor, target: Tensor) -> Tensor:
     return bce_eos + bce_success + F.mse_loss(prediction[..., STATE], target[..., STATE])
 
 
+class _Posterior(torch.autograd.Function):
+    """``prior`` + ``full`` correction (B, L, 22) -> the posterior: the states summed, the tokens
+    ``sigmoid(correction + TOKEN_GAIN * (2 prior - 1))`` (the prior's normalised tokens), the
+    quaternion normalised. One function with its backward written out: autograd's way through
+    the column slices and their in-place writes makes about a dozen full-size passes, this two."""
+
+    @staticmethod
+    def forward(ctx: Any, prior: Tensor, full: Tensor) -> Tensor:
+        theta = prior + full                                                 # the states; tokens and quaternion next
+        tokens = 2.0 * prior[..., :2] - 1.0                                 # normalised tokens (for_trajectories)
+        theta[..., :2] = torch.sigmoid(full[..., :2] + TOKEN_GAIN * tokens)
+        quat = theta[..., QUAT]
+        norm = quat.norm(dim=-1, keepdim=True)
+        scale = norm.clamp(min=1e-9)
+        theta[..., QUAT] = quat / scale
+        ctx.save_for_backward(theta, scale, norm > 1e-9)
+        return theta
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, Tensor | None]:
+        theta, scale, moving = ctx.saved_tensors
+        d_full = grad.clone()
+        token = theta[..., :2]
+        d_full[..., :2] = grad[..., :2] * token * (1 - token)                # through the sigmoid
+        unit, g = theta[..., QUAT], grad[..., QUAT]
+        radial = unit * ((unit * g).sum(-1, keepdim=True) * moving)          # the part the normalisation removes
+        d_full[..., QUAT] = (g - radial) / scale
+        d_prior = None
+        if ctx.needs_input_grad[0]:
+            d_prior = d_full.clone()
+            d_prior[..., :2] *= 2.0 * TOKEN_GAIN
+        return d_prior, d_full
+
+
 class Adaptation(nn.Module):
     """A neural adapter with its normalisations: prior (B, L, 22) and inputs (B, P) -> posterior.
 
@@ -250,12 +285,7 @@ class Adaptation(nn.Module):
         _, half = self.state_norm._scale()
         gain = torch.cat([torch.ones_like(half[:2]), half[2:]]).to(delta.dtype)            # logits stay logits
         full = adapter.spread(delta * gain, prior.shape[1])                                  # (B, L, 22)
-        theta = prior + full                                                 # the states; tokens and quaternion next
-        tokens = 2.0 * prior[..., :2] - 1.0                                 # normalised tokens (for_trajectories)
-        theta[..., :2] = torch.sigmoid(full[..., :2] + TOKEN_GAIN * tokens)
-        quat = prior[..., QUAT] + full[..., QUAT]
-        theta[..., QUAT] = quat / quat.norm(dim=-1, keepdim=True).clamp(min=1e-9)
-        return theta
+        return _Posterior.apply(prior, full)
 
     def loss_target(self, trajectory: Tensor) -> Tensor:
         """A recorded trajectory (B, L, 22) as :func:`trajectory_loss` compares it with :meth:`raw`:

@@ -202,5 +202,12 @@ def test_the_fast_posterior_is_the_posterior_of_the_raw_output(stride):
     with torch.no_grad():
         fast, slow = adaptation(x, prior), adaptation.posterior(adaptation.raw(x, prior))
     assert torch.allclose(fast, slow, atol=1e-5)
+    prior.requires_grad_(True)                                   # and so are the gradients SPI follows
+    x.requires_grad_(True)
+    weight = torch.randn(3, 47, 22)
+    grads = [torch.autograd.grad((out * weight).sum(), [x, prior]) for out in
+             (adaptation(x, prior), adaptation.posterior(adaptation.raw(x, prior)))]
+    for a, b in zip(*grads):
+        assert torch.allclose(a, b, rtol=1e-4, atol=1e-5 * float(b.abs().max()))
     assert torch.allclose(fast[..., QUAT].norm(dim=-1), torch.ones(3, 47), atol=1e-6)
     assert not torch.allclose(fast[..., POS], prior[..., POS], atol=1e-4)      # the correction is there
