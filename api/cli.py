@@ -45,7 +45,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from nrp.api.machine import free_cores, torch_threads
+from nrp.api.machine import free_cores, retain_freed_memory, torch_threads
 from nrp.formats.errors import InputError, NrpError
 from nrp.formats.namespaces import curie
 from nrp.kb.bridge import ONTOLOGY_DIR, PROLOG_DIR, KnowledgeBase, PrologError, config_path, soma_dir_setting
@@ -1537,6 +1537,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     args.argv = argv
     os.environ.setdefault("OMP_NUM_THREADS", str(torch_threads()))   # torch (imported later) uses the free cores
+    retain_freed_memory()                                             # tensors reuse freed memory (no page faults)
     func: Callable[[argparse.Namespace], int] = args.func
     try:
         check_outputs(args)

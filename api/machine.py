@@ -7,13 +7,18 @@ not a constant (on a loaded 2-core machine two torch threads run slower than one
     torch_threads(2)     # torch threads for each of 2 workers: $NRP_THREADS, else free cores / 2
 
 ``NRP_THREADS`` (or ``OMP_NUM_THREADS``) set by the user wins over the measured default.
+:func:`retain_freed_memory` keeps the memory of freed tensors for the next ones (glibc).
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import os
 
-__all__ = ["cores", "free_cores", "torch_threads"]
+__all__ = ["cores", "free_cores", "retain_freed_memory", "torch_threads"]
+
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3       # mallopt's parameters (malloc.h)
 
 
 def cores() -> int:
@@ -42,3 +47,20 @@ def torch_threads(workers: int = 1) -> int:
         if value.isdigit() and int(value) > 0:
             return int(value)
     return max(1, free_cores() // max(1, workers))
+
+
+def retain_freed_memory(mmap_below: int = 32 << 20, trim_above: int = 64 << 20) -> bool:
+    """Let glibc's malloc serve blocks up to ``mmap_below`` bytes from its heap and keep up to
+    ``trim_above`` bytes of freed heap instead of returning them to the system; ``False`` where
+    the C library has no ``mallopt`` (not glibc). The process-wide setting torch's tensors need:
+    by default a block of 128 KB or more (a (256, 500, 22) float trajectory is 11 MB) comes from
+    a fresh ``mmap`` whose every 4 KB page faults in on first touch, so a 256-sample shadow
+    forward pass paid about 6,900 page faults (17 % of its time) and an SPI iteration about 1,100
+    (10 %) (bench/shadow_programs.py). Numbers computed do not change."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return bool(mallopt(_M_MMAP_THRESHOLD, mmap_below)) and bool(mallopt(_M_TRIM_THRESHOLD, trim_above))

@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 import numpy as np
 import torch
 
-from nrp.api.machine import torch_threads
+from nrp.api.machine import retain_freed_memory, torch_threads
 
 
 #: The clock of every figure: the process's CPU time on one torch thread (the machine may be
@@ -89,6 +89,7 @@ def main() -> None:
     args = ap.parse_args()
     load_before = os.getloadavg()
     threads = args.threads or torch_threads()
+    retained = retain_freed_memory()                # as the nrp CLI does
     torch.set_num_threads(threads)
     global clock
     clock = time.process_time if threads == 1 else time.perf_counter
@@ -128,7 +129,7 @@ def main() -> None:
     rate, which = matmul_rate(shapes, args.repeats)
     print(f"torch {torch.__version__}, {threads} thread(s) of {os.cpu_count()} CPUs, load average "
           f"{load_before[0]:.2f} before; times are {'CPU' if clock is time.process_time else 'wall'} times "
-          f"(SPI also wall)")
+          f"(SPI also wall); freed memory retained: {retained}")
     print(f"matmul: {rate:.1f} GFLOP/s (best of {which}); measured again before each row's forward, "
           f"whose limit and ratio use that rate")
     from nrp.shadow.params import ParamLayout
