@@ -12,8 +12,6 @@ not a constant (on a loaded 2-core machine two torch threads run slower than one
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import os
 
 __all__ = ["cores", "free_cores", "retain_freed_memory", "torch_threads"]
@@ -57,9 +55,10 @@ def retain_freed_memory(mmap_below: int = 32 << 20, trim_above: int = 64 << 20) 
     a fresh ``mmap`` whose every 4 KB page faults in on first touch, so a 256-sample shadow
     forward pass paid about 6,900 page faults (17 % of its time) and an SPI iteration about 1,100
     (10 %) (bench/shadow_programs.py). Numbers computed do not change."""
+    import ctypes                               # here: `nrp --help` need not load it
+
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
+        mallopt = ctypes.CDLL(None).mallopt     # the C library the interpreter runs on
     except (OSError, AttributeError):
         return False
     mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
