@@ -197,7 +197,8 @@ class _SpiralArc(torch.autograd.Function):
     def backward(ctx: Any, d_arc: Tensor) -> tuple[Tensor | None, ...]:
         u, cu, su, dx, dy, segment, ex, ey = ctx.saved_tensors
         d_seg = torch.flip(torch.cumsum(torch.flip(d_arc[:, 1:], [1]), dim=1), [1])   # arc_j sums segments i < j
-        qx, qy = d_seg / segment * dx, d_seg / segment * dy                          # dL/d(dx), dL/d(dy)
+        d_seg /= segment
+        qx, qy = d_seg * dx, d_seg * dy                                              # dL/d(dx), dL/d(dy)
 
         def dot(a: Tensor, b: Tensor) -> Tensor:
             return (a * b).sum(dim=1)               # (bmm as a batched dot product is slower at N ~ 10^4)
