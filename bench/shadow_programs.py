@@ -141,9 +141,13 @@ def main() -> None:
     xp[:, search_cols] = x
     s0 = start.clone()
     s0[:, 18] = 5.0
-    print(f"{'spiral shadow skill':<32} {'forward ' + str(B) + 'x' + str(L):>16} {'GFLOP/s':>8} {'GFLOP':>6} {'limit':>8} "
-          f"{'ratio':>6} {'program ' + str(B) + 'x' + str(L):>16} {'SPI ' + str(args.iterations) + ' it (wall)':>19} "
-          f"{'train (exec/s)':>15}")
+    print(f"{'spiral shadow skill':<32} {'forward ' + str(B) + 'x' + str(L):>16} {'GFLOP/s':>8} {'GFLOP':>6} "
+          f"{'limit':>8} {'ratio':>6} {'program ' + str(B) + 'x' + str(L):>16} "
+          f"{'SPI ' + str(args.iterations) + ' it (wall)':>19} {'train (exec/s)':>15}")
+    warm = ShadowProgram(program, {"peg/touch": ShadowSkill("move_linear_relative_contact", 30, 0.1),
+                                   "peg/search": ShadowSkill("spiral_search_relative", L, 0.1)})
+    optimize(program, "fail+0.02*cycle", shadow=warm, iterations=1, starts=16, freeze=["peg/touch"],
+             start_state=s0[0], keep_irrelevant=True)            # one-off costs of a first SPI run (lazy imports)
     for label, size in rows:
         ad = None if size is None else adaptation(*size, L)
         skill = ShadowSkill("spiral_search_relative", L, 0.1, ad).eval()
@@ -180,8 +184,8 @@ def main() -> None:
         limit = flops / (rate * 1e9)
         bound = (f"{flops / 1e9:>6.2f} {limit * 1000:>5.0f} ms {fwd / limit:>5.1f}x" if size is not None
                  else f"{'':>6} {'':>8} {'':>6}")
-        print(f"{label:<32} {fwd * 1000:>13.0f} ms {rate:>8.1f} {bound} {fwd_program * 1000:>13.0f} ms {spi:>7.2f} s ({spi_wall:5.1f} s) "
-              f"{train:>15.1f}", flush=True)
+        print(f"{label:<32} {fwd * 1000:>13.0f} ms {rate:>8.1f} {bound} {fwd_program * 1000:>13.0f} ms "
+              f"{spi:>7.2f} s ({spi_wall:5.1f} s) {train:>15.1f}", flush=True)
     print(f"load average {os.getloadavg()[0]:.2f} after")
 
 

@@ -53,7 +53,8 @@ def _forward(x: Tensor, w_ih: Tensor, w_hh: Tensor, b_ih: Tensor, b_hh: Tensor,
     steps = M if keep else 1                     # without a backward pass, one step's buffers serve all
     rz_all, n_all, gh_all = x.new_empty(steps, B, 2 * H), x.new_empty(steps, B, H), x.new_empty(steps, B, 3 * H)
     rzs, rs, zs = rz_all.unbind(0), rz_all[..., :H].unbind(0), rz_all[..., H:].unbind(0)
-    ns, ghs, gh_rz, gh_n = n_all.unbind(0), gh_all.unbind(0), gh_all[..., :2 * H].unbind(0), gh_all[..., 2 * H:].unbind(0)
+    ns, ghs = n_all.unbind(0), gh_all.unbind(0)
+    gh_rz, gh_n = gh_all[..., :2 * H].unbind(0), gh_all[..., 2 * H:].unbind(0)
     if not keep:
         rzs, rs, zs, ns, ghs, gh_rz, gh_n = (v * M for v in (rzs, rs, zs, ns, ghs, gh_rz, gh_n))
     outs = out.unbind(0)
