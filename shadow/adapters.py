@@ -35,6 +35,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from nrp.shadow.gru import gru_sequence
 from nrp.shadow.tensors import EOS, QUAT, STATE, SUCCESS, WIDTH
 
 __all__ = ["TOKEN_GAIN", "Adaptation", "MinMax", "NeuralAdapter", "interpolate_windows", "trajectory_loss",
@@ -113,7 +114,7 @@ class NeuralAdapter(nn.Module):
         self.params, self.hidden, self.layers, self.dropout_rate, self.width = params, hidden, layers, dropout, width
         self.stride = stride
         self.inp = nn.Linear(width + params, hidden)
-        self.grus = nn.ModuleList(nn.GRU(hidden, hidden, batch_first=True) for _ in range(layers))
+        self.grus = nn.ModuleList(nn.GRU(hidden, hidden) for _ in range(layers))     # run by gru_sequence
         self.drop = nn.Dropout(dropout)
         self.out = nn.Linear(hidden, width)
         nn.init.zeros_(self.out.weight)         # start as the prior itself (zero correction)
@@ -130,10 +131,11 @@ class NeuralAdapter(nn.Module):
         window centres: of the token logits in columns EOS and SUCCESS, of the normalised
         states in the rest."""
         B, M, _ = coarse.shape
-        h = F.selu(self.inp(torch.cat([coarse, x[:, None, :].expand(B, M, x.shape[-1])], dim=-1)))   # (B, M, H)
+        seq = torch.cat([coarse.transpose(0, 1), x[None].expand(M, B, x.shape[-1])], dim=-1)   # (M, B, D + P)
+        h = F.selu(self.inp(seq))                                   # (M, B, H): time-major, as the GRUs step
         for gru in self.grus:
-            h = h + self.drop(F.selu(gru(h)[0]))
-        return self.out(h)                                                          # (B, M, D)
+            h = h + self.drop(F.selu(gru_sequence(h, gru)))
+        return self.out(h).transpose(0, 1)                                          # (B, M, D)
 
     def forward(self, prior: Tensor, x: Tensor) -> Tensor:
         """``prior`` (B, L, D) and ``x`` (B, P), both normalised -> (B, L, D): token logits in
@@ -213,6 +215,41 @@ def trajectory_loss(prediction: Tensor, target: Tensor) -> Tensor:
     return bce_eos + bce_success + F.mse_loss(prediction[..., STATE], target[..., STATE])
 
 
+class _Posterior(torch.autograd.Function):
+    """``prior`` + ``full`` correction (B, L, 22) -> the posterior: the states summed, the tokens
+    ``sigmoid(correction + TOKEN_GAIN * (2 prior - 1))`` (the prior's normalised tokens), the
+    quaternion normalised. One function with its backward written out: autograd's way through
+    the column slices and their in-place writes makes about a dozen full-size passes, this two."""
+
+    @staticmethod
+    def forward(ctx: Any, prior: Tensor, full: Tensor) -> Tensor:
+        theta = prior + full                                                 # the states; tokens and quaternion next
+        tokens = 2.0 * prior[..., :2] - 1.0                                 # normalised tokens (for_trajectories)
+        theta[..., :2] = torch.sigmoid(full[..., :2] + TOKEN_GAIN * tokens)
+        quat = theta[..., QUAT]
+        norm = quat.norm(dim=-1, keepdim=True)
+        scale = norm.clamp(min=1e-9)
+        theta[..., QUAT] = quat / scale
+        ctx.save_for_backward(theta, scale, norm > 1e-9)
+        return theta
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, Tensor | None]:
+        theta, scale, moving = ctx.saved_tensors
+        d_full = grad.clone()
+        token = theta[..., :2]
+        d_full[..., :2] = grad[..., :2] * token * (1 - token)                # through the sigmoid
+        unit, g = theta[..., QUAT], grad[..., QUAT]
+        radial = unit * ((unit * g).sum(-1, keepdim=True) * moving)          # the part the normalisation removes
+        d_full[..., QUAT] = (g - radial) / scale
+        d_prior = None
+        if ctx.needs_input_grad[0]:
+            d_prior = d_full.clone()
+            d_prior[..., :2] *= 2.0 * TOKEN_GAIN
+        return d_prior, d_full
+
+
 class Adaptation(nn.Module):
     """A neural adapter with its normalisations: prior (B, L, 22) and inputs (B, P) -> posterior.
 
@@ -248,12 +285,7 @@ class Adaptation(nn.Module):
         _, half = self.state_norm._scale()
         gain = torch.cat([torch.ones_like(half[:2]), half[2:]]).to(delta.dtype)            # logits stay logits
         full = adapter.spread(delta * gain, prior.shape[1])                                  # (B, L, 22)
-        theta = prior + full                                                 # the states; tokens and quaternion next
-        tokens = 2.0 * prior[..., :2] - 1.0                                 # normalised tokens (for_trajectories)
-        theta[..., :2] = torch.sigmoid(full[..., :2] + TOKEN_GAIN * tokens)
-        quat = prior[..., QUAT] + full[..., QUAT]
-        theta[..., QUAT] = quat / quat.norm(dim=-1, keepdim=True).clamp(min=1e-9)
-        return theta
+        return _Posterior.apply(prior, full)
 
     def loss_target(self, trajectory: Tensor) -> Tensor:
         """A recorded trajectory (B, L, 22) as :func:`trajectory_loss` compares it with :meth:`raw`:
