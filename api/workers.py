@@ -51,7 +51,7 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from nrp.api.machine import torch_threads
+from nrp.api.machine import retain_freed_memory, torch_threads
 from nrp.formats.errors import NrpError, Unavailable
 
 __all__ = ["Task", "TaskCancelled", "TaskContext", "TaskFailed", "WorkerCrashed", "WorkerPool"]
@@ -117,6 +117,7 @@ def _worker_main(conn: Any, stop: Any, nice: int, parent: int, warmup: Callable[
     """The body of a worker process: open a KB, warm up, then run tasks until told to stop;
     torch (imported later, by the tasks that need it) uses ``threads`` threads."""
     os.environ["OMP_NUM_THREADS"] = str(threads)
+    retain_freed_memory()              # the tasks' tensors reuse freed memory (see nrp.api.machine)
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="parent-watch").start()
     if nice:
         os.nice(nice)
