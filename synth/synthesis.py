@@ -88,6 +88,9 @@ class SynthesisReport:
     timings: dict[str, float] = field(default_factory=dict)
     #: with verification: task runs in the physics, and runs answered from earlier ones
     physics_runs: tuple[int, int] = (0, 0)
+    #: with verification: searches of a run of tasks answered by the same run failing before
+    #: from the same physics state (for another candidate or object assignment)
+    pruned: int = 0
 
     @property
     def grounded_candidates(self) -> int:
@@ -119,7 +122,8 @@ class SynthesisReport:
                 lines.append(f"      why: {a.reason}")
         lines.append("  time: " + ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in self.timings.items()))
         if any(self.physics_runs):
-            lines.append(f"  physics: {self.physics_runs[0]} task runs, {self.physics_runs[1]} more answered by them")
+            lines.append(f"  physics: {self.physics_runs[0]} task runs, {self.physics_runs[1]} more answered by them, "
+                         f"{self.pruned} searches cut short by a run of tasks that failed from the same state")
         return "\n".join(lines)
 
 
@@ -132,6 +136,22 @@ class SynthesisResult:
     def program(self) -> Program | None:
         """The first grounded program, if any."""
         return self.programs[0] if self.programs else None
+
+
+#: how long (s, simulated) grounding waits at most for moving objects to come to rest, in steps of
+REST_MAX, REST_STEP = 1.5, 0.05
+#: below these speeds (m/s, rad/s) a free object is at rest
+REST_SPEED, REST_SPIN = 0.005, 0.05
+
+
+def _moving(ctl: Controller) -> bool:
+    """Whether a free object of the scene (a product) moves faster than :data:`REST_SPEED`."""
+    m, d = ctl.model, ctl.data
+    for j in np.flatnonzero(m.jnt_type == 0):          # mjJNT_FREE
+        v = d.qvel[m.jnt_dofadr[j]:m.jnt_dofadr[j] + 6]
+        if np.linalg.norm(v[:3]) > REST_SPEED or np.linalg.norm(v[3:]) > REST_SPIN:
+            return True
+    return False
 
 
 class _Physics:
@@ -150,6 +170,18 @@ class _Physics:
         # The checkpoints are kept alive by the key's owner list, so their ids stay unique.
         self._done: dict[tuple, tuple[Checkpoint | None, str]] = {}
         self._keep: list[Checkpoint] = [self.start]
+        # id(checkpoint) -> the checkpoint where what moves there has come to rest (grounding reads it)
+        self._rest: dict[int, Checkpoint] = {}
+        # (id(checkpoint), task key, next task key) -> the task's alternatives grounded there, and
+        # why the others were dropped: the same task from the same state grounds the same way,
+        # whatever the candidate or the objects of the tasks after the next one
+        self.alternatives: dict[tuple, tuple[_Lazy, list[str]]] = {}
+        # id(checkpoint) -> [(keys of the tasks from there, why they failed)]: a run of tasks that
+        # failed from a state (every alternative of its tasks, in the physics or the kinematics)
+        # fails again for every candidate and object assignment that shares the state and the run
+        self.failed: dict[int, list[tuple[tuple, list[str]]]] = {}
+        self.pruned = 0          # subtrees answered by ``failed``
+        self.pulled = 0          # alternatives asked of the grounding rules
 
     def run(self, cp: Checkpoint, task: TaskCandidate, motions) -> tuple[Checkpoint | None, str]:
         """Run one task's motions from ``cp``; the checkpoint after them, or None and why."""
@@ -172,6 +204,48 @@ class _Physics:
             self._keep.append(out[0])
         self._done[key] = out
         return out
+
+    def at_rest(self, cp: Checkpoint) -> None:
+        """Put the physics where grounding reads it after ``cp``: ``cp`` itself, or if an object
+        still moves there (a product let go falls and slides into the basket), the state it
+        comes to rest in with the robot holding still (at most :data:`REST_MAX` s later).
+
+        The motions then run from ``cp`` itself, as the program will: the next task's approach
+        takes longer than the fall, so it meets the product where it came to rest, not where
+        it was let go (grasping where it was let go closes on nothing)."""
+        rest = self._rest.get(id(cp))
+        if rest is None:
+            t = time.perf_counter()
+            restore(self.ctl, cp)
+            waited = 0.0
+            while _moving(self.ctl) and waited < REST_MAX:
+                self.ctl.hold(REST_STEP)
+                waited += REST_STEP
+            rest = checkpoint(self.ctl) if waited else cp
+            self._rest[id(cp)] = rest
+            self._keep.append(rest)
+            self.time += time.perf_counter() - t
+        restore(self.ctl, rest)
+
+    def grounding(self, scene, knowledge, task, assignment, nxt, world, cp, key) -> tuple[_Lazy, list[str]]:
+        """``task``'s alternatives grounded from ``cp`` at rest (lazily, once per state, task and
+        next task: ``key``), and the reasons of the ones dropped so far."""
+        memo_key = (id(cp), key)
+        if memo_key not in self.alternatives:
+            rule = GROUNDINGS.get(task.type)
+            ctx = Context(scene, knowledge, task, assignment, nxt, [])
+            if rule is None:
+                ctx.reasons.append(f"{task.type}: no action designator for this task type")
+                source = iter(())
+            else:
+                self.at_rest(cp)
+                source = rule(ctx, self.sync(world))
+            # every further alternative is grounded on the state at rest, whatever ran since
+            def before():
+                self.pulled += 1
+                self.at_rest(cp)
+            self.alternatives[memo_key] = (_Lazy(source, before=before), ctx.reasons)
+        return self.alternatives[memo_key]
 
     def sync(self, world: World) -> World:
         """The kinematic world as the physics has it now: joints, and the held object's grip."""
@@ -255,6 +329,7 @@ def synthesize(kb: KnowledgeBase, trace: Trace, scene: Scene, *,
     if physics is not None:
         report.timings["physics"] = physics_time
         report.physics_runs = (physics.runs, physics.reused)
+        report.pruned = physics.pruned
     report.timings["total"] = t4 - t0
     return SynthesisResult(programs, report)
 
@@ -277,7 +352,7 @@ def _ground_candidate(kb, scene, knowledge, trace, index, candidate, report, max
             continue
         if any(len({assignment[p.filler].iri for p in t.parameters}) < len(t.parameters) for t in candidate):
             continue  # one object playing two roles of one task (a product supporting itself)
-        known = len(memo)
+        known = len(memo) if physics is None else (physics.runs, len(physics.alternatives), physics.pulled)
         reasons: list[str] = []
         if physics is None:
             motions = _ground_tasks(scene, knowledge, candidate, assignment, 0, World(scene), reasons, memo)
@@ -290,7 +365,7 @@ def _ground_candidate(kb, scene, knowledge, trace, index, candidate, report, max
         names = {k: curie(g.iri).rsplit("#", 1)[-1] for k, g in assignment.items()}
         relaxed = [f"{k}: {g.relaxation}" for k, g in assignment.items() if g.relaxation.steps]
         if motions is None:
-            if physics is None and len(memo) == known:
+            if known == (len(memo) if physics is None else (physics.runs, len(physics.alternatives), physics.pulled)):
                 continue  # failed on groundings already tried: the same objects in the failing tasks
             fresh += 1
             report.attempts.append(Attempt(index, types, names, relaxed, False,
@@ -360,45 +435,71 @@ class _Grounded(list):
 
 def _ground_verified(scene, knowledge, candidate, assignment, i, world, reasons, physics, cp, finish, prefix=()):
     """As :func:`_ground_tasks`, each task's motions run in the physics from ``cp`` (the state
-    the previous tasks left) and the next task grounded on the physics' state; at the end
-    ``finish(cp, grounded)`` must accept the program (goal and perturbations,
-    :meth:`_Physics.finish`). ``prefix``: the tasks grounded so far with their motions."""
+    the previous tasks left) and the next task grounded on the physics' state once what moves
+    has come to rest (:meth:`_Physics.at_rest`); at the end ``finish(cp, grounded)`` must accept
+    the program (goal and perturbations, :meth:`_Physics.finish`). ``prefix``: the tasks
+    grounded so far with their motions.
+
+    What the physics said is not asked twice: a task's alternatives from one state are grounded
+    once (``physics.alternatives``), the same motions from the same state run once
+    (:meth:`_Physics.run`), and a run of tasks that failed from a state is not searched again
+    for another candidate or object assignment that shares it (``physics.failed``): the search
+    backs up to the task before that run at once, with the reasons it failed the first time.
+    """
+    return _verify_from(scene, knowledge, candidate, assignment, i, world, reasons, physics, cp, finish, prefix)[0]
+
+
+def _verify_from(scene, knowledge, candidate, assignment, i, world, reasons, physics, cp, finish, prefix):
+    """``(grounded or None, deepest)``: :func:`_ground_verified` and the index of the deepest
+    task the search asked for groundings (``len(candidate)``: it reached the goal check)."""
     if i == len(candidate):
         grounded = _Grounded(prefix)
         why, note = finish(cp, grounded)
         if why:
             reasons.append(why)
-            return None
+            return None, i
         grounded.verification = note
-        return grounded
+        return grounded, i
+    # a subtree's outcome depends on the state, its tasks and objects, and the task after the
+    # deepest one it grounded (a rule reads the next task: where to carry the product to)
+    keys = tuple(_task_key(t, assignment) for t in candidate[i:]) + (None,)
+    for span, why in physics.failed.get(id(cp), ()):
+        if keys[:len(span)] == span:
+            physics.pruned += 1
+            reasons.extend(r for r in why if r not in reasons)
+            return None, i + len(span) - 2
     task = candidate[i]
     nxt = candidate[i + 1] if i + 1 < len(candidate) else None
-    rule = GROUNDINGS.get(task.type)
-    if rule is None:
-        reasons.append(f"{task.type}: no action designator for this task type")
-        return None
-    restore(physics.ctl, cp)            # grounding reads the scene's physics state
-    ctx = Context(scene, knowledge, task, assignment, nxt, [])
-    for after, motions in rule(ctx, physics.sync(world)):
+    mine: list[str] = []           # why this subtree failed, kept for the ones that share it
+    alternatives, dropped = physics.grounding(scene, knowledge, task, assignment, nxt, world, cp, keys[:2])
+    deepest = i
+    for after, motions in alternatives:
         cp_after, why = physics.run(cp, task, motions)
         if cp_after is None:
-            reasons.append(why)
+            if why not in mine:
+                mine.append(why)
             continue
-        done = _ground_verified(scene, knowledge, candidate, assignment, i + 1, physics.sync(after), reasons,
-                                physics, cp_after, finish, (*prefix, (task, motions)))
+        done, d = _verify_from(scene, knowledge, candidate, assignment, i + 1, after, mine, physics, cp_after,
+                               finish, (*prefix, (task, motions)))
+        deepest = max(deepest, d)
         if done is not None:
-            return done
-        restore(physics.ctl, cp)
-    reasons.extend(r for r in ctx.reasons if r not in reasons)
-    return None
+            return done, deepest
+    mine.extend(r for r in dropped if r not in mine)
+    if not mine:
+        mine.append(f"{task.type} ({task.action}): no grounding")
+    if deepest < len(candidate):   # the goal check reads the whole program: not shared
+        physics.failed.setdefault(id(cp), []).append((keys[:deepest - i + 2], mine))
+    reasons.extend(r for r in mine if r not in reasons)
+    return None, deepest
 
 
 class _Lazy:
     """A re-iterable view of a generator: items are computed once, when first asked for."""
 
-    def __init__(self, items):
+    def __init__(self, items, before=None):
         self._items, self._done = [], []
         self._source = iter(items)
+        self._before = before          # called before each item is computed (sets up what it reads)
 
     def __iter__(self):
         i = 0
@@ -409,6 +510,8 @@ class _Lazy:
                 return
             else:
                 try:
+                    if self._before is not None:
+                        self._before()
                     self._items.append(next(self._source))
                 except StopIteration:
                     self._source = None
@@ -420,7 +523,8 @@ class _Lazy:
 def _task_key(task, assignment):
     if task is None:
         return None
-    return (task.type, task.action, tuple(assignment[p.filler].iri for p in task.parameters if p.filler in assignment))
+    return (task.type, task.action, task.actions,
+            tuple((p.role, assignment[p.filler].iri) for p in task.parameters if p.filler in assignment))
 
 
 def _identifier(text: str) -> str:
