@@ -79,9 +79,9 @@ def _alarm(signum, frame):
 
 
 def _synth(job):
-    path, scene_name, kind, scenario, limit = job
+    path, scene_name, kind, scenario, limit, several = job
     scene = _SCENES[scene_name]
-    row = {"demo": Path(path).stem, "scene": scene_name, "kind": kind, "scenario": scenario}
+    row = {"demo": Path(path).stem, "scene": scene_name, "kind": kind, "scenario": scenario, "several": several}
     t = time.perf_counter()
     signal.signal(signal.SIGALRM, _alarm)
     signal.alarm(int(limit) if limit else 0)
@@ -102,6 +102,7 @@ def _synth(job):
     row["wall"] = time.perf_counter() - t
     row["timings"] = result.report.timings
     row["candidates"] = result.report.candidates
+    row["physics_runs"], row["pruned"] = list(result.report.physics_runs), result.report.pruned
     program = result.program
     if program is None:
         row.update(status="no program", reason=result.report.no_program_reason())
@@ -133,6 +134,8 @@ def summarize(rows: list[dict]) -> None:
     for r in rows:
         groups[(r["kind"], r["scenario"], r["scene"])].append(r)
         groups[(r["kind"], "all", r["scene"])].append(r)
+        if r.get("several") is not None:    # the recording has several tasks (put back, picked again)?
+            groups[(r["kind"], "several" if r["several"] else "one-task", r["scene"])].append(r)
     for key in sorted(groups):
         rs = groups[key]
         counted = [r for r in rs if r["status"] != "goal holds before the run"]
@@ -148,7 +151,8 @@ def summarize(rows: list[dict]) -> None:
     print("\nfailures:")
     for r in rows:
         if r["status"] not in ("ok",):
-            print(f"  {r['kind']} {r['demo']} {r['scene']}: {r['status']}: {r['reason']}")
+            print(f"  {r['kind']} {r['demo']} {r['scene']}{' (several tasks)' if r.get('several') else ''}: "
+                  f"{r['status']}: {r['reason']}")
 
 
 def _scenario(path: Path) -> str:
@@ -187,13 +191,13 @@ def main() -> None:
                 continue
             recorded.append(seed)
             for scene in args.scenes:
-                jobs.append((path, scene, "realistic", profile_for(seed).scenario, args.limit))
+                jobs.append((path, scene, "realistic", profile_for(seed).scenario, args.limit, profile_for(seed).repeat))
     t_rec = time.perf_counter() - t0
     print(f"recorded {len(recorded)} of {args.seeds} realistic seeds in {t_rec:.0f} s", flush=True)
     if args.bundled:
         for path in sorted((ROOT / "examples/demos").glob("*.json")):
             for scene in args.scenes:
-                jobs.append((str(path), scene, "bundled", _scenario(path), args.limit))
+                jobs.append((str(path), scene, "bundled", _scenario(path), args.limit, False))
     rows = []
     with ctx.Pool(args.workers, initializer=_init, initargs=(args.scenes,)) as pool, \
             open(out / "rows.jsonl", "a", encoding="utf-8") as log:
