@@ -107,6 +107,34 @@ def test_realistic_hang_synthesizes_a_program_verified_in_the_physics(kb, superm
     assert report.task_success, report.summary()
 
 
+def test_a_several_task_recording_synthesizes_a_verified_program_in_the_supermarket(kb, supermarket, tmp_path):
+    """Realistic seed 38: the product is put back into the basket, picked again and hung, and
+    nothing is demonstrated between letting it go and grasping it again. Let go, the product
+    still falls and slides into the basket; the second grasp must be grounded where it comes
+    to rest, not where it was let go (that grasp closed on nothing, and the search then tried
+    every alternative of every earlier task with every bar: over 30 min). So the first
+    candidate with its first object assignment verifies, each task run once in the physics."""
+    profile = profile_for(38)
+    assert profile.scenario == "hang" and profile.repeat
+    path = tmp_path / "several.json"
+    path.write_text(json.dumps(record_realistic(38)))
+    demo = read_demonstration(kb, path)
+    result = synthesize(kb, demo, supermarket, verify=True, max_candidates=1)
+    assert result.program is not None, result.report.text()
+    [attempt] = result.report.attempts
+    assert attempt.ok and attempt.reason.startswith("verified in the physics"), result.report.text()
+    tasks = [t.rsplit(":", 1)[-1] for t in attempt.tasks]
+    assert tasks.count("Grasping") == 2 and tasks.index("PuttingInto") < tasks.index("Grasping", 1) \
+        < tasks.index("InsertHoleOntoPeg")
+    assert tasks[tasks.index("PuttingInto") + 1:tasks.index("Grasping", 1)] == ["Releasing"]
+    runs, reused = result.report.physics_runs
+    assert (runs, reused, result.report.pruned) == (len(tasks), 0, 0)     # no alternative failed
+    goal = goal_for(result.program, supermarket)
+    assert goal is not None and goal["relation"] == "hangs_on"
+    report = run_program(result.program, supermarket, goal=goal, record=False)
+    assert report.task_success, report.summary()
+
+
 def test_evaluation_does_not_count_a_goal_that_holds_before_the_run(kb, lab):
     # in the lab the product starts in the basket: "in the basket" holds at reset
     row = evaluate_demo(kb, DEMOS / "unhang_healingsalve_00.json", lab, max_candidates=1)
