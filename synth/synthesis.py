@@ -157,7 +157,7 @@ def _moving(ctl: Controller) -> bool:
 class _Physics:
     """The scene's physics during verification: one controller, checkpoints to go back to."""
 
-    def __init__(self, scene: Scene, seeds: tuple[int, ...]):
+    def __init__(self, scene: Scene, seeds: tuple[int, ...], max_task_states: int = 3):
         self.scene, self.seeds = scene, tuple(seeds)
         unperturb(scene)
         scene.reset()
@@ -181,6 +181,11 @@ class _Physics:
         # fails again for every candidate and object assignment that shares the state and the run
         self.failed: dict[int, list[tuple[tuple, list[str]]]] = {}
         self.pruned = 0          # subtrees answered by ``failed``
+        # (task key, next task key) -> the states it failed from (ids) and why; from
+        # ``max_task_states`` of them it is given up (``cut``): not tried from any other state
+        self.max_task_states = max_task_states
+        self.task_failures: dict[tuple, tuple[set[int], list[str]]] = {}
+        self.cut: dict[tuple, str] = {}
         self.pulled = 0          # alternatives asked of the grounding rules
 
     def run(self, cp: Checkpoint, task: TaskCandidate, motions) -> tuple[Checkpoint | None, str]:
@@ -286,7 +291,8 @@ class _Physics:
 
 def synthesize(kb: KnowledgeBase, trace: Trace, scene: Scene, *,
                all_programs: bool = False, max_candidates: int = 200, max_assignments: int = 64,
-               verify: bool = False, verify_seeds: tuple[int, ...] = (), tolerances=None) -> SynthesisResult:
+               verify: bool = False, verify_seeds: tuple[int, ...] = (), tolerances=None,
+               max_task_states: int = 3) -> SynthesisResult:
     """Synthesize a program for ``scene`` from the demonstration ``trace`` (see the module doc).
 
     ``trace`` is a read trace (:func:`nrp.synth.neem.read_demonstration` checks one against the
@@ -294,6 +300,10 @@ def synthesize(kb: KnowledgeBase, trace: Trace, scene: Scene, *,
     every grounded task in the physics (module docs), the finished program also perturbed by
     each of ``verify_seeds``. ``tolerances``: the NEEM's timing tolerances
     (:class:`nrp.formats.timeline.Tolerances`; default: the knowledge base's).
+    ``max_task_states``: with verification, a task (with its objects and the next task) that
+    failed from that many different physics states the earlier tasks left (every alternative of
+    it, in the kinematics or the physics) is given up: every candidate and object assignment
+    that needs it is rejected at once, with its reasons (a cutoff per task).
     """
     t0 = t1 = time.perf_counter()
     neem.ingest(kb, trace, tolerances)
@@ -305,7 +315,7 @@ def synthesize(kb: KnowledgeBase, trace: Trace, scene: Scene, *,
     knowledge = Knowledge(kb)
     programs: list[Program] = []
     memo: dict = {}
-    physics = _Physics(scene, verify_seeds) if verify else None
+    physics = _Physics(scene, verify_seeds, max_task_states) if verify else None
     try:
         # most specific first across candidates too: first only the least relaxed objects, then any
         for relax in (False, True):
@@ -427,6 +437,11 @@ def _ground_tasks(scene, knowledge, candidate, assignment, i, world, reasons, me
     return None
 
 
+class _GivenUp(Exception):
+    """A task of the candidate was given up (:attr:`_Physics.cut`): the candidate with these
+    objects cannot be verified, whatever its other tasks do (the message says why)."""
+
+
 class _Grounded(list):
     """The grounded ``(task, motions)`` pairs of a verified program and what verification said."""
 
@@ -446,7 +461,19 @@ def _ground_verified(scene, knowledge, candidate, assignment, i, world, reasons,
     for another candidate or object assignment that shares it (``physics.failed``): the search
     backs up to the task before that run at once, with the reasons it failed the first time.
     """
-    return _verify_from(scene, knowledge, candidate, assignment, i, world, reasons, physics, cp, finish, prefix)[0]
+    # a task given up anywhere below ends the search of this candidate with these objects
+    keys = [_task_key(t, assignment) for t in candidate] + [None]
+    for k in zip(keys, keys[1:]):
+        if k in physics.cut:
+            physics.pruned += 1
+            reasons.append(physics.cut[k])
+            return None
+    try:
+        return _verify_from(scene, knowledge, candidate, assignment, i, world, reasons, physics, cp, finish,
+                            prefix)[0]
+    except _GivenUp as exc:
+        reasons.append(str(exc))
+        return None
 
 
 def _verify_from(scene, knowledge, candidate, assignment, i, world, reasons, physics, cp, finish, prefix):
@@ -470,6 +497,8 @@ def _verify_from(scene, knowledge, candidate, assignment, i, world, reasons, phy
             return None, i + len(span) - 2
     task = candidate[i]
     nxt = candidate[i + 1] if i + 1 < len(candidate) else None
+    if keys[:2] in physics.cut:
+        raise _GivenUp(physics.cut[keys[:2]])
     mine: list[str] = []           # why this subtree failed, kept for the ones that share it
     alternatives, dropped = physics.grounding(scene, knowledge, task, assignment, nxt, world, cp, keys[:2])
     deepest = i
@@ -489,6 +518,13 @@ def _verify_from(scene, knowledge, candidate, assignment, i, world, reasons, phy
         mine.append(f"{task.type} ({task.action}): no grounding")
     if deepest < len(candidate):   # the goal check reads the whole program: not shared
         physics.failed.setdefault(id(cp), []).append((keys[:deepest - i + 2], mine))
+    if deepest == i:               # the task itself failed from this state: count it
+        states, why = physics.task_failures.setdefault(keys[:2], (set(), []))
+        states.add(id(cp))
+        why[:] = mine
+        if len(states) >= physics.max_task_states:
+            physics.cut[keys[:2]] = (f"{task.type} ({task.action}): given up after failing from {len(states)} "
+                                     f"states the earlier tasks left: {mine[-1]}")
     reasons.extend(r for r in mine if r not in reasons)
     return None, deepest
 
