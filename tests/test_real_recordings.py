@@ -135,6 +135,30 @@ def test_a_several_task_recording_synthesizes_a_verified_program_in_the_supermar
     assert report.task_success, report.summary()
 
 
+def test_a_task_that_fails_from_every_state_is_given_up_for_every_candidate(kb, lab, tmp_path):
+    """Realistic seed 25 (place, several tasks) in the lab: the candidates that read the second
+    put-down as a Releasing let the product go 4 cm above the table whatever spot the first
+    Placing chose. That Releasing is given up after failing from 3 states (not after every spot
+    of every Placing, candidate after candidate: over 300 s), each such candidate rejected with
+    that reason, and the candidate with two Placings verifies."""
+    profile = profile_for(25)
+    assert profile.scenario == "place" and profile.repeat
+    path = tmp_path / "several.json"
+    path.write_text(json.dumps(record_realistic(25)))
+    result = synthesize(kb, read_demonstration(kb, path), lab, verify=True)
+    text = result.report.text()
+    assert result.program is not None, text
+    given_up = [a for a in result.report.attempts if "given up after failing from 3 states" in a.reason]
+    assert given_up and all(not a.ok and "soma:Releasing" in a.tasks for a in given_up), text
+    assert "it would be let go" in given_up[0].reason
+    assert result.report.pruned >= len(given_up)
+    tasks = [sp.task_type.rsplit("#", 1)[-1] for sp in result.program.subprograms]
+    assert tasks.count("Placing") == 2 and "Releasing" not in tasks, tasks
+    goal = goal_for(result.program, lab)
+    report = run_program(result.program, lab, goal=goal, record=False)
+    assert report.task_success, report.summary()
+
+
 def test_evaluation_does_not_count_a_goal_that_holds_before_the_run(kb, lab):
     # in the lab the product starts in the basket: "in the basket" holds at reset
     row = evaluate_demo(kb, DEMOS / "unhang_healingsalve_00.json", lab, max_candidates=1)
