@@ -13,7 +13,9 @@ that succeeds in the physics, the time to the first verified program (median, ma
 stages (NEEM, abstraction, grounding, physics), and every failure with its reason. A
 recording whose program's goal already holds in the reset scene (unhanging in the lab, whose
 product starts in the basket) is reported as "goal holds before the run", not as a success,
-and that row is left out of the rates. Rows are appended to ``OUT/rows.jsonl`` as they finish.
+and that row is left out of the rate (column ``strict``: counted as a failure, e.g. a
+supermarket place program that puts the product back where it was). Rows are appended to
+``OUT/rows.jsonl`` as they finish.
 About 1 min per recording and scene on a loaded 2-core machine.
 """
 
@@ -128,7 +130,7 @@ def _synth(job):
 def summarize(rows: list[dict]) -> None:
     """Print the table per kind, scenario and scene, and the failures."""
     print()
-    print(f"{'kind':9s} {'scenario':9s} {'scene':12s} {'ok/n':>8s} {'rate':>6s} {'vacuous':>7s} "
+    print(f"{'kind':9s} {'scenario':9s} {'scene':12s} {'ok/n':>8s} {'rate':>6s} {'vacuous':>7s} {'strict':>6s} "
           f"{'t med':>6s} {'t max':>6s}   stages median (s): neem abstr ground physics")
     groups = defaultdict(list)
     for r in rows:
@@ -146,7 +148,9 @@ def summarize(rows: list[dict]) -> None:
         stages = [statistics.median([r["timings"].get(s, 0.0) for r in rs if r["status"] == "ok"] or [float("nan")])
                   for s in ("neem", "abstraction", "grounding", "physics")]
         rate = ok / len(counted) if counted else float("nan")
+        strict = ok / len(rs) if rs else float("nan")      # a vacuous row counted as a failure
         print(f"{key[0]:9s} {key[1]:9s} {key[2]:12s} {ok:>3d}/{len(counted):<4d} {rate:6.0%} {len(rs) - len(counted):>7d} "
+              f"{strict:6.0%} "
               f"{med:6.1f} {mx:6.1f}   " + " ".join(f"{s:5.2f}" for s in stages))
     print("\nfailures:")
     for r in rows:
