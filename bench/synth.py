@@ -13,7 +13,9 @@ that succeeds in the physics, the time to the first verified program (median, ma
 stages (NEEM, abstraction, grounding, physics), and every failure with its reason. A
 recording whose program's goal already holds in the reset scene (unhanging in the lab, whose
 product starts in the basket) is reported as "goal holds before the run", not as a success,
-and that row is left out of the rates. Rows are appended to ``OUT/rows.jsonl`` as they finish.
+and that row is left out of the rate (column ``strict``: counted as a failure, e.g. a
+supermarket place program that puts the product back where it was). Rows are appended to
+``OUT/rows.jsonl`` as they finish.
 About 1 min per recording and scene on a loaded 2-core machine.
 """
 
@@ -79,9 +81,9 @@ def _alarm(signum, frame):
 
 
 def _synth(job):
-    path, scene_name, kind, scenario, limit = job
+    path, scene_name, kind, scenario, limit, several = job
     scene = _SCENES[scene_name]
-    row = {"demo": Path(path).stem, "scene": scene_name, "kind": kind, "scenario": scenario}
+    row = {"demo": Path(path).stem, "scene": scene_name, "kind": kind, "scenario": scenario, "several": several}
     t = time.perf_counter()
     signal.signal(signal.SIGALRM, _alarm)
     signal.alarm(int(limit) if limit else 0)
@@ -102,6 +104,7 @@ def _synth(job):
     row["wall"] = time.perf_counter() - t
     row["timings"] = result.report.timings
     row["candidates"] = result.report.candidates
+    row["physics_runs"], row["pruned"] = list(result.report.physics_runs), result.report.pruned
     program = result.program
     if program is None:
         row.update(status="no program", reason=result.report.no_program_reason())
@@ -127,12 +130,14 @@ def _synth(job):
 def summarize(rows: list[dict]) -> None:
     """Print the table per kind, scenario and scene, and the failures."""
     print()
-    print(f"{'kind':9s} {'scenario':9s} {'scene':12s} {'ok/n':>8s} {'rate':>6s} {'vacuous':>7s} "
+    print(f"{'kind':9s} {'scenario':9s} {'scene':12s} {'ok/n':>8s} {'rate':>6s} {'vacuous':>7s} {'strict':>6s} "
           f"{'t med':>6s} {'t max':>6s}   stages median (s): neem abstr ground physics")
     groups = defaultdict(list)
     for r in rows:
         groups[(r["kind"], r["scenario"], r["scene"])].append(r)
         groups[(r["kind"], "all", r["scene"])].append(r)
+        if r.get("several") is not None:    # the recording has several tasks (put back, picked again)?
+            groups[(r["kind"], "several" if r["several"] else "one-task", r["scene"])].append(r)
     for key in sorted(groups):
         rs = groups[key]
         counted = [r for r in rs if r["status"] != "goal holds before the run"]
@@ -143,12 +148,15 @@ def summarize(rows: list[dict]) -> None:
         stages = [statistics.median([r["timings"].get(s, 0.0) for r in rs if r["status"] == "ok"] or [float("nan")])
                   for s in ("neem", "abstraction", "grounding", "physics")]
         rate = ok / len(counted) if counted else float("nan")
+        strict = ok / len(rs) if rs else float("nan")      # a vacuous row counted as a failure
         print(f"{key[0]:9s} {key[1]:9s} {key[2]:12s} {ok:>3d}/{len(counted):<4d} {rate:6.0%} {len(rs) - len(counted):>7d} "
+              f"{strict:6.0%} "
               f"{med:6.1f} {mx:6.1f}   " + " ".join(f"{s:5.2f}" for s in stages))
     print("\nfailures:")
     for r in rows:
         if r["status"] not in ("ok",):
-            print(f"  {r['kind']} {r['demo']} {r['scene']}: {r['status']}: {r['reason']}")
+            print(f"  {r['kind']} {r['demo']} {r['scene']}{' (several tasks)' if r.get('several') else ''}: "
+                  f"{r['status']}: {r['reason']}")
 
 
 def _scenario(path: Path) -> str:
@@ -187,13 +195,13 @@ def main() -> None:
                 continue
             recorded.append(seed)
             for scene in args.scenes:
-                jobs.append((path, scene, "realistic", profile_for(seed).scenario, args.limit))
+                jobs.append((path, scene, "realistic", profile_for(seed).scenario, args.limit, profile_for(seed).repeat))
     t_rec = time.perf_counter() - t0
     print(f"recorded {len(recorded)} of {args.seeds} realistic seeds in {t_rec:.0f} s", flush=True)
     if args.bundled:
         for path in sorted((ROOT / "examples/demos").glob("*.json")):
             for scene in args.scenes:
-                jobs.append((str(path), scene, "bundled", _scenario(path), args.limit))
+                jobs.append((str(path), scene, "bundled", _scenario(path), args.limit, False))
     rows = []
     with ctx.Pool(args.workers, initializer=_init, initargs=(args.scenes,)) as pool, \
             open(out / "rows.jsonl", "a", encoding="utf-8") as log:

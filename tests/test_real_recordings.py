@@ -107,6 +107,58 @@ def test_realistic_hang_synthesizes_a_program_verified_in_the_physics(kb, superm
     assert report.task_success, report.summary()
 
 
+def test_a_several_task_recording_synthesizes_a_verified_program_in_the_supermarket(kb, supermarket, tmp_path):
+    """Realistic seed 38: the product is put back into the basket, picked again and hung, and
+    nothing is demonstrated between letting it go and grasping it again. Let go, the product
+    still falls and slides into the basket; the second grasp must be grounded where it comes
+    to rest, not where it was let go (that grasp closed on nothing, and the search then tried
+    every alternative of every earlier task with every bar: over 30 min). So the first
+    candidate with its first object assignment verifies, each task run once in the physics."""
+    profile = profile_for(38)
+    assert profile.scenario == "hang" and profile.repeat
+    path = tmp_path / "several.json"
+    path.write_text(json.dumps(record_realistic(38)))
+    demo = read_demonstration(kb, path)
+    result = synthesize(kb, demo, supermarket, verify=True, max_candidates=1)
+    assert result.program is not None, result.report.text()
+    [attempt] = result.report.attempts
+    assert attempt.ok and attempt.reason.startswith("verified in the physics"), result.report.text()
+    tasks = [t.rsplit(":", 1)[-1] for t in attempt.tasks]
+    assert tasks.count("Grasping") == 2 and tasks.index("PuttingInto") < tasks.index("Grasping", 1) \
+        < tasks.index("InsertHoleOntoPeg")
+    assert tasks[tasks.index("PuttingInto") + 1:tasks.index("Grasping", 1)] == ["Releasing"]
+    runs, reused = result.report.physics_runs
+    assert (runs, reused, result.report.pruned) == (len(tasks), 0, 0)     # no alternative failed
+    goal = goal_for(result.program, supermarket)
+    assert goal is not None and goal["relation"] == "hangs_on"
+    report = run_program(result.program, supermarket, goal=goal, record=False)
+    assert report.task_success, report.summary()
+
+
+def test_a_task_that_fails_from_every_state_is_given_up_for_every_candidate(kb, lab, tmp_path):
+    """Realistic seed 25 (place, several tasks) in the lab: the candidates that read the second
+    put-down as a Releasing let the product go 4 cm above the table whatever spot the first
+    Placing chose. That Releasing is given up after failing from 3 states (not after every spot
+    of every Placing, candidate after candidate: over 300 s), each such candidate rejected with
+    that reason, and the candidate with two Placings verifies."""
+    profile = profile_for(25)
+    assert profile.scenario == "place" and profile.repeat
+    path = tmp_path / "several.json"
+    path.write_text(json.dumps(record_realistic(25)))
+    result = synthesize(kb, read_demonstration(kb, path), lab, verify=True)
+    text = result.report.text()
+    assert result.program is not None, text
+    given_up = [a for a in result.report.attempts if "given up after failing from 3 states" in a.reason]
+    assert given_up and all(not a.ok and "soma:Releasing" in a.tasks for a in given_up), text
+    assert "it would be let go" in given_up[0].reason
+    assert result.report.pruned >= len(given_up)
+    tasks = [sp.task_type.rsplit("#", 1)[-1] for sp in result.program.subprograms]
+    assert tasks.count("Placing") == 2 and "Releasing" not in tasks, tasks
+    goal = goal_for(result.program, lab)
+    report = run_program(result.program, lab, goal=goal, record=False)
+    assert report.task_success, report.summary()
+
+
 def test_evaluation_does_not_count_a_goal_that_holds_before_the_run(kb, lab):
     # in the lab the product starts in the basket: "in the basket" holds at reset
     row = evaluate_demo(kb, DEMOS / "unhang_healingsalve_00.json", lab, max_candidates=1)
