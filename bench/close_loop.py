@@ -3,7 +3,8 @@ CMA-ES and random search given the same number of simulated executions.
 
     MUJOCO_GL=osmesa .venv/bin/python bench/close_loop.py [--out out/close_loop]
         [--cases lab:hang_healingsalve_00,...,supermarket:hang_hangingdummy_01]
-        [--train 60] [--rounds 2] [--per-round 20] [--repeats 2] [--seeds 3] [--evals 200] [--workers 2]
+        [--train 60] [--rounds 2] [--per-round 20] [--local 0.25] [--trust 0.5] [--repeats 2]
+        [--seeds 3] [--evals 200] [--workers 2]
         [--epochs 60] [--iterations 150] [--starts 16] [--ray [ADDRESS]]
 
 With ``--ray`` every execution (training data, refinement rounds, the CMA-ES and random-search
@@ -18,11 +19,14 @@ command resumes; delete a file to redo its step):
 2. ``train.npz``: ``--train`` executions in the scene, each in its own world of the variation
    ``--perturb`` (default: bars up to 1 cm off in the plane across them, products up to 5 mm),
    with the ``--vary`` parameters (default: the spiral search's shape, speed and forces and the
-   slide-on's force and speed) drawn uniformly over ``BOX`` (their declared domains, narrowed so
-   that a random spiral ends within about a minute); saved as they finish;
+   slide-on's force and speed) drawn uniformly within ``--local`` (a fraction of each span) of the
+   synthesized values in ``BOX`` (their declared domains, narrowed so that a random spiral ends
+   within about a minute; ``--local 0``: all of ``BOX``); saved as they finish;
 3. per seed S: "SPI, refined": the shadow program trained on ``train.npz`` (torch seed S), then
-   ``--rounds`` rounds of ``--per-round`` executions around SPI's optimum and training again
-   (``nrp.shadow.close_loop.optimize_in_scene``), objective ``fail + 0.02 cycle``;
+   ``--rounds`` trust-region rounds (``nrp.shadow.close_loop.refine``: SPI's step within
+   ``--trust`` of the incumbent and the incumbent executed on the same ``--per-round``/2 worlds,
+   the step kept if it does no worse, training again) (``optimize_in_scene``), objective
+   ``fail + 0.02 cycle``;
 4. per seed S: CMA-ES (``cma``, seed S) and random search (seed S) on simulated executions
    (``--repeats`` per candidate, each in a fresh world of the variation), the same objective
    measured, spending as many executions as SPI did (``--train`` + ``--rounds`` x ``--per-round``);
@@ -89,14 +93,27 @@ def synthesized(out: Path, demo: str, scene_name: str, kb, scenes: dict):
     return outcome.program
 
 
-def collected(file: Path, runner, program, n: int, vary, variation, seed: int, scene: str):
-    """``n`` executions with ``vary`` sampled over ``BOX``, resumable (``file.partial/``)."""
+def local_box(program, vary, local: float) -> dict[str, tuple[float, float]]:
+    """``BOX`` of ``vary`` narrowed to ``local`` (a fraction of each span) either side of the
+    program's values (0: the whole box)."""
+    params = program.parameters()
+    box = {}
+    for p in vary:
+        lo, hi = BOX[p]
+        if local > 0:
+            x = min(max(float(params[p].value), lo), hi)
+            lo, hi = max(lo, x - local * (BOX[p][1] - BOX[p][0])), min(hi, x + local * (BOX[p][1] - BOX[p][0]))
+        box[p] = (lo, hi)
+    return box
+
+
+def collected(file: Path, runner, program, n: int, vary, variation, seed: int, scene: str, box: dict):
+    """``n`` executions with ``vary`` sampled over ``box``, resumable (``file.partial/``)."""
     from nrp.shadow.collect import Checkpoint
     from nrp.shadow.scene_runs import collect_in_scene, load_scene_executions, save_scene_executions
 
     if file.exists():
         return load_scene_executions(file)
-    box = {p: b for p, b in BOX.items() if p in vary}
     checkpoint = Checkpoint(file.with_name(file.name + ".partial"), {
         "program": program.to_json(), "n": n, "seed": seed, "vary": list(vary), "box": box,
         "variation": variation.to_json()}, program,
@@ -153,6 +170,11 @@ def main() -> None:
     ap.add_argument("--train", type=int, default=60, help="executions the shadow is first trained on")
     ap.add_argument("--rounds", type=int, default=2, help="refinement rounds of SPI")
     ap.add_argument("--per-round", type=int, default=20, help="executions per refinement round")
+    ap.add_argument("--local", type=float, default=0.25,
+                    help="training executions within this fraction of each box span either side of the input (0: all "
+                         "of BOX)")
+    ap.add_argument("--trust", type=float, default=0.5,
+                    help="SPI's trust region: a fraction of the trained box either side of the incumbent (0: none)")
     ap.add_argument("--repeats", type=int, default=2, help="executions per CMA-ES / random-search candidate")
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--evals", type=int, default=200, help="held-out worlds every program is executed on")
@@ -199,7 +221,8 @@ def main() -> None:
             with SceneRunner(scene_name, workers=args.workers, kb=kb, loaded=scenes.get(scene_name),
                              pool=pool) as runner:
                 t = time.perf_counter()
-                train = collected(out / "train.npz", runner, program, args.train, vary, variation, 0, scene_name)
+                train = collected(out / "train.npz", runner, program, args.train, vary, variation, 0, scene_name,
+                                  local_box(program, vary, args.local))
                 log(f"{label}: {len(train)} training executions ({time.perf_counter() - t:.0f} s), task success "
                     f"{np.mean([r.success for r in train]):.0%}")
                 sets: dict[str, dict] = {}
@@ -212,6 +235,7 @@ def main() -> None:
                         train_models(out / "train.npz", program, models, config=config, seed=s)
                         outcome = optimize_in_scene(program, runner, models, objective=OBJECTIVE, data=out / "train.npz",
                                                     rounds=args.rounds, per_round=args.per_round, verify_runs=0, seed=s,
+                                                    trust=args.trust or None,
                                                     variation=variation, config=config,
                                                     spi=dict(iterations=args.iterations, starts=args.starts, lr=0.02))
                         changed = outcome.program.parameters()

@@ -18,9 +18,17 @@ know, the world's variation: when the task succeeds (the goal holds) and when it
     outcome.program.save("out/optimized.json")          # only if accepted
 
 **Refinement rounds** ("SPI, refined" of ``bench/spi_spiral.py``, the seed's finetuning on the
-program's own executions, 3.2): SPI on the current models, ``per_round`` executions at parameters
-scattered around SPI's optimum (``scatter`` of each varied parameter's box), the models trained
-again on all executions so far (``round_<k>/`` beside the models), SPI again.
+program's own executions, 3.2), a trust-region method: a shadow trained on a few dozen executions
+is valid only near its data (the lifelong loop, :mod:`nrp.shadow.lifelong`, needed a local step
+for the same reason), so SPI moves the inputs at most ``trust`` (a fraction of each input's box)
+from the program it starts from (the *incumbent*: first the input). Each round executes SPI's step
+and the incumbent on the same ``per_round // 2`` worlds (they share their beginnings); the step
+becomes the incumbent if :func:`judge` finds it no worse (the trust region then grows by half),
+else the incumbent stays and the region halves; the models are trained again on all executions so
+far (``round_<k>/`` beside the models) and SPI takes the next step. The result is the last
+incumbent: with no accepted step, the input unchanged. Measured (bench/close_loop.py, 24-36
+executions): without the trust region and the measured step SPI followed the cycle term to
+spirals that never reach the hole, 52 % -> 5 % task success.
 
 **Verification** (:func:`verify`): the optimised program and its input run on the same
 ``verify_runs`` seeded worlds of the variation (seeds apart from training and held-out ones);
@@ -34,6 +42,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
@@ -55,7 +64,7 @@ from nrp.shadow.train import TrainConfig, evaluate, evaluate_adapter, train_adap
 from nrp.sim.skills.perturb import Variation
 
 __all__ = ["ModelsReport", "Outcome", "Verification", "judge", "measured_objective", "optimize_in_scene", "refine",
-           "train_models", "verify", "PRIOR_DT"]
+           "train_models", "trust_box", "verify", "PRIOR_DT"]
 
 PRIOR_DT = 0.2          # seconds per step of a skill without an adapter of its own (10 rows at 50 Hz)
 MANIFEST = "shadow.json"
@@ -324,70 +333,114 @@ def _free_paths(shadow, freeze: Sequence[str]) -> list[str]:
             and (hi > lo)[layout.slices[p]].any() and not frozen[layout.slices[p]].any()]
 
 
+@contextmanager
+def _within(shadow, lower: np.ndarray, upper: np.ndarray):
+    """``shadow`` with SPI's box (:meth:`ShadowProgram.bounds`) narrowed to ``[lower, upper]`` (P,)."""
+    shadow.bounds = lambda: (lower.copy(), upper.copy())       # an instance attribute hides the method
+    try:
+        yield shadow
+    finally:
+        del shadow.bounds
+
+
+def trust_box(shadow, centre: np.ndarray, radius: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """SPI's box ``(lower, upper)`` (P,) within ``radius`` (a fraction of each input's span in the
+    shadow's box, :meth:`ShadowProgram.bounds`) of ``centre`` (P,); ``None``: the whole box."""
+    lo, hi = shadow.bounds()
+    if radius is None:
+        return lo, hi
+    c = np.clip(centre, lo, hi)
+    half = float(radius) * (hi - lo)
+    return np.maximum(lo, c - half), np.minimum(hi, c + half)
+
+
+def _spi(program: Program, objective: str, shadow, centre: np.ndarray, radius: float | None, *,
+         freeze: Sequence[str], seed: int, should_stop, spi: Mapping[str, Any]):
+    """SPI of ``program`` within ``radius`` of ``centre`` (:func:`trust_box`)."""
+    lo, hi = trust_box(shadow, centre, radius)
+    with _within(shadow, lo, hi):
+        return optimize(program, objective, shadow=shadow, freeze=freeze, seed=seed, should_stop=should_stop, **spi)
+
+
 def refine(program: Program, runner: SceneRunner, models: str | Path, *, data: str | Path, rounds: int = 2,
-           per_round: int = 30, scatter: float = 0.05, objective: str = "fail+0.02*cycle", seed: int = 0,
+           per_round: int = 30, trust: float | None = 0.25, objective: str = "fail+0.02*cycle", seed: int = 0,
            variation: Variation | None = None, freeze: Sequence[str] = (), spi: Mapping[str, Any] | None = None,
            config=None, skills: Sequence[str] | None = None, log: Log | None = None,
            should_stop: Callable[[], bool] | None = None):
-    """SPI refined in ``rounds`` on the program's own executions (module docs); returns the last
-    SPI result and one dict per round (centre, measured success of the round's executions). The
-    rounds' executions and models are written beside ``models`` (``<models>.round_<k>/``)."""
+    """SPI refined in ``rounds`` on the program's own executions, a trust-region step each
+    (module docs); returns the SPI result of the program it ends with (the input, unchanged, if no
+    step was accepted) and one dict per round (the step, both programs' measured rows, whether it
+    was accepted). The rounds' executions and models are written beside ``models``
+    (``<models>.round_<k>/``)."""
     say = log or (lambda _msg: None)
     spi = dict(spi or {})
     meta = _read(data)[2]
     variation = variation or Variation.from_json(meta.get("variation") or {})
     models = Path(models)
     shadow = shadow_for(program, models)
-    result = optimize(program, objective, shadow=shadow, freeze=freeze, seed=seed, should_stop=should_stop, **spi)
+    layout = shadow.layout
+    paths = _free_paths(shadow, freeze)
+    incumbent = layout.values(program)
+    accepted_result = None                 # the SPI result of the incumbent (None: the input itself)
+    radius = trust
+    result = _spi(program, objective, shadow, incumbent, radius, freeze=freeze, seed=seed, should_stop=should_stop,
+                  spi=spi)
     history: list[dict[str, Any]] = []
     runs = load_scene_executions(data) if rounds else []
-    lo_all, hi_all = shadow.bounds()
     for k in range(1, rounds + 1):
         if should_stop is not None and should_stop():
             break
-        layout = shadow.layout
-        paths = _free_paths(shadow, freeze)
-        centre = layout.values(result.program)
-        rng = np.random.default_rng([int(seed), 40_000 + k])
-        value_sets = []
-        declared_lo, declared_hi = layout.lower, layout.upper
-        for _ in range(per_round):
-            x = centre.copy()
-            for p in paths:
-                cols = layout.slices[p]
-                span = (hi_all - lo_all)[cols]
-                x[cols] = np.clip(centre[cols] + rng.normal(0, scatter, span.shape) * span,
-                                  declared_lo[cols], declared_hi[cols])
-            x = layout.project(x)
-            values = layout.to_values(x)
-            value_sets.append({p: values[p] for p in paths})
-        new = collect_in_scene(runner, program, per_round, vary=[], values=value_sets, variation=variation,
-                               seed=seed, stream=100 + k)
-        runs = runs + new
+        before = layout.to_values(incumbent)
+        after = layout.to_values(layout.values(result.program))
+        sets = [{p: before[p] for p in paths}, {p: after[p] for p in paths}]
+        worlds = seeds_of(seed, max(1, per_round // 2), stream=100 + k)
+        pair = runner.evaluate(program, sets, worlds, variation, record=True)      # [incumbent, step][world]
+        rows = []
+        for side in pair:
+            row = measure(side)
+            row["objective"] = measured_objective(objective, row)
+            rows.append(row)
+        ok, why = judge(rows[0], rows[1], len(worlds))
+        if ok:
+            incumbent, accepted_result = layout.values(result.program), result
+            radius = None if radius is None else min(1.0, 1.5 * radius)
+        elif radius is not None:
+            radius = radius / 2
+        runs = runs + pair[0] + pair[1]
         folder = models.with_name(f"{models.name}.round_{k}")
         folder.mkdir(parents=True, exist_ok=True)
         merged = save_scene_executions(folder / "runs.npz", runs, program, meta.get("scene"), variation,
                                        vary=meta.get("vary", []), seed=meta.get("seed"))
-        ok = float(np.mean([r.success for r in new]))
-        say(f"round {k}: {per_round} executions around SPI's optimum (task success {ok:.0%}); "
-            f"training on {len(runs)}")
-        train_models(merged, program, folder, skills=skills, config=config, seed=seed)
-        shadow = shadow_for(program, folder)
-        result = optimize(program, objective, shadow=shadow, freeze=freeze, seed=seed, should_stop=should_stop, **spi)
-        history.append({"round": k, "executions": per_round, "task_success": ok, "models": str(folder),
-                        "centre": {p: layout.to_values(centre)[p] for p in paths},
-                        "predicted": result.final})
-    return result, history
+        say(f"round {k}: SPI's step and the program it starts from on the same {len(worlds)} worlds: task success "
+            f"{rows[0]['task_success']:.0%} -> {rows[1]['task_success']:.0%}, cycle {rows[0]['cycle_time']:.1f} -> "
+            f"{rows[1]['cycle_time']:.1f} s: {why.replace('input', 'incumbent')}")
+        history.append({"round": k, "executions": 2 * len(worlds), "task_success": rows[1]["task_success"],
+                        "incumbent_success": rows[0]["task_success"], "accepted": ok, "reason": why,
+                        "models": str(folder), "centre": {p: before[p] for p in paths},
+                        "step": {p: after[p] for p in paths}, "predicted": result.final,
+                        "trust": radius})
+        if k < rounds:                     # the next step, on models trained on every execution so far
+            train_models(merged, program, folder, skills=skills, config=config, seed=seed)
+            shadow = shadow_for(program, folder)
+            result = _spi(program, objective, shadow, incumbent, radius, freeze=freeze, seed=seed,
+                          should_stop=should_stop, spi=spi)
+    if not rounds:
+        return result, history
+    if accepted_result is None:            # no step held up in the scene: the input, unchanged
+        accepted_result = _spi(program, objective, shadow, incumbent, 0.0, freeze=freeze, seed=seed,
+                               should_stop=should_stop, spi={**spi, "iterations": 0, "starts": 1})
+    return accepted_result, history
 
 
 def optimize_in_scene(program: Program, runner: SceneRunner, models: str | Path, *, objective: str = "fail+0.02*cycle",
-                      data: str | Path | None = None, rounds: int = 0, per_round: int = 30, verify_runs: int = 10,
+                      data: str | Path | None = None, rounds: int = 0, per_round: int = 30,
+                      trust: float | None = 0.25, verify_runs: int = 10,
                       seed: int = 0, variation: Variation | None = None, freeze: Sequence[str] = (),
                       spi: Mapping[str, Any] | None = None, config=None, skills: Sequence[str] | None = None,
                       log: Log | None = None, should_stop: Callable[[], bool] | None = None) -> Outcome:
     """SPI of a synthesized program over its shadow in ``models`` (refined in ``rounds`` on
-    executions in ``runner``'s scene, which need the ``data`` the models were trained on),
-    then verified on ``verify_runs`` seeded worlds (module docs; 0: not verified)."""
+    executions in ``runner``'s scene, which need the ``data`` the models were trained on), within
+    ``trust`` of the input (:func:`trust_box`; ``None``: anywhere in the models' box), then verified on ``verify_runs`` seeded worlds (module docs; 0: not verified)."""
     parse_objective(objective)
     if rounds and data is None:
         data = manifest(models).get("data")
@@ -399,12 +452,13 @@ def optimize_in_scene(program: Program, runner: SceneRunner, models: str | Path,
         variation = Variation.from_json(source or {})
     start = runner.executions
     if rounds:
-        result, history = refine(program, runner, models, data=data, rounds=rounds, per_round=per_round,
+        result, history = refine(program, runner, models, data=data, rounds=rounds, per_round=per_round, trust=trust,
                                  objective=objective, seed=seed, variation=variation, freeze=freeze, spi=spi,
                                  config=config, skills=skills, log=log, should_stop=should_stop)
     else:
-        result = optimize(program, objective, shadow=shadow_for(program, models), freeze=freeze, seed=seed,
-                          should_stop=should_stop, **dict(spi or {}))
+        shadow = shadow_for(program, models)
+        result = _spi(program, objective, shadow, shadow.layout.values(program), trust, freeze=freeze, seed=seed,
+                      should_stop=should_stop, spi=dict(spi or {}))
         history = []
     if not all(np.isfinite(v) for v in (result.initial, result.final)):
         raise NrpError("optimize", f"the shadow models of {program.name!r} predict no finite objective "

@@ -221,11 +221,17 @@ def _tcp_holding(world: World, product_pose: np.ndarray) -> np.ndarray:
 
 
 #: Hanging by touch (seed's Listing 4.9: approach, touch the tip, spiral, slide on) needs the
-#: tip to *meet the tab*: with the hole exactly on the bar's axis the touch finds nothing (the
-#: bar threads the hole) and fails in the physics. So the approach raises the product by
-#: TOUCH_OFFSET (world z): the tip meets the tab's frame below the hole (16 mm high, bar radius
-#: 4 mm), and the spiral (its extents set for this task in skills.ttl, 20 mm) finds the hole.
-TOUCH_OFFSET = 0.008
+#: tip to *meet the product*: the tabs' window (every hanging product of the scenes) is 16 mm
+#: high and the bar 8 mm thick, so a bar whose axis is within 4 mm of the hole's height threads
+#: the window, the touch finds nothing and fails in the physics ("no contact within 80 mm").
+#: Bars sit up to 1 cm off their nominal place (the variation the real cell shows, seed 4.1.7.1;
+#: ``sim.skills.perturb``), so the approach raises the product by TOUCH_OFFSET (world z) =
+#: 4 mm + 10 mm + 1 mm margin: the tip then always meets the tab's frame below the window or the
+#: package below it, and the spiral (its extents set for this task in skills.ttl, 44 mm: the
+#: hole is up to 25 mm above the touch point) finds the hole. Measured in the lab
+#: (hang_healingsalve_00, bar shifted by -10 .. +10 mm vertically): with 8 mm the touch missed
+#: every bar 4 mm or more high; with 15 mm it touched all of them (notes of issue 15).
+TOUCH_OFFSET = 0.015
 
 
 def _touch_approach(T: np.ndarray) -> np.ndarray:

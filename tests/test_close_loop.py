@@ -16,7 +16,8 @@ import pytest
 
 from nrp.formats.errors import InputError
 from nrp.formats.trajectories import load_trajectories
-from nrp.shadow.close_loop import judge, measured_objective, optimize_in_scene, shadow_for, train_models, verify
+from nrp.shadow.close_loop import (judge, measured_objective, optimize_in_scene, refine, shadow_for, train_models,
+                                   trust_box, verify)
 from nrp.shadow.scene_runs import (SceneRunner, collect_in_scene, default_vary, load_scene_executions,
                                    save_scene_executions, vary_paths)
 from nrp.shadow.skills import ShadowSkill
@@ -119,6 +120,49 @@ def test_collect_train_optimise_and_verify_in_the_scene(lab, tmp_path):
         assert refined.verification is None and refined.executions == 2 and len(refined.rounds) == 1
         assert load_trajectories(Path(refined.rounds[0]["models"]) / "runs.npz").meta["perturb_seed"][:5] == \
             meta["perturb_seed"]
+
+
+@pytest.mark.parametrize("height", [0.008, -0.006])
+def test_the_touch_meets_a_bar_that_sits_up_to_a_centimetre_off(lab, height):
+    """Issue 15 (a): with the hole 8 mm above the bar's axis, a bar 4 mm or more high threaded
+    the tab's window and the touch ended "no contact within 80 mm"; the approach now leaves room
+    for the declared 1 cm, and the spiral reaches the hole from there (a bar 6 mm low too)."""
+    _, scene, program = lab
+    report = run_program(program, scene, perturb_seed=1, goal=goal_for(program, scene),
+                         perturbation=Variation(bar_tip=0.0, product=0.0, bar_shift=(0.0, 0.0, height)).kwargs(),
+                         record=False)
+    touches = [r for r in report.skill_results if r.name == "touch"]
+    assert len(touches) == 2 and all(r.success for r in touches), [r.reason for r in touches]
+    assert report.task_success and all(r.success for r in report.skill_results), report.summary()
+
+
+def test_refinement_steps_stay_in_the_trust_region_and_are_measured(lab, tmp_path):
+    """Issue 15 (b): SPI moves the inputs at most ``trust`` of their box from the input, and the
+    step is kept only if it does no worse than the input on the same worlds (else the input)."""
+    _, scene, program = lab
+    variation = Variation(bar_tip=0.006, product=0.003)
+    vary = [SEARCH + ".extents_x", SEARCH + ".extents_y", SEARCH + ".vel"]
+    with SceneRunner("lab", loaded=scene) as runner:
+        runs = collect_in_scene(runner, program, 4, vary=vary, variation=variation, seed=5)
+        data = save_scene_executions(tmp_path / "runs.npz", runs, program, "lab", variation, vary=vary, seed=5)
+        train_models(data, None, tmp_path / "models", config=TINY)
+        shadow = shadow_for(program, tmp_path / "models")
+        layout, x0 = shadow.layout, shadow.layout.values(program)
+        lo, hi = shadow.bounds()
+        t_lo, t_hi = trust_box(shadow, x0, 0.1)
+        assert np.all(t_lo >= lo) and np.all(t_hi <= hi) and np.all(t_hi - t_lo <= 0.2 * (hi - lo) + 1e-9)
+        result, rounds = refine(program, runner, tmp_path / "models", data=data, rounds=1, per_round=2, trust=0.1,
+                                seed=2, config=TINY, spi=dict(iterations=20, starts=4, lr=0.05))
+    assert runner.executions == 4 + 2 and len(rounds) == 1         # the step and the input, one world each
+    step = rounds[0]
+    for p in vary:
+        cols = layout.slices[p]
+        span = float((hi - lo)[cols][0])
+        assert abs(step["step"][p] - float(x0[cols][0])) <= 0.1 * span + 1e-6, (p, step)
+    assert step["reason"].startswith("accepted" if step["accepted"] else "refused")
+    values = result.program.parameters()
+    expected = step["step"] if step["accepted"] else {p: program.parameters()[p].value for p in vary}
+    assert {p: values[p].value for p in vary} == pytest.approx(expected), step["reason"]
 
 
 def test_verification_refuses_a_program_that_does_worse(lab):
