@@ -887,6 +887,8 @@ def _optimize_in_scene(program, args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     if args.refine < 0 or args.verify < 0 or args.per_round < 1 or args.workers < 1:
         raise UsageError("--refine and --verify must be at least 0, --per-round and --workers at least 1")
+    if not 0 <= args.trust <= 1:
+        raise UsageError(f"--trust {args.trust}: a fraction between 0 and 1")
     models = Path(args.models) if args.models else default_models_dir()
     variation = Variation.parse(args.perturb) if args.perturb else None
     log = lambda msg: print(msg, flush=True)  # noqa: E731
@@ -899,7 +901,8 @@ def _optimize_in_scene(program, args: argparse.Namespace) -> int:
             try:
                 outcome = optimize_in_scene(program, runner, models, objective=args.objective, data=args.data,
                                             rounds=args.refine, per_round=args.per_round, verify_runs=args.verify,
-                                            seed=args.seed, variation=variation, freeze=args.freeze,
+                                            trust=args.trust or None, seed=args.seed, variation=variation,
+                                            freeze=args.freeze,
                                             spi=dict(iterations=args.iterations, starts=args.starts, lr=args.lr),
                                             log=log)
             except InputError as exc:
@@ -1442,8 +1445,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene", help="the workcell the program runs in (default: the program's own scene); with "
                                    "--trajectories the motions are planned there")
     p.add_argument("--refine", type=int, default=0, metavar="ROUNDS",
-                   help="SPI, refined: ROUNDS times execute around the optimum, retrain, optimise again (default 0)")
-    p.add_argument("--per-round", type=int, default=30, help="executions per refinement round (default 30)")
+                   help="SPI, refined: ROUNDS trust-region steps, each executed next to the program it starts from "
+                        "on the same worlds and kept only if no worse, then retrain (default 0)")
+    p.add_argument("--per-round", type=int, default=30,
+                   help="executions per refinement round, half the step's, half the incumbent's (default 30)")
+    p.add_argument("--trust", type=float, default=0.25,
+                   help="with a scene: SPI moves each input at most this fraction of its trained box from the "
+                        "incumbent (default 0.25; 0: anywhere in the box)")
     p.add_argument("--data", help="the executions the models were trained on, for --refine (default: as the models "
                                   "folder's shadow.json records)")
     p.add_argument("--verify", type=int, default=10, metavar="RUNS",

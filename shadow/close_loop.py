@@ -440,7 +440,8 @@ def optimize_in_scene(program: Program, runner: SceneRunner, models: str | Path,
                       log: Log | None = None, should_stop: Callable[[], bool] | None = None) -> Outcome:
     """SPI of a synthesized program over its shadow in ``models`` (refined in ``rounds`` on
     executions in ``runner``'s scene, which need the ``data`` the models were trained on), within
-    ``trust`` of the input (:func:`trust_box`; ``None``: anywhere in the models' box), then verified on ``verify_runs`` seeded worlds (module docs; 0: not verified)."""
+    ``trust`` of the input (:func:`trust_box`; ``None``: anywhere in the models' box), then
+    verified on ``verify_runs`` seeded worlds (module docs; 0: not verified)."""
     parse_objective(objective)
     if rounds and data is None:
         data = manifest(models).get("data")

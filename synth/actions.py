@@ -227,8 +227,8 @@ def _tcp_holding(world: World, product_pose: np.ndarray) -> np.ndarray:
 #: Bars sit up to 1 cm off their nominal place (the variation the real cell shows, seed 4.1.7.1;
 #: ``sim.skills.perturb``), so the approach raises the product by TOUCH_OFFSET (world z) =
 #: 4 mm + 10 mm + 1 mm margin: the tip then always meets the tab's frame below the window or the
-#: package below it, and the spiral (its extents set for this task in skills.ttl, 44 mm: the
-#: hole is up to 25 mm above the touch point) finds the hole. Measured in the lab
+#: package below it, and the spiral (its extents set for this task in skills.ttl: 44 mm up and
+#: down, the hole is up to 25 mm above the touch point; 24 mm across) finds the hole. Measured in the lab
 #: (hang_healingsalve_00, bar shifted by -10 .. +10 mm vertically): with 8 mm the touch missed
 #: every bar 4 mm or more high; with 15 mm it touched all of them (notes of issue 15).
 TOUCH_OFFSET = 0.015
