@@ -34,6 +34,7 @@ def main() -> None:
     ap.add_argument("--perturb", default="bar_tip=0.01,product=0.005")
     ap.add_argument("--out", default="out/hang_touch")
     ap.add_argument("--programs", nargs="*", default=[], help="folders with <scene>_<demo>/program.json to compare")
+    ap.add_argument("--only-given", action="store_true", help="only the --programs, not the one synthesized now")
     args = ap.parse_args()
 
     from nrp.formats.program import Program
@@ -49,8 +50,8 @@ def main() -> None:
     try:
         for case in args.cases.split(","):
             scene_name, demo = case.split(":", 1)
-            versions = {"synthesized now": synthesized(Path(args.out) / f"{scene_name}_{demo}", demo, scene_name, kb,
-                                                       scenes)}
+            versions = {} if args.only_given else {
+                "synthesized now": synthesized(Path(args.out) / f"{scene_name}_{demo}", demo, scene_name, kb, scenes)}
             for folder in args.programs:
                 versions[folder] = Program.load(Path(folder) / f"{scene_name}_{demo}" / "program.json")
             with SceneRunner(scene_name, workers=args.workers, kb=kb, loaded=scenes.get(scene_name)) as runner:
@@ -62,6 +63,7 @@ def main() -> None:
                         f"{r.results[-1].name}: {r.results[-1].reason.split(' after')[0]}" if r.results and
                         not r.results[-1].success else "goal" for r in runs if not r.success)
                     lows = [float(r.bar_offset[2]) * 1000 for r in runs if not r.success]
+                    print(f"  per world: {''.join('1' if r.success else '0' for r in runs)}")
                     print(f"{scene_name}/{demo} [{label}]: task success {ok.mean():.0%} ({ok.sum()}/{len(ok)}), "
                           f"cycle {np.mean([r.duration for r in runs]):.1f} s, {time.perf_counter() - t:.0f} s wall; "
                           f"failures {dict(where)}; their bar z offsets (mm) {np.round(lows, 1).tolist()}", flush=True)
