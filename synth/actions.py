@@ -230,7 +230,8 @@ def _tcp_holding(world: World, product_pose: np.ndarray) -> np.ndarray:
 #: package below it, and the spiral (its extents set for this task in skills.ttl: 44 mm up and
 #: down, the hole is up to 25 mm above the touch point; 24 mm across) finds the hole. Measured in the lab
 #: (hang_healingsalve_00, bar shifted by -10 .. +10 mm vertically): with 8 mm the touch missed
-#: every bar 4 mm or more high; with 15 mm it touched all of them (notes of issue 15).
+#: every bar 4 mm or more high; with 15 mm it touched all of them (tests/test_close_loop.py checks
+#: bars 4 and 8 mm high; bench/hang_touch.py the held-out worlds).
 TOUCH_OFFSET = 0.015
 
 
