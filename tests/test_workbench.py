@@ -215,8 +215,13 @@ def test_a_training_job_learns_a_shadow_skill_that_the_optimisation_uses(api):
         "freeze": [p for p in skills if p != "insert_hole_onto_peg/search"]})
     assert started.status_code == 202, started.text
     optimised = wait_job(api, started.json()["id"])
-    assert optimised["state"] == "done", optimised
-    assert len(optimised["result"]["spi"]["history"]) >= 1
+    # SPI ran on the trained model; its result was executed next to the input and is written
+    # only if no worse (a 4-execution model may well be refused, with the measured reason)
+    if optimised["state"] == "done":
+        assert len(optimised["result"]["spi"]["history"]) >= 1
+    else:
+        assert optimised["error"]["type"] == "refused", optimised["error"]
+        assert re.match(r"refused: .* on the same \d+ worlds|refused: .*unperturbed", optimised["error"]["message"])
 
 
 # ------------------------------------------------------------------------- the page

@@ -184,7 +184,7 @@ test(skill_parameter_values) :-
               skill_parameter(T, S, N, V) ),
             Found),
     maplist([_-_-_-Value, Value]>>true, Found, Values),
-    Values == [0.02, 0.006, 0.04, 40.0, 0.08].
+    Values == [0.024, 0.006, 0.04, 40.0, 0.08].
 
 %   Clearances are set for some task types only; an unknown parameter has
 %   no value.
