@@ -362,7 +362,7 @@ def _ground_candidate(kb, scene, knowledge, trace, index, candidate, report, max
             continue
         if any(len({assignment[p.filler].iri for p in t.parameters}) < len(t.parameters) for t in candidate):
             continue  # one object playing two roles of one task (a product supporting itself)
-        known = len(memo) if physics is None else (physics.runs, len(physics.alternatives), physics.pulled)
+        known = _progress(memo, physics)
         reasons: list[str] = []
         if physics is None:
             motions = _ground_tasks(scene, knowledge, candidate, assignment, 0, World(scene), reasons, memo)
@@ -375,7 +375,7 @@ def _ground_candidate(kb, scene, knowledge, trace, index, candidate, report, max
         names = {k: curie(g.iri).rsplit("#", 1)[-1] for k, g in assignment.items()}
         relaxed = [f"{k}: {g.relaxation}" for k, g in assignment.items() if g.relaxation.steps]
         if motions is None:
-            if known == (len(memo) if physics is None else (physics.runs, len(physics.alternatives), physics.pulled)):
+            if _progress(memo, physics) == known:
                 continue  # failed on groundings already tried: the same objects in the failing tasks
             fresh += 1
             report.attempts.append(Attempt(index, types, names, relaxed, False,
@@ -390,6 +390,15 @@ def _ground_candidate(kb, scene, knowledge, trace, index, candidate, report, max
                                        "no scene objects for the demonstrated ones: "
                                        + "; ".join(f"{d.key} ({curie(d.demo_type)}, needs {', '.join(d.requirements)})"
                                                    for d in designators)))
+
+
+def _progress(memo: dict, physics: _Physics | None):
+    """What grounding has computed so far: an attempt that leaves it unchanged failed on answers
+    known from earlier attempts (kinematic groundings in ``memo``; with verification, physics runs,
+    grounded task states and alternatives asked of the rules)."""
+    if physics is None:
+        return len(memo)
+    return physics.runs, len(physics.alternatives), physics.pulled
 
 
 def _object_designators(kb: KnowledgeBase, trace: Trace, candidate: list[TaskCandidate]) -> list[ObjectDesignator]:
