@@ -42,7 +42,6 @@ from __future__ import annotations
 import json
 import math
 import time
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
@@ -209,6 +208,13 @@ def measured_objective(objective: str, row: Mapping[str, float]) -> float:
     return float(sum(w * value[name] for w, name in terms if name in value))
 
 
+def _measured(runs, objective: str) -> dict[str, float]:
+    """:func:`nrp.shadow.scene_runs.measure` of ``runs`` with its ``objective`` (what :func:`judge` compares)."""
+    row = measure(runs)
+    row["objective"] = measured_objective(objective, row)
+    return row
+
+
 @dataclass
 class Verification:
     """The input and the optimised program measured on the same seeded worlds."""
@@ -252,12 +258,7 @@ def verify(runner: SceneRunner, program: Program, optimised: Program, *, runs: i
         raise InputError("optimised", "is not the input program with other parameter values")
     recorded = any(name == "path" for _, name in parse_objective(objective).terms)    # path lengths need trajectories
     base, new = runner.evaluate(program, [{}, changes], seeds, variation, record=recorded)
-    rows = []
-    for runs_ in (base, new):
-        row = measure(runs_)
-        row["objective"] = measured_objective(objective, row)
-        rows.append(row)
-    b, a = rows
+    b, a = _measured(base, objective), _measured(new, objective)
     accepted, reason = judge(b, a, len(seeds))
     # the scene as it is (what `nrp run` executes): a result that fails there where its input
     # succeeds is refused, whatever it does in the varied worlds
@@ -333,16 +334,6 @@ def _free_paths(shadow, freeze: Sequence[str]) -> list[str]:
             and (hi > lo)[layout.slices[p]].any() and not frozen[layout.slices[p]].any()]
 
 
-@contextmanager
-def _within(shadow, lower: np.ndarray, upper: np.ndarray):
-    """``shadow`` with SPI's box (:meth:`ShadowProgram.bounds`) narrowed to ``[lower, upper]`` (P,)."""
-    shadow.bounds = lambda: (lower.copy(), upper.copy())       # an instance attribute hides the method
-    try:
-        yield shadow
-    finally:
-        del shadow.bounds
-
-
 def trust_box(shadow, centre: np.ndarray, radius: float | None) -> tuple[np.ndarray, np.ndarray]:
     """SPI's box ``(lower, upper)`` (P,) within ``radius`` (a fraction of each input's span in the
     shadow's box, :meth:`ShadowProgram.bounds`) of ``centre`` (P,); ``None``: the whole box."""
@@ -357,9 +348,8 @@ def trust_box(shadow, centre: np.ndarray, radius: float | None) -> tuple[np.ndar
 def _spi(program: Program, objective: str, shadow, centre: np.ndarray, radius: float | None, *,
          freeze: Sequence[str], seed: int, should_stop, spi: Mapping[str, Any]):
     """SPI of ``program`` within ``radius`` of ``centre`` (:func:`trust_box`)."""
-    lo, hi = trust_box(shadow, centre, radius)
-    with _within(shadow, lo, hi):
-        return optimize(program, objective, shadow=shadow, freeze=freeze, seed=seed, should_stop=should_stop, **spi)
+    return optimize(program, objective, shadow=shadow, freeze=freeze, seed=seed, should_stop=should_stop,
+                    bounds=trust_box(shadow, centre, radius), **spi)
 
 
 def refine(program: Program, runner: SceneRunner, models: str | Path, *, data: str | Path, rounds: int = 2,
@@ -395,11 +385,7 @@ def refine(program: Program, runner: SceneRunner, models: str | Path, *, data: s
         sets = [{p: before[p] for p in paths}, {p: after[p] for p in paths}]
         worlds = seeds_of(seed, max(1, per_round // 2), stream=100 + k)
         pair = runner.evaluate(program, sets, worlds, variation, record=True)      # [incumbent, step][world]
-        rows = []
-        for side in pair:
-            row = measure(side)
-            row["objective"] = measured_objective(objective, row)
-            rows.append(row)
+        rows = [_measured(side, objective) for side in pair]
         ok, why = judge(rows[0], rows[1], len(worlds))
         if ok:
             incumbent, accepted_result = layout.values(result.program), result

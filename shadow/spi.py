@@ -166,7 +166,8 @@ def optimize(program: Program, objective: str = "fail+cycle", *, models: str | P
              iterations: int = 200, starts: int = 16, freeze: Sequence[str] = (), lr: float = 0.01,
              seed: int = 0, progress: Callable[[int, int, float], None] | None = None,
              should_stop: Callable[[], bool] | None = None, start_state: Any = None,
-             shadow: ShadowProgram | None = None, keep_irrelevant: bool = False) -> SPIResult:
+             shadow: ShadowProgram | None = None, keep_irrelevant: bool = False,
+             bounds: tuple[np.ndarray, np.ndarray] | None = None) -> SPIResult:
     """Optimise ``program``'s inputs with SPI (module docs).
 
     Args:
@@ -185,6 +186,8 @@ def optimize(program: Program, objective: str = "fail+cycle", *, models: str | P
         shadow: an already built shadow program (``models`` is then ignored).
         keep_irrelevant: keep changes that do not lower the objective (by default they are
             undone, :func:`prune`, so the diff shows only what matters).
+        bounds: the box ``(lower, upper)`` (P,) the inputs stay in (default: the shadow's,
+            :meth:`ShadowProgram.bounds`; e.g. a trust region around the program's values).
     """
     if iterations < 0 or starts < 1 or not lr > 0:
         raise ValueError(f"SPI needs iterations >= 0, starts >= 1 and lr > 0, got {iterations}, {starts}, {lr}")
@@ -201,7 +204,7 @@ def optimize(program: Program, objective: str = "fail+cycle", *, models: str | P
     try:
         with one_thread() if starts <= ONE_THREAD_STARTS else nullcontext():
             return _optimize(program, objective, goal, shadow, iterations, starts, freeze, lr, seed, progress,
-                             should_stop, start_state, keep_irrelevant)
+                             should_stop, start_state, keep_irrelevant, bounds)
     finally:                                   # the shadow as it was (its weights are shared)
         for p, flag in flags:
             p.requires_grad_(flag)
@@ -211,10 +214,11 @@ def optimize(program: Program, objective: str = "fail+cycle", *, models: str | P
 def _optimize(program: Program, objective: str, goal: Objective, shadow: ShadowProgram, iterations: int,
               starts: int, freeze: Sequence[str], lr: float, seed: int,
               progress: Callable[[int, int, float], None] | None, should_stop: Callable[[], bool] | None,
-              start_state: Any, keep_irrelevant: bool) -> SPIResult:
+              start_state: Any, keep_irrelevant: bool,
+              bounds: tuple[np.ndarray, np.ndarray] | None) -> SPIResult:
     layout = shadow.layout
     x0 = layout.values(program)
-    lower, upper = shadow.bounds()
+    lower, upper = shadow.bounds() if bounds is None else bounds
     free = layout.optimisable & ~layout.mask(list(freeze)) & (upper > lower)
     start = shadow.start_state() if start_state is None else torch.as_tensor(start_state, dtype=torch.float32)
     if start.shape != (22,):
