@@ -344,10 +344,6 @@ class Controller:
         T[:3, 3] = d.site_xpos[sid]
         return T
 
-    def tcp_position(self) -> np.ndarray:
-        """(3,) world position of the TCP (measured)."""
-        return self.data.site_xpos[self.tcp_site].copy()
-
     def tcp_pose(self) -> np.ndarray:
         """(7,) world pose of the TCP (measured)."""
         out = np.empty(7)
