@@ -45,7 +45,10 @@ def interrupt_once(args: list[str], saved) -> subprocess.CompletedProcess:
 def test_an_interrupted_collection_keeps_its_executions_and_resumes(tmp_path):
     out = tmp_path / "spiral.npz"
     partial = tmp_path / "spiral.npz.partial"
-    args = ["shadow", "collect", "-n", "5", "--workers", "2", "--seed", "4", "-o", str(out)]
+    # enough executions that some are still to run when the interrupt lands (a peg-cell execution
+    # takes a fraction of a second: with 5, all had finished within one poll of ``finished``)
+    n = 12
+    args = ["shadow", "collect", "-n", str(n), "--workers", "2", "--seed", "4", "-o", str(out)]
 
     def finished() -> list[Path]:
         return [p for p in partial.glob("*.npz") if p.stem.isdigit()]
@@ -53,14 +56,14 @@ def test_an_interrupted_collection_keeps_its_executions_and_resumes(tmp_path):
     proc = interrupt_once(args, lambda: len(finished()) >= 2)
     assert proc.returncode == 130, proc.stderr
     kept = len(finished())
-    assert 2 <= kept < 5
-    assert proc.stderr.splitlines() == [f"nrp: interrupted: kept {kept} of 5 executions in {partial}; "
+    assert 2 <= kept < n
+    assert proc.stderr.splitlines() == [f"nrp: interrupted: kept {kept} of {n} executions in {partial}; "
                                         f"resume with: nrp {shlex.join(args)}"]
     assert "Traceback" not in proc.stdout and not out.exists()
 
     resumed = run(*args)
     assert resumed.returncode == 0, resumed.stderr
-    assert f"resuming: {kept} of 5 executions done in {partial}" in resumed.stdout
+    assert f"resuming: {kept} of {n} executions done in {partial}" in resumed.stdout
     assert out.exists() and not partial.exists()
 
     reference = tmp_path / "reference.npz"
